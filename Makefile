@@ -1,0 +1,41 @@
+# OVAL: every target creates the virtual environment first, so a fresh clone needs only python3 and make.
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+DATASET ?= demo
+PROPOSER ?= sparse
+LIMIT ?=
+ROOT ?=
+DATA_ROOT ?= $(ROOT)
+RUN_DIR ?=
+
+LABEL_ARGS := --proposer $(PROPOSER) $(if $(LIMIT),--limit $(LIMIT)) $(if $(DATA_ROOT),--root $(DATA_ROOT)) $(if $(RUN_DIR),--run-dir $(RUN_DIR))
+
+.PHONY: install label test lint format clean
+
+$(BIN)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --upgrade pip
+	# The CPU build of torch kept on these machines; any other spec pulls a multi-GB CUDA build.
+	$(BIN)/pip install torch==2.13.0
+	$(BIN)/pip install -e '.[test]'
+	touch $@
+
+install: $(BIN)/.installed
+
+label: install
+	$(BIN)/oval label $(DATASET) $(LABEL_ARGS)
+
+test: install
+	$(BIN)/pytest
+
+lint: install
+	$(BIN)/ruff check oval tests
+	$(BIN)/ruff format --check oval tests
+
+format: install
+	$(BIN)/ruff format oval tests
+	$(BIN)/ruff check --fix oval tests
+
+clean:
+	rm -rf runs data/demo

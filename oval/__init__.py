@@ -1,0 +1,3 @@
+"""OVAL: Open-Vocabulary Automatic Labeling."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,99 @@
+"""Adapter contracts: one Protocol per model kind. Stages see only these, never HTTP or ONNX.
+
+Every call is batched, and every per-item result may instead be a `ModelError` (the item failed after the
+adapter's own retries); stages record those in the errors table and go on with the rest of the batch.
+`identity()` names the model (name, file hash or endpoint) and enters the stage fingerprint.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal, Protocol, runtime_checkable
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+
+@dataclass(frozen=True)
+class ModelError:
+    """A per-item model failure, stored as data rather than raised."""
+
+    kind: str  # 'model' (call failed), 'parse' (answer did not validate), 'timeout', ...
+    message: str
+    attempts: int = 1
+
+
+@dataclass(frozen=True)
+class Detection:
+    mask: np.ndarray  # bool HxW in the upright image
+    score: float
+    label: str | None
+
+
+@dataclass(frozen=True)
+class Mask:
+    mask: np.ndarray  # bool HxW
+    score: float  # predicted quality in [0, 1]
+
+
+class Condensed(BaseModel):
+    """The condenser's structured answer; its JSON schema constrains the real LLM's decoding."""
+
+    model_config = ConfigDict(extra="forbid")
+    label: str = Field(description="A short noun phrase naming the object, e.g. 'red chair'.", min_length=1)
+    description: str = Field(description="One short sentence describing the object.", min_length=1)
+
+
+class JudgeRequest(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    object_id: str
+    anchor_px: tuple[int, int]
+    anchor: tuple[int, int]
+    label: str
+    description: str
+
+
+class Verdict(BaseModel):
+    """The judge's structured answer."""
+
+    model_config = ConfigDict(extra="forbid")
+    verdict: Literal["accept", "reject", "skip"] = Field(description="Whether the annotation is correct.")
+    reason: str = Field(description="Why, grounded in what is visible at the point.", min_length=1)
+
+
+class Pools(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    hard_negatives: list[str] = Field(description="Visually similar labels with different semantics.")
+    synonyms: list[str] = Field(description="Alternative valid labels for the same object.")
+
+
+@runtime_checkable
+class Adapter(Protocol):
+    def identity(self) -> dict[str, Any]: ...
+
+
+class Detector(Adapter, Protocol):
+    def detect(self, images: list[np.ndarray]) -> list[list[Detection] | ModelError]: ...
+
+
+class Segmentor(Adapter, Protocol):
+    def prepare(self, image: np.ndarray) -> Any:
+        """Per-image work done once (SAM's image embedding), reused by every `segment` call."""
+
+    def segment(self, prepared: Any, points: list[tuple[int, int]]) -> list[Mask | ModelError]: ...
+
+
+class Captioner(Adapter, Protocol):
+    def describe(self, image: np.ndarray, masks: list[np.ndarray]) -> list[str | ModelError]: ...
+
+
+class Condenser(Adapter, Protocol):
+    def condense(self, texts: list[str]) -> list[Condensed | ModelError]: ...
+
+
+class Judge(Adapter, Protocol):
+    def judge(self, image: np.ndarray, requests: list[JudgeRequest]) -> list[Verdict | ModelError]: ...
+
+
+class PoolSource(Adapter, Protocol):
+    def pools(self, labels: list[str]) -> list[Pools | ModelError]: ...

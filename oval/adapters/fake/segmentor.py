@@ -1,0 +1,37 @@
+"""A fake promptable segmentor: grows a region of similar colour from each query point."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import cv2
+import numpy as np
+
+from oval.adapters.base import Mask, ModelError
+
+
+class FakeSegmentor:
+    def __init__(self, tolerance: int = 14) -> None:
+        self.tolerance = tolerance
+
+    def identity(self) -> dict[str, Any]:
+        return {"kind": "fake-segmentor", "version": 1, "tolerance": self.tolerance}
+
+    def prepare(self, image: np.ndarray) -> np.ndarray:
+        # The analogue of SAM's image embedding: a denoised copy computed once per image.
+        return cv2.medianBlur(image, 3)
+
+    def segment(self, prepared: np.ndarray, points: list[tuple[int, int]]) -> list[Mask | ModelError]:
+        h, w = prepared.shape[:2]
+        out: list[Mask | ModelError] = []
+        for x, y in points:
+            flood = np.zeros((h + 2, w + 2), np.uint8)
+            tol = (self.tolerance,) * 3
+            flags = 4 | cv2.FLOODFILL_MASK_ONLY | cv2.FLOODFILL_FIXED_RANGE | (1 << 8)
+            cv2.floodFill(prepared.copy(), flood, (int(x), int(y)), 0, tol, tol, flags)
+            mask = flood[1:-1, 1:-1].astype(bool)
+            area = int(mask.sum())
+            ys, xs = np.nonzero(mask)
+            extent = area / float((xs.ptp() + 1) * (ys.ptp() + 1)) if area else 0.0
+            out.append(Mask(mask=mask, score=float(np.clip(0.5 + 0.5 * extent, 0.0, 1.0))))
+        return out

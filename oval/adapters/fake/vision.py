@@ -1,0 +1,99 @@
+"""Pixel measurements shared by the fake adapters: colour naming, shape features, category guesses.
+
+The fakes recognise objects only through these measurements plus the demo catalogue's general
+appearance knowledge, so their answers come from the pixels and are wrong where the pixels mislead.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from oval.datasets.demo.catalog import ALL_CATEGORIES, CATEGORIES, COLOURS, FLOOR, WALL
+
+COLOUR_NAMES = list(COLOURS)
+_PALETTE = np.array([COLOURS[n] for n in COLOUR_NAMES], np.float32)
+
+
+def colour_name(rgb: np.ndarray) -> str:
+    return COLOUR_NAMES[int(np.argmin(((_PALETTE - rgb.astype(np.float32)) ** 2).sum(axis=1)))]
+
+
+def quantize(image: np.ndarray) -> np.ndarray:
+    """Index of the nearest named colour for every pixel (HxW int)."""
+    flat = image.reshape(-1, 1, 3).astype(np.float32)
+    dist = ((flat - _PALETTE[None]) ** 2).sum(axis=2)
+    return dist.argmin(axis=1).reshape(image.shape[:2])
+
+
+@dataclass(frozen=True)
+class RegionFeatures:
+    colour: str
+    shape: str  # rect | circle | ellipse | irregular
+    aspect: float  # height / width of the bounding box
+    height_fraction: float
+    area_fraction: float
+    zone: str  # wall | floor | surface
+    position: str  # e.g. 'upper left'
+
+
+def features(image: np.ndarray, mask: np.ndarray) -> RegionFeatures:
+    h_img, w_img = mask.shape
+    ys, xs = np.nonzero(mask)
+    area = len(xs)
+    x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+    bw, bh = x1 - x0, y1 - y0
+    colour = colour_name(np.median(image[mask], axis=0))
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    perimeter = sum(cv2.arcLength(c, True) for c in contours) or 1.0
+    circularity = 4 * np.pi * area / perimeter**2
+    extent = area / float(bw * bh)
+    aspect = bh / float(bw)
+    if extent > 0.88:
+        shape = "rect"
+    elif circularity > 0.8 and 0.85 < aspect < 1.18:
+        shape = "circle"
+    elif circularity > 0.7 and 0.7 < extent < 0.85:
+        shape = "ellipse"
+    else:
+        shape = "irregular"
+    bottom = y1 / h_img
+    zone = "floor" if bottom > 0.72 else "wall" if bottom < 0.5 else "surface"
+    cy, cx = ys.mean() / h_img, xs.mean() / w_img
+    vertical = "upper" if cy < 0.34 else "lower" if cy > 0.66 else "middle"
+    horizontal = "left" if cx < 0.34 else "right" if cx > 0.66 else "centre"
+    position = "centre" if (vertical, horizontal) == ("middle", "centre") else f"{vertical} {horizontal}"
+    return RegionFeatures(colour, shape, aspect, bh / h_img, area / float(h_img * w_img), zone, position)
+
+
+_SHAPE_OF = {"rect": "rect", "circle": "circle", "ellipse": "ellipse", "window": "rect", "frame": "rect",
+             "clock": "circle", "chair": "irregular", "table": "irregular", "plant": "irregular",
+             "lamp": "irregular", "stuff": "irregular"}
+
+
+def category_scores(f: RegionFeatures) -> list[tuple[float, str]]:
+    """Categories ranked by how well the region's look fits them, best first (ties in catalogue order)."""
+    if f.area_fraction > 0.2:  # only stuff covers a fifth of the frame
+        return [(5.0, WALL.name if f.zone != "floor" else FLOOR.name), (1.0, FLOOR.name if f.zone != "floor" else WALL.name)]
+    scored = []
+    for order, cat in enumerate(CATEGORIES):
+        s = 2.0 if f.colour in cat.colours else 0.0
+        s += 2.0 if _SHAPE_OF[cat.shape] == f.shape else 0.0
+        lo, hi = cat.aspect
+        s += 1.5 if lo * 0.85 <= f.aspect <= hi * 1.15 else -min(2.0, abs(np.log(f.aspect / ((lo + hi) / 2))))
+        lo, hi = cat.height
+        s += 1.5 if lo * 0.7 <= f.height_fraction <= hi * 1.3 else -1.0
+        s += 1.0 if cat.zone == f.zone else 0.0
+        scored.append((s, -order, cat.name))
+    scored.sort(reverse=True)
+    return [(s, name) for s, _, name in scored]
+
+
+def known_category(label: str) -> str | None:
+    """The catalogue category a label names (its head noun phrase), if any."""
+    for name in sorted(ALL_CATEGORIES, key=len, reverse=True):
+        if label.endswith(name):
+            return name
+    return None

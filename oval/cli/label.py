@@ -1,0 +1,68 @@
+"""`oval label`: label a dataset into a run directory (resuming whatever is already committed)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from oval.config import build_config
+from oval.datasets import DatasetError, resolve_root
+from oval.pipeline.run import RunConflict, label
+from oval.pipeline.summary import RunSummary
+
+
+def print_summary(s: RunSummary, console: Console) -> None:
+    table = Table(title=f"OVAL run: {s.run_dir}", show_header=False)
+    table.add_row("images", f"{s.images} ({s.images_labeled} with objects, {s.failed_images} failed)")
+    table.add_row("objects", f"{s.objects} ({s.objects_per_image:.1f} per image)")
+    share = (lambda n: f"{n} ({100.0 * n / s.objects:.1f}%)") if s.objects else str
+    table.add_row("accepted", share(s.accept))
+    table.add_row("rejected", share(s.reject))
+    table.add_row("skipped", share(s.skip))
+    failed = ", ".join(f"{stage}/{kind}: {n}" for stage, kinds in s.failed_records.items() for kind, n in kinds.items())
+    table.add_row("failed records", failed or "none")
+    table.add_row("stage seconds", "  ".join(f"{k} {v:.1f}" for k, v in s.seconds_per_stage.items()))
+    table.add_row("wall seconds", f"{s.wall_seconds:.1f} ({s.shards_run} of {s.shards} shards computed)")
+    table.add_row("annotations", f"{s.run_dir}/annotations/*.parquet")
+    console.print(table)
+
+
+def label_command(
+    dataset: Annotated[str, typer.Argument(help="Dataset name (see `oval datasets`), e.g. demo.")],
+    proposer: Annotated[str, typer.Option(help="Proposal source: sparse (detector) or dense (segmentor).")] = "sparse",
+    run_dir: Annotated[str | None, typer.Option(help="Run directory; default runs/<dataset>-<proposer>.")] = None,
+    root: Annotated[str | None, typer.Option(help="Dataset root; default from the reader's environment variable.")] = None,
+    limit: Annotated[int | None, typer.Option(help="Label only the first N frames.")] = None,
+    shard_size: Annotated[int | None, typer.Option(help="Frames per shard.")] = None,
+    config: Annotated[str | None, typer.Option(help="YAML or JSON file with RunConfig values.")] = None,
+    ray_address: Annotated[str | None, typer.Option(help="Existing Ray cluster (else RAY_ADDRESS, else local).")] = None,
+) -> None:
+    """Label DATASET: propose, anchor, describe, judge and pool every object, then write `annotations/`."""
+    console = Console(stderr=True)
+    try:
+        run = build_config(
+            {
+                "dataset": dataset,
+                "proposer": proposer,
+                "root": resolve_root(dataset, root),
+                "run_dir": run_dir or f"runs/{dataset}-{proposer}",
+                "limit": limit,
+                "shard_size": shard_size,
+                "ray_address": ray_address,
+            },
+            config,
+        )
+        summary = label(run, console)
+    except (DatasetError, RunConflict, ValueError) as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from exc
+    print_summary(summary, Console())
+    if summary.failed_fraction > run.max_failed_fraction:
+        console.print(
+            f"[red]{summary.failed_images} of {summary.images} images failed "
+            f"(more than {run.max_failed_fraction:.0%}); see {summary.run_dir}/errors/[/red]"
+        )
+        raise typer.Exit(1)

@@ -1,0 +1,24 @@
+"""The `oval` command line: thin typer commands that parse, build a config, and call the library."""
+
+from __future__ import annotations
+
+import typer
+
+from oval.cli.label import label_command
+
+app = typer.Typer(help="OVAL: open-vocabulary automatic labeling.", no_args_is_help=True, add_completion=False)
+app.command("label")(label_command)
+
+
+@app.command("datasets")
+def datasets_command() -> None:
+    """List the dataset readers, the layout each expects, and where it looks for its root."""
+    from oval.datasets import DEFAULT_ROOTS, READERS
+
+    for name, reader in sorted(READERS.items()):
+        default = DEFAULT_ROOTS.get(name, "(none)")
+        typer.echo(f"{name:<8} {reader.layout}\n         root: --root, ${reader.root_env}, default {default}")
+
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,138 @@
+"""Run configuration: one frozen pydantic model per stage, composed into `RunConfig`.
+
+Every field has a description (the README's configuration table is generated from them) and unknown keys
+are errors. A stage's config enters its fingerprint, so changing it recomputes that stage and what follows.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class _Config(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class Resources(_Config):
+    """Ray resources of one stage's worker pool."""
+
+    concurrency: int = Field(default=1, ge=1, description="Number of workers (Ray actors) for the stage.")
+    num_cpus: float = Field(default=0.25, gt=0, description="CPUs reserved per worker.")
+    num_gpus: float = Field(default=0.0, ge=0, description="GPUs reserved per worker (real GPU adapters).")
+
+
+class ProposeConfig(_Config):
+    sparse_min_area: int = Field(default=400, ge=1, description="Sparse: smallest detection kept, in pixels.")
+    sparse_max_detections: int = Field(default=12, ge=1, description="Sparse: most detections per image.")
+    dense_budget: int = Field(default=40, ge=1, description="Dense: proposal budget per image.")
+    dense_min_area: int = Field(default=150, ge=1, description="Dense: smallest uncovered region worth a query point.")
+    dense_points_per_round: int = Field(default=8, ge=1, description="Dense: query points sent per round.")
+    dense_max_rounds: int = Field(default=12, ge=1, description="Dense: rounds of prompting before stopping.")
+    dense_max_overlap: float = Field(
+        default=0.5, gt=0, le=1, description="Dense: a mask overlapping covered pixels more than this is dropped."
+    )
+    dense_min_score: float = Field(default=0.55, ge=0, le=1, description="Dense: smallest predicted mask quality kept.")
+
+
+class AnchorConfig(_Config):
+    method: Literal["interior", "center"] = Field(
+        default="interior",
+        description="interior = most interior mask pixel (distance-transform maximum); center = bounding-box centre.",
+    )
+
+
+class DescribeConfig(_Config):
+    max_label_words: int = Field(default=6, ge=1, description="A label longer than this is a parse error.")
+
+
+class JudgeConfig(_Config):
+    """The judge's design choices; each is a switch of the paper's Quality Check ablation."""
+
+    query_mode: Literal["per_object", "per_image"] = Field(default="per_object", description="One call per object or per image.")
+    image: Literal["plain", "annotated"] = Field(default="plain", description="Plain image, or with the anchor point drawn.")
+    reasoning: Literal["none", "after", "first"] = Field(default="first", description="No reason, reason after, or reason first.")
+    allow_abstain: bool = Field(default=False, description="Whether the judge may answer 'skip'.")
+    zoom: float | None = Field(default=None, gt=0, le=1, description="Crop around the object to this share of the frame.")
+    super_resolution: bool = Field(default=False, description="Upscale small crops before judging.")
+    pixel_grounding: bool = Field(default=True, description="Give the anchor's pixel coordinates in the prompt.")
+    votes: int = Field(default=1, ge=1, description="Majority vote over this many samples.")
+    dedup: bool = Field(default=True, description="Reject near-duplicates of an image's objects without a judge call.")
+    dedup_distance: int = Field(default=25, ge=0, description="Anchors of one label closer than this (0-1000 units) are duplicates.")
+
+
+class PoolsConfig(_Config):
+    hard_negatives: int = Field(default=3, ge=0, description="Most hard negatives kept per object.")
+    synonyms: int = Field(default=3, ge=0, description="Most synonyms kept per object.")
+    distractors: int = Field(default=3, ge=0, description="Random distractors drawn per object from the run's vocabulary.")
+
+
+class FakeConfig(_Config):
+    """Behaviour of the deterministic fake adapters (tests and demo)."""
+
+    caption_category_error_rate: float = Field(default=0.12, ge=0, le=1, description="Share of captions naming the runner-up category.")
+    caption_colour_error_rate: float = Field(default=0.06, ge=0, le=1, description="Share of captions with a wrong colour.")
+    judge_noise: float = Field(default=0.06, ge=0, le=1, description="Share of judge verdicts flipped on purpose.")
+
+
+class StageResources(_Config):
+    propose: Resources = Field(default_factory=Resources, description="Workers of the propose stage.")
+    anchor: Resources = Field(default_factory=Resources, description="Workers of the anchor stage.")
+    describe: Resources = Field(default_factory=Resources, description="Workers of the describe stage.")
+    judge: Resources = Field(default_factory=Resources, description="Workers of the judge stage.")
+    pools: Resources = Field(default_factory=Resources, description="Workers of the pools stage.")
+    annotate: Resources = Field(default_factory=Resources, description="Workers that assemble the annotations table.")
+
+
+class RunConfig(_Config):
+    dataset: str = Field(description="Dataset name (see `oval datasets`).")
+    root: str = Field(description="Dataset root folder.")
+    run_dir: str = Field(description="Run directory (local path or s3://...).")
+    proposer: Literal["sparse", "dense"] = Field(default="sparse", description="Proposal source.")
+    adapters: Literal["fake", "real"] = Field(default="fake", description="Deterministic fakes or real models.")
+    limit: int | None = Field(default=None, ge=1, description="Label only the first N frames.")
+    shard_size: int = Field(default=32, ge=1, description="Frames per shard (the unit of work, commit and resume).")
+    seed: int = Field(default=0, description="Run seed; all randomness derives from it and record ids.")
+    ray_address: str | None = Field(default=None, description="Ray cluster address; None starts a local instance.")
+    max_failed_fraction: float = Field(default=0.05, ge=0, le=1, description="Exit non-zero above this share of failed images.")
+    propose: ProposeConfig = Field(default_factory=ProposeConfig, description="Propose stage.")
+    anchor: AnchorConfig = Field(default_factory=AnchorConfig, description="Anchor stage.")
+    describe: DescribeConfig = Field(default_factory=DescribeConfig, description="Describe stage.")
+    judge: JudgeConfig = Field(default_factory=JudgeConfig, description="Judge stage.")
+    pools: PoolsConfig = Field(default_factory=PoolsConfig, description="Pools stage.")
+    fake: FakeConfig = Field(default_factory=FakeConfig, description="Fake adapters.")
+    resources: StageResources = Field(default_factory=StageResources, description="Ray resources per stage.")
+
+
+def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in override.items():
+        out[key] = _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
+def load_config_file(path: str) -> dict[str, Any]:
+    """A YAML or JSON config file as a dict; a clear error names the file."""
+    try:
+        with open(path) as f:
+            data = json.load(f) if path.endswith(".json") else yaml.safe_load(f)
+    except (OSError, ValueError, yaml.YAMLError) as exc:
+        raise ValueError(f"{path}: cannot read config: {exc}") from exc
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: a config file must hold a mapping, got {type(data).__name__}")
+    return data
+
+
+def build_config(cli_values: dict[str, Any], config_file: str | None = None) -> RunConfig:
+    """File values first, then the explicit command-line values on top."""
+    values = load_config_file(config_file) if config_file else {}
+    values = _merge(values, {k: v for k, v in cli_values.items() if v is not None})
+    if values.get("root"):
+        values["root"] = os.path.abspath(values["root"]) if "://" not in values["root"] else values["root"]
+    return RunConfig.model_validate(values)

@@ -1,0 +1,85 @@
+"""Decoding images into upright RGB arrays, with every failure a clear, typed error.
+
+Pillow is used instead of cv2.imread because it exposes the source mode (16-bit, CMYK, palette, alpha) and
+EXIF orientation explicitly; `load()` is forced because a truncated JPEG passes `open()` and `verify()`.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+import numpy as np
+from PIL import Image, ImageFile, ImageOps
+
+ImageFile.LOAD_TRUNCATED_IMAGES = False
+
+MAX_PIXELS = 100_000_000  # far beyond any camera frame in the paper's datasets; larger is a decompression bomb
+MAX_BYTES = 200 * 1024 * 1024
+SUPPORTED_FORMATS = frozenset({"JPEG", "PNG", "BMP", "TIFF", "WEBP"})
+
+
+class ImageDecodeError(Exception):
+    """An image that cannot be labeled; `kind` is stored in the errors table."""
+
+    def __init__(self, kind: str, message: str) -> None:
+        super().__init__(message)
+        self.kind = kind
+
+
+def _to_rgb(img: Image.Image) -> np.ndarray:
+    mode = img.mode
+    if mode in ("I;16", "I;16B", "I;16L", "I"):
+        # 16-bit: scale by the actual range; convert("RGB") would clip everything above 255 to white.
+        arr = np.asarray(img, dtype=np.float64)
+        hi = float(arr.max()) if arr.size else 0.0
+        scaled = np.zeros(arr.shape, np.uint8) if hi <= 0 else np.clip(arr * (255.0 / max(hi, 255.0)), 0, 255)
+        gray = scaled.astype(np.uint8)
+        return np.stack([gray] * 3, axis=-1)
+    if mode in ("RGBA", "LA", "PA") or (mode == "P" and "transparency" in img.info):
+        # Composite over mid-grey: a plain convert turns transparent pixels black.
+        rgba = img.convert("RGBA")
+        background = Image.new("RGBA", rgba.size, (128, 128, 128, 255))
+        return np.asarray(Image.alpha_composite(background, rgba).convert("RGB"))
+    return np.asarray(img.convert("RGB"))
+
+
+def decode_image(data: bytes, name: str) -> np.ndarray:
+    """Decode bytes into an upright HxWx3 uint8 RGB array, or raise ImageDecodeError naming `name`."""
+    if len(data) == 0:
+        raise ImageDecodeError("empty", f"{name}: file is empty (0 bytes)")
+    if len(data) > MAX_BYTES:
+        raise ImageDecodeError("too_large", f"{name}: {len(data)} bytes exceeds the {MAX_BYTES}-byte cap")
+    import io
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            img = Image.open(io.BytesIO(data))
+            if img.format not in SUPPORTED_FORMATS:
+                raise ImageDecodeError("unsupported_format", f"{name}: format {img.format} is not supported")
+            if img.width * img.height > MAX_PIXELS:
+                raise ImageDecodeError(
+                    "decompression_bomb", f"{name}: {img.width}x{img.height} pixels exceeds the {MAX_PIXELS} cap"
+                )
+            img.load()
+            img = ImageOps.exif_transpose(img)
+            return _to_rgb(img)
+    except ImageDecodeError:
+        raise
+    except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
+        raise ImageDecodeError("decompression_bomb", f"{name}: {exc}") from exc
+    except Image.UnidentifiedImageError as exc:
+        raise ImageDecodeError("not_an_image", f"{name}: not a decodable image") from exc
+    except (OSError, ValueError, SyntaxError) as exc:
+        raise ImageDecodeError("corrupt", f"{name}: {exc}") from exc
+
+
+def read_image(root: str, rel_path: str) -> np.ndarray:
+    path = os.path.join(root, rel_path)
+    try:
+        with open(path, "rb") as f:
+            data = f.read(MAX_BYTES + 1)
+    except OSError as exc:
+        raise ImageDecodeError("unreadable", f"{rel_path}: {exc.strerror or exc}") from exc
+    return decode_image(data, rel_path)

@@ -1,0 +1,75 @@
+"""The only module that imports Ray: stages become Ray Data actor pools chained over shard ids.
+
+Ray Data's streaming executor overlaps stages across shards (shard 7 in describe while shard 9 is in
+propose), applies backpressure so memory stays flat, retries tasks lost with a worker, and places actors
+by their declared CPU/GPU resources. Each row is a shard id; the data itself moves through the run
+directory under the commit protocol, so a retried task rewrites the same files and never duplicates.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from typing import Any
+
+import numpy as np
+
+from oval.config import RunConfig
+from oval.pipeline.worker import ShardWorker
+
+log = logging.getLogger(__name__)
+
+
+def init_ray(address: str | None) -> None:
+    import ray
+
+    if ray.is_initialized():
+        return
+    address = address or os.environ.get("RAY_ADDRESS")
+    quiet = {"log_to_driver": False, "logging_level": logging.ERROR, "configure_logging": True}
+    if address:
+        if os.environ.get("RAY_AUTH_MODE") != "token":
+            log.warning("connecting to Ray at %s without RAY_AUTH_MODE=token: anyone reaching it can run code", address)
+        ray.init(address=address, **quiet)
+    else:
+        # Local instance: loopback only, no dashboard (Ray lets any client run arbitrary code).
+        ray.init(include_dashboard=False, _node_ip_address="127.0.0.1", **quiet)
+    for name in ("ray", "ray.data", "ray.data._internal"):
+        logging.getLogger(name).setLevel(logging.ERROR)
+
+
+class _StageActor:
+    """Ray Data callable class: builds the stage and its adapters once per actor."""
+
+    def __init__(self, stage_name: str, run_json: str, fingerprints: dict[str, str]) -> None:
+        self.worker = ShardWorker(stage_name, RunConfig.model_validate_json(run_json), fingerprints)
+
+    def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, Any]:
+        for shard_id in batch["shard_id"]:
+            self.worker.run_shard(int(shard_id))
+        return batch
+
+
+def run_stages(run: RunConfig, fingerprints: dict[str, str], stage_names: list[str], shard_ids: list[int]) -> None:
+    """Run `stage_names` in order over `shard_ids` on Ray; returns when every shard went through all."""
+    import ray.data
+
+    init_ray(run.ray_address)
+    ctx = ray.data.DataContext.get_current()
+    ctx.enable_progress_bars = False  # OVAL draws its own funnel from the commit markers
+    ctx.print_on_execution_start = False
+    ctx.verbose_stats_logs = False
+    ds = ray.data.from_items([{"shard_id": s} for s in shard_ids], override_num_blocks=max(1, len(shard_ids)))
+    run_json = run.model_dump_json()
+    for name in stage_names:
+        res = getattr(run.resources, name)
+        ds = ds.map_batches(
+            _StageActor,
+            fn_constructor_kwargs={"stage_name": name, "run_json": run_json, "fingerprints": fingerprints},
+            batch_size=1,
+            compute=ray.data.ActorPoolStrategy(size=res.concurrency),
+            num_cpus=res.num_cpus,
+            num_gpus=res.num_gpus or None,
+        )
+    for _ in ds.iter_rows():
+        pass

@@ -1,0 +1,61 @@
+"""A live funnel drawn from the commit markers: per stage, shards committed, rows out, records failed.
+
+Reading markers (not Ray internals) means progress works the same on a cluster and survives restarts.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from oval.sharding import RunStore, read_marker
+
+
+class MarkerProgress:
+    def __init__(self, store: RunStore, tables: dict[str, str], fingerprints: dict[str, str], shard_ids: list[int],
+                 console: Console, interval: float = 0.5) -> None:
+        self.store, self.tables, self.fingerprints, self.shard_ids = store, tables, fingerprints, shard_ids
+        self.interval = interval
+        self.done: dict[str, dict[int, dict[str, Any]]] = {t: {} for t in tables}
+        self._stop = threading.Event()
+        self.progress = Progress(
+            TextColumn("{task.description:<10}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+            TimeElapsedColumn(), console=console, transient=False,
+        )
+        self.task_ids = {t: self.progress.add_task(stage, total=len(shard_ids), info="") for t, stage in tables.items()}
+
+    def poll(self) -> None:
+        for table, seen in self.done.items():
+            for shard_id in self.shard_ids:
+                if shard_id in seen:
+                    continue
+                marker = read_marker(self.store, table, shard_id)
+                if marker and marker.get("fingerprint") == self.fingerprints[table]:
+                    seen[shard_id] = marker["stats"]
+            stats = list(seen.values())
+            rows = sum(s.get("rows", 0) for s in stats)
+            errors = sum(s.get("errors", 0) for s in stats)
+            info = f"rows {rows:>6}  failed {errors:>4}"
+            if table in ("judgments", "annotations"):
+                info += f"  accept {sum(s.get('accept', 0) for s in stats):>5}  reject {sum(s.get('reject', 0) for s in stats):>5}"
+            self.progress.update(self.task_ids[table], completed=len(seen), info=info)
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.interval):
+            self.poll()
+
+    def __enter__(self) -> MarkerProgress:
+        self.progress.start()
+        self.poll()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.poll()
+        self.progress.stop()

@@ -1,0 +1,66 @@
+"""Anchors: each mask becomes one 2D point, the most interior mask pixel, in 0-1000 image coordinates."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from oval.config import AnchorConfig
+from oval.masks import decode_rle
+from oval.schemas import ObjectRow
+from oval.stages.base import ShardBatch, ShardResult, Stage
+
+
+def interior_point(mask: np.ndarray) -> tuple[int, int]:
+    """The most interior pixel (x, y): distance-transform maximum, first in row-major order on ties."""
+    x, y, _ = _interior(mask)
+    return x, y
+
+
+def _interior(mask: np.ndarray) -> tuple[int, int, float]:
+    padded = np.pad(mask.astype(np.uint8), 1)  # the image border counts as the mask's boundary
+    dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    y, x = np.unravel_index(int(np.argmax(dist)), dist.shape)
+    return int(x), int(y), float(dist[y, x])
+
+
+def normalize(px: int, size: int) -> int:
+    """Pixel index -> integer 0-1000 coordinate of the pixel's centre."""
+    return int(min(1000, max(0, round((px + 0.5) * 1000.0 / size))))
+
+
+class AnchorStage(Stage):
+    name = "anchor"
+    output_table = "objects"
+    output_model = ObjectRow
+    reads = ("proposals",)
+
+    def config(self) -> AnchorConfig:
+        return self.run.anchor
+
+    def process(self, batch: ShardBatch) -> ShardResult:
+        out = ShardResult()
+        for p in batch.rows("proposals"):
+            mask = decode_rle(p["mask_rle"], p["height"], p["width"])
+            if not mask.any():
+                out.fail(p["object_id"], "empty_mask", "proposal mask is empty")
+                continue
+            if self.run.anchor.method == "interior":
+                x, y, depth = _interior(mask)
+            else:
+                x, y = p["bbox_x"] + p["bbox_w"] // 2, p["bbox_y"] + p["bbox_h"] // 2
+                depth = float(cv2.distanceTransform(np.pad(mask.astype(np.uint8), 1), cv2.DIST_L2, 3)[y + 1, x + 1])
+            out.rows.append(
+                {
+                    "image_id": p["image_id"],
+                    "object_id": p["object_id"],
+                    "anchor_px_x": x,
+                    "anchor_px_y": y,
+                    "anchor_x": normalize(x, p["width"]),
+                    "anchor_y": normalize(y, p["height"]),
+                    "interior_distance": round(depth, 4),
+                    "area_fraction": round(p["area"] / float(p["width"] * p["height"]), 6),
+                }
+            )
+        out.count("objects", len(out.rows))
+        return out

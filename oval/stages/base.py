@@ -1,0 +1,82 @@
+"""What every stage shares: its declared inputs and output, and the per-shard batch it is called with.
+
+A stage is a plain class: `setup()` takes the adapters once per worker, `process()` is a pure function of a
+shard's batch (no file I/O, no Ray, no global random state), so tests call it directly on a dict batch.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+import pyarrow as pa
+from pydantic import BaseModel
+
+from oval.adapters.base import Adapter, ModelError
+from oval.config import RunConfig
+from oval.imaging import ImageDecodeError
+
+
+@dataclass
+class ShardBatch:
+    """The input of one stage for one shard."""
+
+    shard_id: int
+    frames: list[dict[str, Any]]
+    tables: dict[str, pa.Table] = field(default_factory=dict)
+    images: dict[str, np.ndarray | ImageDecodeError] = field(default_factory=dict)
+
+    def rows(self, table: str) -> list[dict[str, Any]]:
+        return self.tables[table].to_pylist()
+
+
+@dataclass
+class ShardResult:
+    """Rows of the stage's output table, per-record failures, and counters for the progress funnel."""
+
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    errors: list[dict[str, Any]] = field(default_factory=list)
+    stats: dict[str, int] = field(default_factory=dict)
+
+    def fail(self, record_id: str, kind: str, message: str, attempts: int = 1, image_path: str | None = None) -> None:
+        self.errors.append(
+            {"record_id": record_id, "error_kind": kind, "message": message, "attempts": attempts, "image_path": image_path}
+        )
+
+    def fail_model(self, record_id: str, error: ModelError, image_path: str | None = None) -> None:
+        self.fail(record_id, error.kind, error.message, error.attempts, image_path)
+
+    def count(self, key: str, n: int = 1) -> None:
+        self.stats[key] = self.stats.get(key, 0) + n
+
+
+class Stage(ABC):
+    """Base of the five labeling stages and the final assembly."""
+
+    name: ClassVar[str]
+    version: ClassVar[int] = 1
+    output_table: ClassVar[str]
+    output_model: ClassVar[type[BaseModel]]
+    reads: ClassVar[tuple[str, ...]] = ()
+    needs_pixels: ClassVar[bool] = False
+    adapter_kinds: ClassVar[tuple[str, ...]] = ()
+
+    def __init__(self, run: RunConfig) -> None:
+        self.run = run
+        self.adapters: dict[str, Adapter] = {}
+
+    def config(self) -> BaseModel | dict[str, Any]:
+        """The part of the run config that changes this stage's output (it enters the fingerprint)."""
+        return {}
+
+    def setup(self, adapters: dict[str, Adapter]) -> None:
+        missing = set(self.adapter_kinds) - set(adapters)
+        if missing:
+            raise ValueError(f"stage {self.name} needs adapters {sorted(missing)}")
+        self.adapters = adapters
+
+    @abstractmethod
+    def process(self, batch: ShardBatch) -> ShardResult:
+        """Compute the stage's rows for one shard."""

@@ -1,0 +1,74 @@
+"""Descriptions: a mask-conditioned caption per object, condensed into a noun phrase and a short description."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+from oval.adapters.base import Captioner, Condensed, Condenser, ModelError
+from oval.config import DescribeConfig
+from oval.imaging import ImageDecodeError
+from oval.masks import decode_rle
+from oval.schemas import DescriptionRow
+from oval.stages.base import ShardBatch, ShardResult, Stage
+from oval.text import clean_text, has_repetition
+
+MAX_LONG_CHARS = 4000
+MAX_LABEL_CHARS = 80
+MAX_SHORT_CHARS = 300
+
+
+def check_condensed(c: Condensed, cfg: DescribeConfig) -> tuple[str, str] | ModelError:
+    """A condensed answer fit to become a label, or why not (never coerced into a label silently)."""
+    label = clean_text(c.label, MAX_LABEL_CHARS).lower()
+    description = clean_text(c.description, MAX_SHORT_CHARS)
+    if not label or not description:
+        return ModelError("parse", "empty label or description")
+    if len(label.split()) > cfg.max_label_words:
+        return ModelError("parse", f"label has more than {cfg.max_label_words} words: {label[:60]!r}")
+    if has_repetition(label, n=1, max_repeats=2) or has_repetition(description):
+        return ModelError("parse", f"repetitive output: {label[:60]!r}")
+    return label, description
+
+
+class DescribeStage(Stage):
+    name = "describe"
+    output_table = "descriptions"
+    output_model = DescriptionRow
+    reads = ("proposals",)
+    needs_pixels = True
+    adapter_kinds = ("captioner", "condenser")
+
+    def config(self) -> DescribeConfig:
+        return self.run.describe
+
+    def process(self, batch: ShardBatch) -> ShardResult:
+        out = ShardResult()
+        by_image = defaultdict(list)
+        for p in batch.rows("proposals"):
+            by_image[p["image_id"]].append(p)
+        captioner: Captioner = self.adapters["captioner"]  # type: ignore[assignment]
+        condenser: Condenser = self.adapters["condenser"]  # type: ignore[assignment]
+        for iid, props in by_image.items():
+            image = batch.images.get(iid)
+            if image is None or isinstance(image, ImageDecodeError):
+                for p in props:
+                    out.fail(p["object_id"], "decode", f"image {iid} could not be decoded for describe")
+                continue
+            masks = [decode_rle(p["mask_rle"], p["height"], p["width"]) for p in props]
+            captions = captioner.describe(image, masks)
+            ok = [(p, clean_text(c, MAX_LONG_CHARS)) for p, c in zip(props, captions, strict=True) if isinstance(c, str)]
+            for p, c in zip(props, captions, strict=True):
+                if isinstance(c, ModelError):
+                    out.fail_model(p["object_id"], c)
+            condensed = condenser.condense([text for _, text in ok])
+            for (p, text), c in zip(ok, condensed, strict=True):
+                checked = c if isinstance(c, ModelError) else check_condensed(c, self.run.describe)
+                if isinstance(checked, ModelError):
+                    out.fail_model(p["object_id"], checked)
+                    continue
+                label, description = checked
+                out.rows.append(
+                    {"object_id": p["object_id"], "long_description": text, "label": label, "description": description}
+                )
+        out.count("objects", len(out.rows))
+        return out

@@ -1,0 +1,25 @@
+"""Model output is untrusted text: bounded length, no control characters, collapsed whitespace."""
+
+from __future__ import annotations
+
+import re
+import unicodedata
+
+_WS = re.compile(r"\s+")
+
+
+def clean_text(text: str, max_chars: int) -> str:
+    kept = "".join(ch if unicodedata.category(ch)[0] != "C" else " " for ch in text)
+    return _WS.sub(" ", kept).strip()[:max_chars]
+
+
+def has_repetition(text: str, n: int = 3, max_repeats: int = 3) -> bool:
+    """True when some n-gram of words occurs more than `max_repeats` times: a looping generation."""
+    words = text.lower().split()
+    counts: dict[tuple[str, ...], int] = {}
+    for i in range(len(words) - n + 1):
+        gram = tuple(words[i : i + n])
+        counts[gram] = counts.get(gram, 0) + 1
+        if counts[gram] > max_repeats:
+            return True
+    return False
