@@ -30,7 +30,7 @@ class ProposeConfig(_Config):
     sparse_min_area: int = Field(default=400, ge=1, description="Sparse: smallest detection kept, in pixels.")
     sparse_max_detections: int = Field(default=12, ge=1, description="Sparse: most detections per image.")
     dense_budget: int = Field(default=40, ge=1, description="Dense: proposal budget per image.")
-    dense_min_area: int = Field(default=150, ge=1, description="Dense: smallest uncovered region worth a query point.")
+    dense_min_area: int = Field(default=60, ge=1, description="Dense: smallest uncovered region worth a query point.")
     dense_points_per_round: int = Field(default=8, ge=1, description="Dense: query points sent per round.")
     dense_max_rounds: int = Field(default=12, ge=1, description="Dense: rounds of prompting before stopping.")
     dense_max_overlap: float = Field(

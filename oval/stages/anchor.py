@@ -18,10 +18,13 @@ def interior_point(mask: np.ndarray) -> tuple[int, int]:
 
 
 def _interior(mask: np.ndarray) -> tuple[int, int, float]:
-    padded = np.pad(mask.astype(np.uint8), 1)  # the image border counts as the mask's boundary
+    ys, xs = np.nonzero(mask)
+    y0, x0 = int(ys.min()), int(xs.min())
+    crop = mask[y0 : ys.max() + 1, x0 : xs.max() + 1]  # outside the bbox is background: same answer, less work
+    padded = np.pad(crop.astype(np.uint8), 1)  # the image border counts as the mask's boundary
     dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
     y, x = np.unravel_index(int(np.argmax(dist)), dist.shape)
-    return int(x), int(y), float(dist[y, x])
+    return int(x) + x0, int(y) + y0, float(dist[y, x])
 
 
 def normalize(px: int, size: int) -> int:

@@ -11,7 +11,7 @@ from oval.adapters.base import Mask, ModelError
 
 
 class FakeSegmentor:
-    def __init__(self, tolerance: int = 14) -> None:
+    def __init__(self, tolerance: int = 10) -> None:
         self.tolerance = tolerance
 
     def identity(self) -> dict[str, Any]:
@@ -32,6 +32,6 @@ class FakeSegmentor:
             mask = flood[1:-1, 1:-1].astype(bool)
             area = int(mask.sum())
             ys, xs = np.nonzero(mask)
-            extent = area / float((xs.ptp() + 1) * (ys.ptp() + 1)) if area else 0.0
+            extent = area / float((np.ptp(xs) + 1) * (np.ptp(ys) + 1)) if area else 0.0
             out.append(Mask(mask=mask, score=float(np.clip(0.5 + 0.5 * extent, 0.0, 1.0))))
         return out

@@ -21,11 +21,20 @@ def colour_name(rgb: np.ndarray) -> str:
     return COLOUR_NAMES[int(np.argmin(((_PALETTE - rgb.astype(np.float32)) ** 2).sum(axis=1)))]
 
 
+def _build_lut() -> np.ndarray:
+    # Nearest named colour for every 8-level cell of RGB space: quantising becomes one table lookup.
+    centres = (np.arange(32, dtype=np.float32) * 8 + 4)
+    grid = np.stack(np.meshgrid(centres, centres, centres, indexing="ij"), axis=-1).reshape(-1, 1, 3)
+    return ((grid - _PALETTE[None]) ** 2).sum(axis=2).argmin(axis=1).reshape(32, 32, 32).astype(np.uint8)
+
+
+_LUT = _build_lut()
+
+
 def quantize(image: np.ndarray) -> np.ndarray:
-    """Index of the nearest named colour for every pixel (HxW int)."""
-    flat = image.reshape(-1, 1, 3).astype(np.float32)
-    dist = ((flat - _PALETTE[None]) ** 2).sum(axis=2)
-    return dist.argmin(axis=1).reshape(image.shape[:2])
+    """Index of the nearest named colour for every pixel (HxW uint8)."""
+    q = image >> 3
+    return _LUT[q[..., 0], q[..., 1], q[..., 2]]
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ from oval.datasets.demo.catalog import CATEGORIES, COLOURS, FLOOR, WALL, Categor
 from oval.ids import rng_for
 from oval.masks import bbox, encode_rle
 
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 WIDTH, HEIGHT = 640, 480
 FRAMES_PER_SCENE = 10
 MIN_VISIBLE_AREA = 60
@@ -46,6 +46,7 @@ def _draw(canvas: np.ndarray, ids: np.ndarray, inst_id: int, inst: _Instance, rn
 
     if shape == "rect":
         fill_rect(x, y, x + w, y + h)
+        _parts(canvas, inst, rng)
     elif shape == "circle":
         r = max(2, min(w, h) // 2)
         cv2.circle(canvas, (x + w // 2, y + h // 2), r, rgb, -1)
@@ -90,6 +91,35 @@ def _draw(canvas: np.ndarray, ids: np.ndarray, inst_id: int, inst: _Instance, rn
         cv2.circle(ids, c, r, inst_id, -1)
     else:
         raise ValueError(f"unknown shape {shape}")
+
+
+def _shade(rgb: tuple[int, int, int], delta: int) -> tuple[int, int, int]:
+    return tuple(int(np.clip(c + delta, 0, 255)) for c in rgb)  # type: ignore[return-value]
+
+
+def _parts(canvas: np.ndarray, inst: _Instance, rng: np.random.Generator) -> None:
+    """Shaded parts (cushions, drawers, doors) and small dark handles: same named colour, so a colour
+    detector sees one object, but a region-growing segmentor sees the parts, as SAM over-segments."""
+    x, y, w, h = inst.box
+    rgb = COLOURS[inst.colour]
+    name = inst.category.name
+    dark = COLOURS["black"] if inst.colour not in ("black", "navy") else COLOURS["gray"]
+    if name == "sofa":
+        n = int(rng.integers(2, 4))
+        for k in range(n):
+            x0 = x + 4 + k * (w - 8) // n
+            cv2.rectangle(canvas, (x0 + 2, y + 3), (x0 + (w - 8) // n - 2, y + h // 2), _shade(rgb, 22), -1)
+    elif name in ("cabinet", "refrigerator", "door"):
+        n = 1 if name == "door" else int(rng.integers(2, 4))
+        for k in range(n):
+            y0 = y + 3 + k * (h - 6) // n
+            cv2.rectangle(canvas, (x + 3, y0 + 2), (x + w - 3, y0 + (h - 6) // n - 2), _shade(rgb, -18), -1)
+            hx, hy = x + w - max(6, w // 6), y0 + (h - 6) // (2 * n)
+            cv2.rectangle(canvas, (hx, hy - 3), (hx + 3, hy + 3), dark, -1)
+    elif name in ("television", "laptop"):
+        cv2.rectangle(canvas, (x + 3, y + 3), (x + w - 3, y + h - 3), _shade(rgb, 30), -1)
+    elif name == "suitcase":
+        cv2.rectangle(canvas, (x + w // 3, y - max(3, h // 10)), (x + 2 * w // 3, y), dark, 2)
 
 
 def _size(cat: Category, rng: np.random.Generator) -> tuple[int, int]:
@@ -147,14 +177,24 @@ def generate_image(index: int, seed: int = 0) -> tuple[str, np.ndarray, list[dic
 
     canvas = np.zeros((HEIGHT, WIDTH, 3), np.uint8)
     ids = np.zeros((HEIGHT, WIDTH), np.int32)
-    canvas[:horizon] = COLOURS[wall_colour]
-    canvas[horizon:] = COLOURS[floor_colour]
+    # Lighting gradients: a fixed-range region grower splits them into bands, as SAM splits lit surfaces.
+    wall_ramp = np.linspace(-32, 32, horizon)[:, None, None]
+    floor_ramp = np.linspace(-28, 28, HEIGHT - horizon)[:, None, None]
+    canvas[:horizon] = np.clip(np.array(COLOURS[wall_colour]) + wall_ramp, 0, 255)
+    canvas[horizon:] = np.clip(np.array(COLOURS[floor_colour]) + floor_ramp, 0, 255)
     ids[:horizon] = 1
     ids[horizon:] = 2
     instances = [_Instance(WALL, wall_colour, (0, 0, WIDTH, horizon)), _Instance(FLOOR, floor_colour, (0, horizon, WIDTH, HEIGHT - horizon))]
     for inst in _scene_instances(rng, horizon):
         instances.append(inst)
         _draw(canvas, ids, len(instances), inst, rng)
+
+    for _ in range(int(rng.integers(6, 16))):  # fine-grained clutter: specks a judge should reject
+        cw, ch = int(rng.integers(5, 16)), int(rng.integers(5, 16))
+        cx, cy = int(rng.integers(0, WIDTH - cw)), int(rng.integers(0, HEIGHT - ch))
+        colour = str(rng.choice(list(COLOURS)))
+        cv2.rectangle(canvas, (cx, cy), (cx + cw, cy + ch), COLOURS[colour], -1)
+        ids[cy : cy + ch + 1, cx : cx + cw + 1] = 0  # clutter is no instance: marking it correct is a mistake
 
     noise = rng.normal(0.0, 3.0, canvas.shape)
     image = np.clip(canvas.astype(np.float64) + noise, 0, 255).astype(np.uint8)
