@@ -6,9 +6,7 @@ import os
 from collections.abc import Iterator
 
 from oval.datasets.base import frame_row, walk_images
-from oval.datasets.demo.generate import FRAMES_PER_SCENE, ensure_demo_dataset
-
-DEFAULT_IMAGES = 300
+from oval.datasets.demo.generate import DEFAULT_IMAGES, FRAMES_PER_SCENE, ensure_demo_dataset
 
 
 class DemoReader:
@@ -16,11 +14,8 @@ class DemoReader:
     layout = "ROOT/images/sceneNNN/NNNNN.png + ROOT/ground_truth.parquet (generated on first use)"
     root_env = "OVAL_DEMO_ROOT"
 
-    def __init__(self, num_images: int = DEFAULT_IMAGES) -> None:
-        self.num_images = num_images
-
     def frames(self, root: str) -> Iterator[dict]:
-        ensure_demo_dataset(root, self.num_images)
+        ensure_demo_dataset(root)
         for path in walk_images(os.path.join(root, "images")):
             row = frame_row("demo", root, path)
             _, scene, name = row["image_path"].split("/")

@@ -26,6 +26,7 @@ GENERATOR_VERSION = 2
 WIDTH, HEIGHT = 640, 480
 FRAMES_PER_SCENE = 10
 MIN_VISIBLE_AREA = 60
+DEFAULT_IMAGES = 300
 
 
 @dataclass
@@ -226,14 +227,22 @@ def generate_image(index: int, seed: int = 0) -> tuple[str, np.ndarray, list[dic
     return rel_path, image, rows
 
 
-def ensure_demo_dataset(root: str, num_images: int = 300, seed: int = 0) -> str:
-    """Generate the demo dataset under `root` unless an identical one is already there."""
-    stamp = {"generator_version": GENERATOR_VERSION, "num_images": num_images, "seed": seed}
+def ensure_demo_dataset(root: str, num_images: int | None = None, seed: int = 0) -> str:
+    """Generate the demo dataset under `root` unless an identical one is already there.
+
+    With `num_images` None, an existing demo of any size is kept (tests make small ones), and a missing one
+    gets the default size.
+    """
     stamp_path = os.path.join(root, "dataset.json")
+    existing = None
     if os.path.exists(stamp_path):
         with open(stamp_path) as f:
-            if json.load(f) == stamp:
-                return root
+            existing = json.load(f)
+    if num_images is None:
+        num_images = existing["num_images"] if existing else DEFAULT_IMAGES
+    stamp = {"generator_version": GENERATOR_VERSION, "num_images": num_images, "seed": seed}
+    if existing == stamp:
+        return root
     gt_rows: list[dict] = []
     for index in range(num_images):
         rel_path, image, rows = generate_image(index, seed)

@@ -1,0 +1,38 @@
+"""Shared fixtures: one local Ray instance per test session, and a small demo dataset."""
+
+from __future__ import annotations
+
+import logging
+import os
+
+import pytest
+
+from oval.datasets.demo import ensure_demo_dataset
+
+TINY_DEMO_IMAGES = 24
+
+
+@pytest.fixture(scope="session")
+def ray_session():
+    import ray
+
+    os.environ.setdefault("RAY_DEDUP_LOGS", "0")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level=logging.ERROR,
+             _node_ip_address="127.0.0.1", configure_logging=True)
+    for name in ("ray", "ray.data"):
+        logging.getLogger(name).setLevel(logging.ERROR)
+    yield ray
+    ray.shutdown()
+
+
+@pytest.fixture(scope="session")
+def demo_root(tmp_path_factory: pytest.TempPathFactory) -> str:
+    root = str(tmp_path_factory.mktemp("demo"))
+    return ensure_demo_dataset(root, TINY_DEMO_IMAGES)
+
+
+@pytest.fixture(scope="session")
+def demo_images(demo_root: str):
+    from oval.datasets.demo.generate import generate_image
+
+    return [generate_image(i)[1] for i in range(6)]

@@ -1,0 +1,64 @@
+import numpy as np
+
+from oval.masks import encode_rle
+from oval.stages import AnchorStage
+from oval.stages.anchor import interior_point, normalize
+from tests.stages.helpers import batch, make_stage
+
+
+def test_interior_point_of_a_rectangle_is_its_centre():
+    mask = np.zeros((100, 200), bool)
+    mask[10:31, 50:71] = True  # 21 x 21: the centre pixel (60, 20) is the unique maximum
+    assert interior_point(mask) == (60, 20)
+
+
+def test_interior_point_of_an_l_shape_lies_in_the_thick_arm():
+    mask = np.zeros((100, 100), bool)
+    mask[10:90, 10:20] = True  # thin vertical arm, 10 px wide
+    mask[60:90, 10:90] = True  # thick horizontal arm, 30 px tall
+    x, y = interior_point(mask)
+    # 15 px from the thick arm's top and bottom edges; along the arm every x from 24 on ties, the first wins.
+    assert (x, y) == (24, 74)
+
+
+def test_the_image_border_counts_as_boundary():
+    mask = np.zeros((50, 50), bool)
+    mask[:, :20] = True  # touches the left, top and bottom borders
+    x, y = interior_point(mask)
+    # Distance 10 from the left border and the mask edge at x=20; rows 9..40 tie, the first row wins.
+    assert (x, y) == (9, 9)
+
+
+def test_normalize_maps_pixel_centres_to_0_1000():
+    assert normalize(0, 640) == 1
+    assert normalize(639, 640) == 999
+    assert normalize(320, 640) == 501
+    assert normalize(0, 1) == 500
+
+
+def _proposal(mask: np.ndarray) -> dict:
+    ys, xs = np.nonzero(mask)
+    return {"image_id": "img", "object_id": "o1", "mask_rle": encode_rle(mask), "height": mask.shape[0],
+            "width": mask.shape[1], "area": int(mask.sum()), "bbox_x": int(xs.min()), "bbox_y": int(ys.min()),
+            "bbox_w": int(np.ptp(xs) + 1), "bbox_h": int(np.ptp(ys) + 1)}
+
+
+def test_anchor_stage_stores_pixels_and_normalised_coordinates():
+    mask = np.zeros((480, 640), bool)
+    mask[100:201, 300:401] = True
+    result = make_stage(AnchorStage).process(batch([], proposals=[_proposal(mask)]))
+    (row,) = result.rows
+    assert (row["anchor_px_x"], row["anchor_px_y"]) == (350, 150)
+    assert (row["anchor_x"], row["anchor_y"]) == (548, 314)
+    assert row["interior_distance"] == 51.0
+    assert abs(row["area_fraction"] - 101 * 101 / (480 * 640)) < 1e-6
+
+
+def test_center_anchor_can_fall_outside_a_ring_while_interior_never_does():
+    mask = np.zeros((200, 200), bool)
+    mask[20:180, 20:180] = True
+    mask[60:140, 60:140] = False  # a ring: its bbox centre is a hole
+    interior = make_stage(AnchorStage).process(batch([], proposals=[_proposal(mask)])).rows[0]
+    center = make_stage(AnchorStage, anchor={"method": "center"}).process(batch([], proposals=[_proposal(mask)])).rows[0]
+    assert mask[interior["anchor_px_y"], interior["anchor_px_x"]]
+    assert not mask[center["anchor_px_y"], center["anchor_px_x"]]

@@ -1,0 +1,49 @@
+import numpy as np
+
+from oval.imaging import ImageDecodeError
+from oval.masks import decode_rle
+from oval.stages import ProposeStage
+from tests.stages.helpers import batch, make_stage
+
+
+def test_dense_finds_clearly_more_objects_than_sparse(demo_images):
+    sparse = make_stage(ProposeStage, proposer="sparse").process(batch(demo_images))
+    dense = make_stage(ProposeStage, proposer="dense").process(batch(demo_images))
+    n_sparse, n_dense = len(sparse.rows), len(dense.rows)
+    assert n_sparse >= 3 * len(demo_images)
+    assert n_dense >= 2 * n_sparse
+
+
+def test_dense_respects_the_budget_and_masks_do_not_overlap(demo_images):
+    result = make_stage(ProposeStage, proposer="dense", propose={"dense_budget": 5}).process(batch(demo_images[:2]))
+    per_image = {}
+    for row in result.rows:
+        per_image.setdefault(row["image_id"], []).append(decode_rle(row["mask_rle"], row["height"], row["width"]))
+    assert all(len(masks) <= 5 for masks in per_image.values())
+    for masks in per_image.values():
+        assert np.stack(masks).sum(axis=0).max() == 1  # each pixel in at most one accepted proposal
+
+
+def test_sparse_proposals_of_a_known_blob():
+    image = np.full((240, 320, 3), (128, 128, 128), np.uint8)
+    image[40:120, 60:200] = (200, 40, 40)  # one red rectangle on grey
+    (row,) = make_stage(ProposeStage).process(batch([image])).rows
+    assert (row["bbox_x"], row["bbox_y"], row["bbox_w"], row["bbox_h"]) == (60, 40, 140, 80)
+    assert row["area"] == 140 * 80 and row["rank"] == 0
+
+
+def test_object_ids_are_stable_and_distinct(demo_images):
+    a = make_stage(ProposeStage).process(batch(demo_images[:2])).rows
+    b = make_stage(ProposeStage).process(batch(demo_images[:2])).rows
+    assert [r["object_id"] for r in a] == [r["object_id"] for r in b]
+    assert len({r["object_id"] for r in a}) == len(a)
+
+
+def test_an_undecodable_image_is_an_error_row_and_the_rest_is_labeled(demo_images):
+    b = batch(demo_images[:2])
+    bad_id = b.frames[0]["image_id"]
+    b.images[bad_id] = ImageDecodeError("corrupt", "img0.png: image file is truncated")
+    result = make_stage(ProposeStage).process(b)
+    assert [e["record_id"] for e in result.errors] == [bad_id]
+    assert result.errors[0]["error_kind"] == "corrupt" and "img0.png" in result.errors[0]["message"]
+    assert result.rows and all(r["image_id"] == b.frames[1]["image_id"] for r in result.rows)
