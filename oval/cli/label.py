@@ -57,7 +57,7 @@ def label_command(
         )
         summary = label(run, console)
     except (DatasetError, RunConflict, ValueError) as exc:
-        console.print(f"[red]error:[/red] {exc}")
+        typer.echo(f"error: {exc}", err=True)  # one unwrapped line, whatever the terminal width
         raise typer.Exit(2) from exc
     print_summary(summary, Console())
     if summary.failed_fraction > run.max_failed_fraction:

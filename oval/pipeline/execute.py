@@ -25,6 +25,8 @@ def init_ray(address: str | None) -> None:
 
     if ray.is_initialized():
         return
+    # Ray's C++ core prints warnings straight to the terminal; keep them to real errors.
+    os.environ.setdefault("RAY_BACKEND_LOG_LEVEL", "error")
     address = address or os.environ.get("RAY_ADDRESS")
     quiet = {"log_to_driver": False, "logging_level": logging.ERROR, "configure_logging": True}
     if address:

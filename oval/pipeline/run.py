@@ -91,8 +91,9 @@ def commit_frames(store: RunStore, run: RunConfig, frames: list[dict[str, Any]],
     # Shards past the end (the frame list shrank) must not linger in any table.
     for table in ["frames", *TABLES]:
         for entry in store.list_dir(table):
-            if entry.startswith("shard-") and int(entry[6:11]) >= len(shards):
-                _drop_shard(store, table, int(entry[6:11]))
+            digits = entry.lstrip("_")[6:11]
+            if entry.lstrip("_").startswith("shard-") and digits.isdigit() and int(digits) >= len(shards):
+                _drop_shard(store, table, int(digits))
     return list(range(len(shards)))
 
 

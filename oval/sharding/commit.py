@@ -120,7 +120,8 @@ def _file_entry(rel: str, data: bytes, table: pa.Table) -> dict[str, Any]:
 
 
 def marker_path(table_name: str, shard_id: int) -> str:
-    return f"{table_name}/{shard_name(shard_id)}.done.json"
+    # The leading underscore keeps markers out of pyarrow's directory discovery and of '*.parquet' globs.
+    return f"{table_name}/_{shard_name(shard_id)}.done.json"
 
 
 def commit_shard(

@@ -26,7 +26,7 @@ def test_other_fingerprint_or_missing_marker_is_not_committed(tmp_path):
     _commit(store)
     assert not is_committed(store, "objects", 0, "fp2")
     assert not is_committed(store, "objects", 1, "fp1")
-    os.remove(tmp_path / "objects" / "shard-00000.done.json")
+    os.remove(tmp_path / "objects" / "_shard-00000.done.json")
     assert not is_committed(store, "objects", 0, "fp1")
 
 

@@ -1,0 +1,37 @@
+"""Everything a user sees is documented: every command has help, every config field a description."""
+
+from pydantic import BaseModel
+from typer.testing import CliRunner
+
+from oval.cli.main import app
+from oval.config import RunConfig
+
+runner = CliRunner()
+
+
+def _models(model: type[BaseModel]) -> list[type[BaseModel]]:
+    found = [model]
+    for info in model.model_fields.values():
+        if isinstance(info.annotation, type) and issubclass(info.annotation, BaseModel):
+            found += _models(info.annotation)
+    return found
+
+
+def test_every_config_field_has_a_description():
+    missing = [f"{m.__name__}.{name}" for m in _models(RunConfig) for name, info in m.model_fields.items() if not info.description]
+    assert missing == []
+
+
+def test_configs_are_frozen_and_forbid_unknown_keys():
+    for model in _models(RunConfig):
+        assert model.model_config.get("frozen") and model.model_config.get("extra") == "forbid", model.__name__
+
+
+def test_every_command_has_help():
+    import typer.main
+
+    group = typer.main.get_command(app)
+    for name, command in group.commands.items():
+        assert command.help, name
+        result = runner.invoke(app, [name, "--help"])
+        assert result.exit_code == 0 and "Usage" in result.output, name

@@ -1,0 +1,85 @@
+"""The label run end to end: the CLI on a tiny demo dataset through the session's Ray instance."""
+
+import duckdb
+import pyarrow.dataset as pads
+import pytest
+from typer.testing import CliRunner
+
+from oval.cli.main import app
+from oval.schemas import AnnotationRow, arrow_schema
+
+runner = CliRunner()
+
+
+def _label(run_dir, demo_root, *extra):
+    args = ["label", "demo", "--root", demo_root, "--run-dir", str(run_dir), "--shard-size", "8", *extra]
+    return runner.invoke(app, args)
+
+
+@pytest.fixture(scope="module")
+def sparse_run(ray_session, demo_root, tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("run") / "demo-sparse"
+    result = _label(run_dir, demo_root)
+    assert result.exit_code == 0, result.output
+    return run_dir, result
+
+
+def _annotations(run_dir) -> list[tuple]:
+    return duckdb.sql(f"select * from '{run_dir}/annotations/*.parquet' order by object_id").fetchall()
+
+
+def test_label_writes_the_annotations_table(sparse_run):
+    run_dir, result = sparse_run
+    assert "24 (" in result.output and "per image" in result.output and "annotations" in result.output
+    table = pads.dataset(str(run_dir / "annotations"), format="parquet").to_table()
+    assert table.schema.remove_metadata() == arrow_schema(AnnotationRow).remove_metadata()
+    rows = table.to_pylist()
+    assert len(rows) >= 24 * 3
+    assert {r["verdict"] for r in rows} <= {"accept", "reject", "skip"} and {"accept", "reject"} <= {r["verdict"] for r in rows}
+    assert all(0 <= r["anchor_x"] <= 1000 and 0 <= r["anchor_y"] <= 1000 for r in rows)
+    assert all(r["label"] and r["reason"] and r["proposer"] == "sparse" for r in rows)
+    assert len({r["object_id"] for r in rows}) == len(rows)
+    counts = dict(duckdb.sql(f"select verdict, count(*) from '{run_dir}/annotations/*.parquet' group by 1").fetchall())
+    assert sum(counts.values()) == len(rows)
+    for table_name in ("frames", "proposals", "objects", "descriptions", "judgments", "pools", "annotations"):
+        assert len(list((run_dir / table_name).glob("_shard-*.done.json"))) == 3  # 24 frames / 8 per shard
+
+
+def test_rerun_computes_nothing_and_changes_nothing(sparse_run, demo_root):
+    run_dir, _ = sparse_run
+    before = _annotations(run_dir)
+    result = _label(run_dir, demo_root)
+    assert result.exit_code == 0, result.output
+    assert "0 of 3 shards computed" in result.output
+    assert _annotations(run_dir) == before
+
+
+def test_two_fresh_runs_give_identical_annotations(sparse_run, demo_root, tmp_path):
+    run_dir, _ = sparse_run
+    result = _label(tmp_path / "again", demo_root)
+    assert result.exit_code == 0, result.output
+    assert _annotations(tmp_path / "again") == _annotations(run_dir)
+
+
+def test_dense_run_yields_more_objects_per_image(sparse_run, demo_root, tmp_path):
+    run_dir, _ = sparse_run
+    result = _label(tmp_path / "dense", demo_root, "--proposer", "dense", "--limit", "8")
+    assert result.exit_code == 0, result.output
+    q = "select count(*) / count(distinct image_id) from '{}/annotations/*.parquet' where image_id in (select image_id from '{}/frames/*.parquet')"
+    dense = duckdb.sql(q.format(tmp_path / "dense", tmp_path / "dense")).fetchall()[0][0]
+    sparse = duckdb.sql(q.format(run_dir, tmp_path / "dense")).fetchall()[0][0]
+    assert dense > 2 * sparse
+
+
+def test_resuming_into_a_run_of_another_proposer_is_refused(sparse_run, demo_root):
+    run_dir, _ = sparse_run
+    result = _label(run_dir, demo_root, "--proposer", "dense")
+    assert result.exit_code == 2
+    assert "proposer: 'sparse' -> 'dense'" in result.output and "run.json" in result.output
+
+
+def test_unknown_dataset_and_missing_root_are_one_line_errors(tmp_path):
+    result = runner.invoke(app, ["label", "nosuch", "--run-dir", str(tmp_path / "x")])
+    assert result.exit_code == 2 and "unknown dataset 'nosuch'" in result.output
+    result = runner.invoke(app, ["label", "folder", "--root", str(tmp_path / "missing"), "--run-dir", str(tmp_path / "y")])
+    assert result.exit_code == 2 and "does not exist" in result.output and "OVAL_FOLDER_ROOT" in result.output
