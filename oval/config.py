@@ -36,7 +36,9 @@ class ProposeConfig(_Config):
     dense_max_overlap: float = Field(
         default=0.5, gt=0, le=1, description="Dense: a mask overlapping covered pixels more than this is dropped."
     )
-    dense_min_score: float = Field(default=0.55, ge=0, le=1, description="Dense: smallest predicted mask quality kept.")
+    dense_min_score: float = Field(
+        default=0.55, ge=0, le=1, description="Dense: smallest predicted mask quality kept."
+    )
 
 
 class AnchorConfig(_Config):
@@ -53,29 +55,45 @@ class DescribeConfig(_Config):
 class JudgeConfig(_Config):
     """The judge's design choices; each is a switch of the paper's Quality Check ablation."""
 
-    query_mode: Literal["per_object", "per_image"] = Field(default="per_object", description="One call per object or per image.")
-    image: Literal["plain", "annotated"] = Field(default="plain", description="Plain image, or with the anchor point drawn.")
-    reasoning: Literal["none", "after", "first"] = Field(default="first", description="No reason, reason after, or reason first.")
+    query_mode: Literal["per_object", "per_image"] = Field(
+        default="per_object", description="One call per object or per image."
+    )
+    image: Literal["plain", "annotated"] = Field(
+        default="plain", description="Plain image, or with the anchor point drawn."
+    )
+    reasoning: Literal["none", "after", "first"] = Field(
+        default="first", description="No reason, reason after, or reason first."
+    )
     allow_abstain: bool = Field(default=False, description="Whether the judge may answer 'skip'.")
-    zoom: float | None = Field(default=None, gt=0, le=1, description="Crop around the object to this share of the frame.")
+    zoom: float | None = Field(
+        default=None, gt=0, le=1, description="Crop around the object to this share of the frame."
+    )
     super_resolution: bool = Field(default=False, description="Upscale small crops before judging.")
     pixel_grounding: bool = Field(default=True, description="Give the anchor's pixel coordinates in the prompt.")
     votes: int = Field(default=1, ge=1, description="Majority vote over this many samples.")
     dedup: bool = Field(default=True, description="Reject near-duplicates of an image's objects without a judge call.")
-    dedup_distance: int = Field(default=25, ge=0, description="Anchors of one label closer than this (0-1000 units) are duplicates.")
+    dedup_distance: int = Field(
+        default=25, ge=0, description="Anchors of one label closer than this (0-1000 units) are duplicates."
+    )
 
 
 class PoolsConfig(_Config):
     hard_negatives: int = Field(default=3, ge=0, description="Most hard negatives kept per object.")
     synonyms: int = Field(default=3, ge=0, description="Most synonyms kept per object.")
-    distractors: int = Field(default=3, ge=0, description="Random distractors drawn per object from the run's vocabulary.")
+    distractors: int = Field(
+        default=3, ge=0, description="Random distractors drawn per object from the run's vocabulary."
+    )
 
 
 class FakeConfig(_Config):
     """Behaviour of the deterministic fake adapters (tests and demo)."""
 
-    caption_category_error_rate: float = Field(default=0.12, ge=0, le=1, description="Share of captions naming the runner-up category.")
-    caption_colour_error_rate: float = Field(default=0.06, ge=0, le=1, description="Share of captions with a wrong colour.")
+    caption_category_error_rate: float = Field(
+        default=0.12, ge=0, le=1, description="Share of captions naming the runner-up category."
+    )
+    caption_colour_error_rate: float = Field(
+        default=0.06, ge=0, le=1, description="Share of captions with a wrong colour."
+    )
     judge_noise: float = Field(default=0.06, ge=0, le=1, description="Share of judge verdicts flipped on purpose.")
 
 
@@ -98,7 +116,9 @@ class RunConfig(_Config):
     shard_size: int = Field(default=32, ge=1, description="Frames per shard (the unit of work, commit and resume).")
     seed: int = Field(default=0, description="Run seed; all randomness derives from it and record ids.")
     ray_address: str | None = Field(default=None, description="Ray cluster address; None starts a local instance.")
-    max_failed_fraction: float = Field(default=0.05, ge=0, le=1, description="Exit non-zero above this share of failed images.")
+    max_failed_fraction: float = Field(
+        default=0.05, ge=0, le=1, description="Exit non-zero above this share of failed images."
+    )
     propose: ProposeConfig = Field(default_factory=ProposeConfig, description="Propose stage.")
     anchor: AnchorConfig = Field(default_factory=AnchorConfig, description="Anchor stage.")
     describe: DescribeConfig = Field(default_factory=DescribeConfig, description="Describe stage.")

@@ -28,7 +28,11 @@ def test_modes_become_rgb_without_losing_content():
     out = decode_image(_encode(gray16, "PNG"), "g16.png")
     assert out.shape == (1, 2, 3) and out[0, 0, 0] < out[0, 1, 0]  # not both clipped to white
     rgba = Image.new("RGBA", (2, 1), (255, 0, 0, 0))
-    assert decode_image(_encode(rgba, "PNG"), "a.png")[0, 0].tolist() == [128, 128, 128]  # transparent -> grey, not black
+    assert decode_image(_encode(rgba, "PNG"), "a.png")[0, 0].tolist() == [
+        128,
+        128,
+        128,
+    ]  # transparent -> grey, not black
     cmyk = Image.new("CMYK", (4, 4), (0, 255, 255, 0))
     assert decode_image(_encode(cmyk, "JPEG"), "c.jpg")[0, 0, 0] > 200
 

@@ -22,7 +22,9 @@ def print_summary(s: RunSummary, console: Console) -> None:
     table.add_row("accepted", share(s.accept))
     table.add_row("rejected", share(s.reject))
     table.add_row("skipped", share(s.skip))
-    failed = ", ".join(f"{stage}/{kind}: {n}" for stage, kinds in s.failed_records.items() for kind, n in kinds.items())
+    failed = ", ".join(
+        f"{stage}/{kind}: {n}" for stage, kinds in s.failed_records.items() for kind, n in kinds.items()
+    )
     table.add_row("failed records", failed or "none")
     table.add_row("stage seconds", "  ".join(f"{k} {v:.1f}" for k, v in s.seconds_per_stage.items()))
     table.add_row("wall seconds", f"{s.wall_seconds:.1f} ({s.shards_run} of {s.shards} shards computed)")
@@ -34,11 +36,15 @@ def label_command(
     dataset: Annotated[str, typer.Argument(help="Dataset name (see `oval datasets`), e.g. demo.")],
     proposer: Annotated[str, typer.Option(help="Proposal source: sparse (detector) or dense (segmentor).")] = "sparse",
     run_dir: Annotated[str | None, typer.Option(help="Run directory; default runs/<dataset>-<proposer>.")] = None,
-    root: Annotated[str | None, typer.Option(help="Dataset root; default from the reader's environment variable.")] = None,
+    root: Annotated[
+        str | None, typer.Option(help="Dataset root; default from the reader's environment variable.")
+    ] = None,
     limit: Annotated[int | None, typer.Option(help="Label only the first N frames.")] = None,
     shard_size: Annotated[int | None, typer.Option(help="Frames per shard.")] = None,
     config: Annotated[str | None, typer.Option(help="YAML or JSON file with RunConfig values.")] = None,
-    ray_address: Annotated[str | None, typer.Option(help="Existing Ray cluster (else RAY_ADDRESS, else local).")] = None,
+    ray_address: Annotated[
+        str | None, typer.Option(help="Existing Ray cluster (else RAY_ADDRESS, else local).")
+    ] = None,
 ) -> None:
     """Label DATASET: propose, anchor, describe, judge and pool every object, then write `annotations/`."""
     console = Console(stderr=True)

@@ -23,11 +23,23 @@ class DatasetReader(Protocol):
     def frames(self, root: str) -> Iterator[dict]: ...
 
 
-def frame_row(dataset: str, root: str, path: str, scene: str | None = None, frame_index: int | None = None,
-              split: str | None = None) -> dict:
+def frame_row(
+    dataset: str,
+    root: str,
+    path: str,
+    scene: str | None = None,
+    frame_index: int | None = None,
+    split: str | None = None,
+) -> dict:
     rel = os.path.relpath(path, root).replace(os.sep, "/")
-    return {"dataset": dataset, "image_id": image_id(dataset, rel), "image_path": rel, "split": split,
-            "scene": scene, "frame_index": frame_index}
+    return {
+        "dataset": dataset,
+        "image_id": image_id(dataset, rel),
+        "image_path": rel,
+        "split": split,
+        "scene": scene,
+        "frame_index": frame_index,
+    }
 
 
 def walk_images(root: str) -> list[str]:

@@ -25,13 +25,13 @@ def init_ray(address: str | None) -> None:
 
     if ray.is_initialized():
         return
-    # Ray's C++ core prints warnings straight to the terminal; keep them to real errors.
-    os.environ.setdefault("RAY_BACKEND_LOG_LEVEL", "error")
     address = address or os.environ.get("RAY_ADDRESS")
     quiet = {"log_to_driver": False, "logging_level": logging.ERROR, "configure_logging": True}
     if address:
         if os.environ.get("RAY_AUTH_MODE") != "token":
-            log.warning("connecting to Ray at %s without RAY_AUTH_MODE=token: anyone reaching it can run code", address)
+            log.warning(
+                "connecting to Ray at %s without RAY_AUTH_MODE=token: anyone reaching it can run code", address
+            )
         ray.init(address=address, **quiet)
     else:
         # Local instance: loopback only, no dashboard (Ray lets any client run arbitrary code).

@@ -41,8 +41,13 @@ def stage_fingerprints(run: RunConfig) -> dict[str, str]:
         identity = {kind: adapters[kind].identity() for kind in sorted(adapters)}
         upstream = {t: fps[t] for t in ("frames", *stage.reads)}
         fps[stage.output_table] = stable_hash(
-            stage.name, stage.version, _canonical(stage.config()), _canonical(identity), _canonical(upstream),
-            run.seed, length=32,
+            stage.name,
+            stage.version,
+            _canonical(stage.config()),
+            _canonical(identity),
+            _canonical(upstream),
+            run.seed,
+            length=32,
         )
     return fps
 

@@ -15,17 +15,31 @@ from oval.sharding import RunStore, read_marker
 
 
 class MarkerProgress:
-    def __init__(self, store: RunStore, tables: dict[str, str], fingerprints: dict[str, str], shard_ids: list[int],
-                 console: Console, interval: float = 0.5) -> None:
+    def __init__(
+        self,
+        store: RunStore,
+        tables: dict[str, str],
+        fingerprints: dict[str, str],
+        shard_ids: list[int],
+        console: Console,
+        interval: float = 0.5,
+    ) -> None:
         self.store, self.tables, self.fingerprints, self.shard_ids = store, tables, fingerprints, shard_ids
         self.interval = interval
         self.done: dict[str, dict[int, dict[str, Any]]] = {t: {} for t in tables}
         self._stop = threading.Event()
         self.progress = Progress(
-            TextColumn("{task.description:<10}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
-            TimeElapsedColumn(), console=console, transient=False,
+            TextColumn("{task.description:<10}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[info]}"),
+            TimeElapsedColumn(),
+            console=console,
+            transient=False,
         )
-        self.task_ids = {t: self.progress.add_task(stage, total=len(shard_ids), info="") for t, stage in tables.items()}
+        self.task_ids = {
+            t: self.progress.add_task(stage, total=len(shard_ids), info="") for t, stage in tables.items()
+        }
 
     def poll(self) -> None:
         for table, seen in self.done.items():
@@ -40,7 +54,8 @@ class MarkerProgress:
             errors = sum(s.get("errors", 0) for s in stats)
             info = f"rows {rows:>6}  failed {errors:>4}"
             if table in ("judgments", "annotations"):
-                info += f"  accept {sum(s.get('accept', 0) for s in stats):>5}  reject {sum(s.get('reject', 0) for s in stats):>5}"
+                accepted, rejected = (sum(s.get(k, 0) for s in stats) for k in ("accept", "reject"))
+                info += f"  accept {accepted:>5}  reject {rejected:>5}"
             self.progress.update(self.task_ids[table], completed=len(seen), info=info)
 
     def _loop(self) -> None:

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -14,6 +16,7 @@ from oval.datasets import DatasetError, get_reader
 from oval.ids import stable_hash
 from oval.pipeline.fingerprint import fingerprint_inputs, stage_fingerprints
 from oval.pipeline.progress import MarkerProgress
+from oval.pipeline.quiet import native_stderr_to
 from oval.pipeline.summary import RunSummary, summarize
 from oval.schemas import FrameRow, to_table
 from oval.sharding import RunStore, commit_shard, is_committed, marker_path, read_marker, shard_name, split_frames
@@ -81,13 +84,23 @@ def commit_frames(store: RunStore, run: RunConfig, frames: list[dict[str, Any]],
     for shard_id, rows in enumerate(shards):
         ids_hash = stable_hash(*(r["image_id"] for r in rows), length=32)
         marker = read_marker(store, "frames", shard_id)
-        if marker and marker["stats"].get("ids_hash") == ids_hash and is_committed(store, "frames", shard_id, fingerprint):
+        if (
+            marker
+            and marker["stats"].get("ids_hash") == ids_hash
+            and is_committed(store, "frames", shard_id, fingerprint)
+        ):
             continue
         for table in TABLES:
             _drop_shard(store, table, shard_id)
         table = to_table(FrameRow, rows)
-        commit_shard(store, "frames", shard_id, fingerprint, {f"frames/{shard_name(shard_id)}.parquet": table},
-                     {"rows": len(rows), "ids_hash": ids_hash})
+        commit_shard(
+            store,
+            "frames",
+            shard_id,
+            fingerprint,
+            {f"frames/{shard_name(shard_id)}.parquet": table},
+            {"rows": len(rows), "ids_hash": ids_hash},
+        )
     # Shards past the end (the frame list shrank) must not linger in any table.
     for table in ["frames", *TABLES]:
         for entry in store.list_dir(table):
@@ -123,6 +136,13 @@ def label(run: RunConfig, console: Console | None = None) -> RunSummary:
     work = plan(store, shard_ids, fingerprints)
     if work.stages_to_run:
         tables = {s.output_table: s.name for s in STAGES if s.name in work.stages_to_run}
-        with MarkerProgress(store, tables, fingerprints, shard_ids, console):
-            run_stages(run, fingerprints, work.stages_to_run, work.shards_to_run)
+        log_path = os.path.join(store.root, "logs", "ray.log") if store.is_local else os.path.join("logs", "ray.log")
+        with native_stderr_to(log_path) as terminal:
+            live = (
+                Console(file=terminal, force_terminal=console.is_terminal, width=console.width)
+                if console.file is sys.stderr
+                else console
+            )
+            with MarkerProgress(store, tables, fingerprints, shard_ids, live):
+                run_stages(run, fingerprints, work.stages_to_run, work.shards_to_run)
     return summarize(store, shard_ids, fingerprints, time.perf_counter() - started, work.shards_to_run)

@@ -44,14 +44,19 @@ def committed_files(store: RunStore, table: str, shard_ids: list[int], fingerpri
     return files
 
 
-def summarize(store: RunStore, shard_ids: list[int], fingerprints: dict[str, str], wall: float,
-              shards_run: list[int]) -> RunSummary:
+def summarize(
+    store: RunStore, shard_ids: list[int], fingerprints: dict[str, str], wall: float, shards_run: list[int]
+) -> RunSummary:
     con = duckdb.connect()
     files = committed_files(store, "annotations", shard_ids, fingerprints["annotations"])
     data = [f for f in files if "/annotations/" in f]
     errors = [f for f in files if "/errors/" in f]
     for s in STAGES[:-1]:
-        errors += [f for f in committed_files(store, s.output_table, shard_ids, fingerprints[s.output_table]) if "/errors/" in f]
+        errors += [
+            f
+            for f in committed_files(store, s.output_table, shard_ids, fingerprints[s.output_table])
+            if "/errors/" in f
+        ]
     frame_files = committed_files(store, "frames", shard_ids, fingerprints["frames"])
     images = con.execute("select count(*) from read_parquet(?)", [frame_files]).fetchone()[0] if frame_files else 0
     counts = {"accept": 0, "reject": 0, "skip": 0}
@@ -59,7 +64,9 @@ def summarize(store: RunStore, shard_ids: list[int], fingerprints: dict[str, str
     if data:
         for verdict, n in con.execute("select verdict, count(*) from read_parquet(?) group by 1", [data]).fetchall():
             counts[verdict] = n
-        objects, labeled = con.execute("select count(*), count(distinct image_id) from read_parquet(?)", [data]).fetchone()
+        objects, labeled = con.execute(
+            "select count(*), count(distinct image_id) from read_parquet(?)", [data]
+        ).fetchone()
     failed: dict[str, dict[str, int]] = {}
     failed_images = 0
     if errors:
@@ -78,9 +85,19 @@ def summarize(store: RunStore, shard_ids: list[int], fingerprints: dict[str, str
                 total += marker["stats"].get("seconds", 0.0)
         seconds[s.name] = round(total, 2)
     return RunSummary(
-        run_dir=store.root, images=images, images_labeled=labeled, objects=objects, accept=counts["accept"],
-        reject=counts["reject"], skip=counts["skip"], failed_images=failed_images, failed_records=failed,
-        seconds_per_stage=seconds, wall_seconds=round(wall, 2), shards=len(shard_ids), shards_run=len(shards_run),
+        run_dir=store.root,
+        images=images,
+        images_labeled=labeled,
+        objects=objects,
+        accept=counts["accept"],
+        reject=counts["reject"],
+        skip=counts["skip"],
+        failed_images=failed_images,
+        failed_records=failed,
+        seconds_per_stage=seconds,
+        wall_seconds=round(wall, 2),
+        shards=len(shard_ids),
+        shards_run=len(shards_run),
     )
 
 

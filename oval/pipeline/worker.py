@@ -42,7 +42,9 @@ class ShardWorker:
         self.stage: Stage = STAGES_BY_NAME[stage_name](run)
         self.stage.setup(build_adapters(self.stage.adapter_kinds, run))
 
-    def _images(self, frames: list[dict[str, Any]], wanted: set[str] | None) -> dict[str, np.ndarray | ImageDecodeError]:
+    def _images(
+        self, frames: list[dict[str, Any]], wanted: set[str] | None
+    ) -> dict[str, np.ndarray | ImageDecodeError]:
         images: dict[str, np.ndarray | ImageDecodeError] = {}
         for frame in frames:
             if wanted is not None and frame["image_id"] not in wanted:

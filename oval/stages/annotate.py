@@ -25,7 +25,13 @@ class AnnotateStage(Stage):
             oid = obj["object_id"]
             if oid not in descriptions or oid not in judgments or oid not in pools:
                 continue  # failed in a later stage: it is in that stage's errors table
-            frame, prop, desc, judg, pool = frames[obj["image_id"]], proposals[oid], descriptions[oid], judgments[oid], pools[oid]
+            frame, prop, desc, judg, pool = (
+                frames[obj["image_id"]],
+                proposals[oid],
+                descriptions[oid],
+                judgments[oid],
+                pools[oid],
+            )
             out.rows.append(
                 {
                     "dataset": frame["dataset"],

@@ -42,7 +42,13 @@ class ShardResult:
 
     def fail(self, record_id: str, kind: str, message: str, attempts: int = 1, image_path: str | None = None) -> None:
         self.errors.append(
-            {"record_id": record_id, "error_kind": kind, "message": message, "attempts": attempts, "image_path": image_path}
+            {
+                "record_id": record_id,
+                "error_kind": kind,
+                "message": message,
+                "attempts": attempts,
+                "image_path": image_path,
+            }
         )
 
     def fail_model(self, record_id: str, error: ModelError, image_path: str | None = None) -> None:

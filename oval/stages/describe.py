@@ -56,7 +56,9 @@ class DescribeStage(Stage):
                 continue
             masks = [decode_rle(p["mask_rle"], p["height"], p["width"]) for p in props]
             captions = captioner.describe(image, masks)
-            ok = [(p, clean_text(c, MAX_LONG_CHARS)) for p, c in zip(props, captions, strict=True) if isinstance(c, str)]
+            ok = [
+                (p, clean_text(c, MAX_LONG_CHARS)) for p, c in zip(props, captions, strict=True) if isinstance(c, str)
+            ]
             for p, c in zip(props, captions, strict=True):
                 if isinstance(c, ModelError):
                     out.fail_model(p["object_id"], c)

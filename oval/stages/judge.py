@@ -70,7 +70,14 @@ class JudgeStage(Stage):
             labels = {o["object_id"]: described[o["object_id"]]["label"] for o in objects}
             duplicates = near_duplicates(objects, labels, cfg.dedup_distance) if cfg.dedup else {}
             for oid, original in duplicates.items():
-                out.rows.append({"object_id": oid, "verdict": "reject", "reason": f"near-duplicate of {original}", "suppressed": True})
+                out.rows.append(
+                    {
+                        "object_id": oid,
+                        "verdict": "reject",
+                        "reason": f"near-duplicate of {original}",
+                        "suppressed": True,
+                    }
+                )
             todo = [o for o in objects if o["object_id"] not in duplicates]
             requests = [
                 JudgeRequest(
@@ -87,7 +94,9 @@ class JudgeStage(Stage):
                     out.fail_model(req.object_id, verdict)
                     continue
                 reason = clean_text(verdict.reason, MAX_REASON_CHARS)
-                out.rows.append({"object_id": req.object_id, "verdict": verdict.verdict, "reason": reason, "suppressed": False})
+                out.rows.append(
+                    {"object_id": req.object_id, "verdict": verdict.verdict, "reason": reason, "suppressed": False}
+                )
                 out.count(verdict.verdict)
             out.count("suppressed", len(duplicates))
         out.count("objects", len(out.rows))

@@ -54,7 +54,12 @@ class PoolsStage(Stage):
             rng = rng_for(self.run.seed, "distractors", oid)
             picks = rng.permutation(len(candidates))[: cfg.distractors] if candidates else []
             out.rows.append(
-                {"object_id": oid, "hard_negatives": hard, "synonyms": synonyms, "distractors": [candidates[i] for i in picks]}
+                {
+                    "object_id": oid,
+                    "hard_negatives": hard,
+                    "synonyms": synonyms,
+                    "distractors": [candidates[i] for i in picks],
+                }
             )
         out.count("objects", len(out.rows))
         return out

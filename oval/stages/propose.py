@@ -36,7 +36,7 @@ def dense_proposals(image: np.ndarray, segmentor: Segmentor, cfg: ProposeConfig)
         regions.sort(key=lambda k: (-int(stats[k, cv2.CC_STAT_AREA]), k))
         regions = regions[: cfg.dense_points_per_round]
         points = [interior_point(comp == k) for k in regions]
-        for k, point, result in zip(regions, points, segmentor.segment(prepared, points), strict=True):
+        for k, result in zip(regions, segmentor.segment(prepared, points), strict=True):
             if isinstance(result, ModelError):
                 return result
             mask = result.mask
@@ -90,7 +90,9 @@ class ProposeStage(Stage):
                 out.fail(iid, image.kind, str(image), image_path=frame["image_path"])
                 continue
             if image is None:
-                out.fail(iid, "missing", f"{frame['image_path']}: image was not loaded", image_path=frame["image_path"])
+                out.fail(
+                    iid, "missing", f"{frame['image_path']}: image was not loaded", image_path=frame["image_path"]
+                )
                 continue
             masks = self._masks(image)
             if isinstance(masks, ModelError):

@@ -18,7 +18,12 @@ def _models(model: type[BaseModel]) -> list[type[BaseModel]]:
 
 
 def test_every_config_field_has_a_description():
-    missing = [f"{m.__name__}.{name}" for m in _models(RunConfig) for name, info in m.model_fields.items() if not info.description]
+    missing = [
+        f"{m.__name__}.{name}"
+        for m in _models(RunConfig)
+        for name, info in m.model_fields.items()
+        if not info.description
+    ]
     assert missing == []
 
 

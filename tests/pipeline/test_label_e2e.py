@@ -35,7 +35,9 @@ def test_label_writes_the_annotations_table(sparse_run):
     assert table.schema.remove_metadata() == arrow_schema(AnnotationRow).remove_metadata()
     rows = table.to_pylist()
     assert len(rows) >= 24 * 3
-    assert {r["verdict"] for r in rows} <= {"accept", "reject", "skip"} and {"accept", "reject"} <= {r["verdict"] for r in rows}
+    assert {r["verdict"] for r in rows} <= {"accept", "reject", "skip"} and {"accept", "reject"} <= {
+        r["verdict"] for r in rows
+    }
     assert all(0 <= r["anchor_x"] <= 1000 and 0 <= r["anchor_y"] <= 1000 for r in rows)
     assert all(r["label"] and r["reason"] and r["proposer"] == "sparse" for r in rows)
     assert len({r["object_id"] for r in rows}) == len(rows)
@@ -65,7 +67,10 @@ def test_dense_run_yields_more_objects_per_image(sparse_run, demo_root, tmp_path
     run_dir, _ = sparse_run
     result = _label(tmp_path / "dense", demo_root, "--proposer", "dense", "--limit", "8")
     assert result.exit_code == 0, result.output
-    q = "select count(*) / count(distinct image_id) from '{}/annotations/*.parquet' where image_id in (select image_id from '{}/frames/*.parquet')"
+    q = (
+        "select count(*) / count(distinct image_id) from '{}/annotations/*.parquet' "
+        "where image_id in (select image_id from '{}/frames/*.parquet')"
+    )
     dense = duckdb.sql(q.format(tmp_path / "dense", tmp_path / "dense")).fetchall()[0][0]
     sparse = duckdb.sql(q.format(run_dir, tmp_path / "dense")).fetchall()[0][0]
     assert dense > 2 * sparse
@@ -81,5 +86,7 @@ def test_resuming_into_a_run_of_another_proposer_is_refused(sparse_run, demo_roo
 def test_unknown_dataset_and_missing_root_are_one_line_errors(tmp_path):
     result = runner.invoke(app, ["label", "nosuch", "--run-dir", str(tmp_path / "x")])
     assert result.exit_code == 2 and "unknown dataset 'nosuch'" in result.output
-    result = runner.invoke(app, ["label", "folder", "--root", str(tmp_path / "missing"), "--run-dir", str(tmp_path / "y")])
+    result = runner.invoke(
+        app, ["label", "folder", "--root", str(tmp_path / "missing"), "--run-dir", str(tmp_path / "y")]
+    )
     assert result.exit_code == 2 and "does not exist" in result.output and "OVAL_FOLDER_ROOT" in result.output

@@ -30,7 +30,18 @@ def test_to_table_orders_columns_by_model_and_enforces_types():
 
 
 def test_annotations_have_the_documented_columns():
-    required = {"dataset", "image_id", "object_id", "proposer", "anchor_x", "anchor_y", "label", "description", "verdict", "reason"}
+    required = {
+        "dataset",
+        "image_id",
+        "object_id",
+        "proposer",
+        "anchor_x",
+        "anchor_y",
+        "label",
+        "description",
+        "verdict",
+        "reason",
+    }
     assert required <= set(arrow_schema(AnnotationRow).names)
     assert "mask_rle" not in arrow_schema(AnnotationRow).names  # masks never leave the pipeline
     assert all(info.description for model in TABLES.values() for info in model.model_fields.values())

@@ -23,8 +23,14 @@ def make_stage(stage_cls: type[Stage], **overrides) -> Stage:
 
 def frames_for(images: list[np.ndarray]) -> list[dict]:
     return [
-        {"dataset": "demo", "image_id": image_id("demo", f"img{i}.png"), "image_path": f"img{i}.png", "split": None,
-         "scene": None, "frame_index": i}
+        {
+            "dataset": "demo",
+            "image_id": image_id("demo", f"img{i}.png"),
+            "image_path": f"img{i}.png",
+            "split": None,
+            "scene": None,
+            "frame_index": i,
+        }
         for i in range(len(images))
     ]
 

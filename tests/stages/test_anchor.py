@@ -38,9 +38,18 @@ def test_normalize_maps_pixel_centres_to_0_1000():
 
 def _proposal(mask: np.ndarray) -> dict:
     ys, xs = np.nonzero(mask)
-    return {"image_id": "img", "object_id": "o1", "mask_rle": encode_rle(mask), "height": mask.shape[0],
-            "width": mask.shape[1], "area": int(mask.sum()), "bbox_x": int(xs.min()), "bbox_y": int(ys.min()),
-            "bbox_w": int(np.ptp(xs) + 1), "bbox_h": int(np.ptp(ys) + 1)}
+    return {
+        "image_id": "img",
+        "object_id": "o1",
+        "mask_rle": encode_rle(mask),
+        "height": mask.shape[0],
+        "width": mask.shape[1],
+        "area": int(mask.sum()),
+        "bbox_x": int(xs.min()),
+        "bbox_y": int(ys.min()),
+        "bbox_w": int(np.ptp(xs) + 1),
+        "bbox_h": int(np.ptp(ys) + 1),
+    }
 
 
 def test_anchor_stage_stores_pixels_and_normalised_coordinates():
@@ -59,6 +68,8 @@ def test_center_anchor_can_fall_outside_a_ring_while_interior_never_does():
     mask[20:180, 20:180] = True
     mask[60:140, 60:140] = False  # a ring: its bbox centre is a hole
     interior = make_stage(AnchorStage).process(batch([], proposals=[_proposal(mask)])).rows[0]
-    center = make_stage(AnchorStage, anchor={"method": "center"}).process(batch([], proposals=[_proposal(mask)])).rows[0]
+    center = (
+        make_stage(AnchorStage, anchor={"method": "center"}).process(batch([], proposals=[_proposal(mask)])).rows[0]
+    )
     assert mask[interior["anchor_px_y"], interior["anchor_px_x"]]
     assert not mask[center["anchor_px_y"], center["anchor_px_x"]]

@@ -41,7 +41,10 @@ def test_repetitive_or_overlong_labels_are_rejected():
     cfg = DescribeConfig(max_label_words=4)
     assert isinstance(check_condensed(Condensed(label="chair chair chair", description="A chair."), cfg), ModelError)
     assert isinstance(check_condensed(Condensed(label="a b c d e", description="Words."), cfg), ModelError)
-    assert check_condensed(Condensed(label="Red\x00 Chair", description="A red chair."), cfg) == ("red chair", "A red chair.")
+    assert check_condensed(Condensed(label="Red\x00 Chair", description="A red chair."), cfg) == (
+        "red chair",
+        "A red chair.",
+    )
 
 
 def test_describe_stage_writes_one_row_per_object():
@@ -50,6 +53,8 @@ def test_describe_stage_writes_one_row_per_object():
     iid = b.frames[0]["image_id"]
     proposals = [{"image_id": iid, "object_id": "o1", "mask_rle": encode_rle(mask), "height": 480, "width": 640}]
     b.tables = batch([image], proposals=proposals).tables
-    result = make_stage(DescribeStage, fake={"caption_category_error_rate": 0, "caption_colour_error_rate": 0}).process(b)
+    result = make_stage(
+        DescribeStage, fake={"caption_category_error_rate": 0, "caption_colour_error_rate": 0}
+    ).process(b)
     (row,) = result.rows
     assert row["object_id"] == "o1" and row["label"].startswith("red ") and "red" in row["long_description"]

@@ -7,7 +7,14 @@ from tests.stages.helpers import batch, make_stage
 
 def _objects(image_id: str, anchors: list[tuple[int, int, int, int]]) -> list[dict]:
     return [
-        {"image_id": image_id, "object_id": f"o{i}", "anchor_px_x": px, "anchor_px_y": py, "anchor_x": ax, "anchor_y": ay}
+        {
+            "image_id": image_id,
+            "object_id": f"o{i}",
+            "anchor_px_x": px,
+            "anchor_px_y": py,
+            "anchor_x": ax,
+            "anchor_y": ay,
+        }
         for i, (px, py, ax, ay) in enumerate(anchors)
     ]
 

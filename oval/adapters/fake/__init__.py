@@ -28,4 +28,12 @@ def build_fake(kind: str, run: RunConfig) -> Adapter:
     raise ValueError(f"unknown adapter kind {kind!r}")
 
 
-__all__ = ["FakeCaptioner", "FakeCondenser", "FakeDetector", "FakeJudge", "FakePoolSource", "FakeSegmentor", "build_fake"]
+__all__ = [
+    "FakeCaptioner",
+    "FakeCondenser",
+    "FakeDetector",
+    "FakeJudge",
+    "FakePoolSource",
+    "FakeSegmentor",
+    "build_fake",
+]

@@ -23,8 +23,12 @@ class FakeCaptioner:
         self.colour_error_rate = colour_error_rate
 
     def identity(self) -> dict[str, Any]:
-        return {"kind": "fake-captioner", "version": 1, "category_error_rate": self.category_error_rate,
-                "colour_error_rate": self.colour_error_rate}
+        return {
+            "kind": "fake-captioner",
+            "version": 1,
+            "category_error_rate": self.category_error_rate,
+            "colour_error_rate": self.colour_error_rate,
+        }
 
     def _caption(self, image: np.ndarray, mask: np.ndarray) -> str | ModelError:
         if not mask.any():
@@ -35,7 +39,9 @@ class FakeCaptioner:
         category = ranked[1][1] if unit_float(key, "category") < self.category_error_rate else ranked[0][1]
         colour = f.colour
         if unit_float(key, "colour") < self.colour_error_rate:
-            colour = COLOUR_NAMES[(COLOUR_NAMES.index(colour) + 1 + int(unit_float(key, "c2") * 14)) % len(COLOUR_NAMES)]
+            colour = COLOUR_NAMES[
+                (COLOUR_NAMES.index(colour) + 1 + int(unit_float(key, "c2") * 14)) % len(COLOUR_NAMES)
+            ]
         size = "large" if f.area_fraction > 0.06 else "small" if f.area_fraction < 0.005 else "medium-sized"
         article = "an" if size[0] in "aeiou" else "a"
         return (

@@ -10,7 +10,8 @@ from oval.adapters.fake.vision import COLOUR_NAMES
 
 _COLOURS = "|".join(sorted((re.escape(c) for c in COLOUR_NAMES), key=len, reverse=True))
 _PATTERN = re.compile(
-    rf"shows an? (?P<size>[\w-]+) (?P<colour>{_COLOURS}) (?P<noun>[a-z ]+?)\..*?in the (?P<place>[a-z ]+) of the image",
+    rf"shows an? (?P<size>[\w-]+) (?P<colour>{_COLOURS}) (?P<noun>[a-z ]+?)\."
+    r".*?in the (?P<place>[a-z ]+) of the image",
     re.DOTALL,
 )
 

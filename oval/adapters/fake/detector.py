@@ -18,15 +18,22 @@ class FakeDetector:
         self.max_detections = max_detections
 
     def identity(self) -> dict[str, Any]:
-        return {"kind": "fake-detector", "version": 1, "min_area": self.min_area,
-                "max_area_fraction": self.max_area_fraction, "max_detections": self.max_detections}
+        return {
+            "kind": "fake-detector",
+            "version": 1,
+            "min_area": self.min_area,
+            "max_area_fraction": self.max_area_fraction,
+            "max_detections": self.max_detections,
+        }
 
     def _detect_one(self, image: np.ndarray) -> list[Detection]:
         labels = quantize(image)
         h, w = labels.shape
         found = []
         for colour_index in np.unique(labels):
-            n, comp, stats, _ = cv2.connectedComponentsWithStats((labels == colour_index).astype(np.uint8), connectivity=4)
+            n, comp, stats, _ = cv2.connectedComponentsWithStats(
+                (labels == colour_index).astype(np.uint8), connectivity=4
+            )
             for k in range(1, n):
                 area = int(stats[k, cv2.CC_STAT_AREA])
                 if area < self.min_area or area > self.max_area_fraction * h * w:

@@ -27,8 +27,13 @@ class FakeJudge:
         self.tolerance = tolerance
 
     def identity(self) -> dict[str, Any]:
-        return {"kind": "fake-judge", "version": 1, "noise": self.noise, "tolerance": self.tolerance,
-                "config": self.config.model_dump()}
+        return {
+            "kind": "fake-judge",
+            "version": 1,
+            "noise": self.noise,
+            "tolerance": self.tolerance,
+            "config": self.config.model_dump(),
+        }
 
     def _region(self, image: np.ndarray, x: int, y: int) -> np.ndarray:
         h, w = image.shape[:2]
@@ -70,7 +75,9 @@ class FakeJudge:
     def _judge_one(self, image: np.ndarray, req: JudgeRequest) -> Verdict | ModelError:
         cfg = self.config
         fits, reason, ambiguous = self._look(image, req)
-        noise = self.noise * (0.6 if cfg.reasoning == "first" else 1.0) * (1.5 if cfg.query_mode == "per_image" else 1.0)
+        noise = (
+            self.noise * (0.6 if cfg.reasoning == "first" else 1.0) * (1.5 if cfg.query_mode == "per_image" else 1.0)
+        )
         votes = [fits != (unit_float(req.object_id, "noise", k) < noise) for k in range(cfg.votes)]
         accept = sum(votes) * 2 > len(votes)
         if cfg.allow_abstain and ambiguous:

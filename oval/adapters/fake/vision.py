@@ -23,7 +23,7 @@ def colour_name(rgb: np.ndarray) -> str:
 
 def _build_lut() -> np.ndarray:
     # Nearest named colour for every 8-level cell of RGB space: quantising becomes one table lookup.
-    centres = (np.arange(32, dtype=np.float32) * 8 + 4)
+    centres = np.arange(32, dtype=np.float32) * 8 + 4
     grid = np.stack(np.meshgrid(centres, centres, centres, indexing="ij"), axis=-1).reshape(-1, 1, 3)
     return ((grid - _PALETTE[None]) ** 2).sum(axis=2).argmin(axis=1).reshape(32, 32, 32).astype(np.uint8)
 
@@ -77,15 +77,28 @@ def features(image: np.ndarray, mask: np.ndarray) -> RegionFeatures:
     return RegionFeatures(colour, shape, aspect, bh / h_img, area / float(h_img * w_img), zone, position)
 
 
-_SHAPE_OF = {"rect": "rect", "circle": "circle", "ellipse": "ellipse", "window": "rect", "frame": "rect",
-             "clock": "circle", "chair": "irregular", "table": "irregular", "plant": "irregular",
-             "lamp": "irregular", "stuff": "irregular"}
+_SHAPE_OF = {
+    "rect": "rect",
+    "circle": "circle",
+    "ellipse": "ellipse",
+    "window": "rect",
+    "frame": "rect",
+    "clock": "circle",
+    "chair": "irregular",
+    "table": "irregular",
+    "plant": "irregular",
+    "lamp": "irregular",
+    "stuff": "irregular",
+}
 
 
 def category_scores(f: RegionFeatures) -> list[tuple[float, str]]:
     """Categories ranked by how well the region's look fits them, best first (ties in catalogue order)."""
     if f.area_fraction > 0.2:  # only stuff covers a fifth of the frame
-        return [(5.0, WALL.name if f.zone != "floor" else FLOOR.name), (1.0, FLOOR.name if f.zone != "floor" else WALL.name)]
+        return [
+            (5.0, WALL.name if f.zone != "floor" else FLOOR.name),
+            (1.0, FLOOR.name if f.zone != "floor" else WALL.name),
+        ]
     scored = []
     for order, cat in enumerate(CATEGORIES):
         s = 2.0 if f.colour in cat.colours else 0.0

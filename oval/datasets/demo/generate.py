@@ -145,7 +145,9 @@ def _scene_instances(rng: np.random.Generator, horizon: int) -> list[_Instance]:
     for cat in rng.choice(floor_cats, size=int(rng.integers(2, 6)), replace=True):
         w, h = _size(cat, rng)
         bottom = int(rng.integers(horizon + 5, HEIGHT - 2))
-        floor_items.append(_Instance(cat, str(rng.choice(cat.colours)), (int(rng.integers(2, WIDTH - w - 2)), bottom - h, w, h)))
+        floor_items.append(
+            _Instance(cat, str(rng.choice(cat.colours)), (int(rng.integers(2, WIDTH - w - 2)), bottom - h, w, h))
+        )
     rugs = [i for i in floor_items if i.category.name == "rug"]
     others = sorted((i for i in floor_items if i.category.name != "rug"), key=lambda i: i.box[1] + i.box[3])
     out.extend(rugs)
@@ -185,7 +187,10 @@ def generate_image(index: int, seed: int = 0) -> tuple[str, np.ndarray, list[dic
     canvas[horizon:] = np.clip(np.array(COLOURS[floor_colour]) + floor_ramp, 0, 255)
     ids[:horizon] = 1
     ids[horizon:] = 2
-    instances = [_Instance(WALL, wall_colour, (0, 0, WIDTH, horizon)), _Instance(FLOOR, floor_colour, (0, horizon, WIDTH, HEIGHT - horizon))]
+    instances = [
+        _Instance(WALL, wall_colour, (0, 0, WIDTH, horizon)),
+        _Instance(FLOOR, floor_colour, (0, horizon, WIDTH, HEIGHT - horizon)),
+    ]
     for inst in _scene_instances(rng, horizon):
         instances.append(inst)
         _draw(canvas, ids, len(instances), inst, rng)
