@@ -111,7 +111,6 @@ class RunConfig(_Config):
     root: str = Field(description="Dataset root folder.")
     run_dir: str = Field(description="Run directory (local path or s3://...).")
     proposer: Literal["sparse", "dense"] = Field(default="sparse", description="Proposal source.")
-    adapters: Literal["fake", "real"] = Field(default="fake", description="Deterministic fakes or real models.")
     limit: int | None = Field(default=None, ge=1, description="Label only the first N frames.")
     shard_size: int = Field(default=32, ge=1, description="Frames per shard (the unit of work, commit and resume).")
     seed: int = Field(default=0, description="Run seed; all randomness derives from it and record ids.")

@@ -99,5 +99,6 @@ class JudgeStage(Stage):
                 )
                 out.count(verdict.verdict)
             out.count("suppressed", len(duplicates))
+            out.count("reject", len(duplicates))  # suppressed duplicates are rejections too
         out.count("objects", len(out.rows))
         return out

@@ -26,24 +26,29 @@ def dense_proposals(image: np.ndarray, segmentor: Segmentor, cfg: ProposeConfig)
     h, w = image.shape[:2]
     prepared = segmentor.prepare(image)
     covered = np.zeros((h, w), bool)
-    tried = np.zeros((h, w), bool)
+    tried = np.zeros((h, w), np.uint8)  # uint8 so cv2 can draw into it
     accepted: list[Mask] = []
     for _ in range(cfg.dense_max_rounds):
-        n, comp, stats, _ = cv2.connectedComponentsWithStats((~(covered | tried)).astype(np.uint8), connectivity=4)
+        n, comp, stats, _ = cv2.connectedComponentsWithStats(
+            (~(covered | tried.astype(bool))).astype(np.uint8), connectivity=4
+        )
         regions = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= cfg.dense_min_area]
         if not regions:
             break
         regions.sort(key=lambda k: (-int(stats[k, cv2.CC_STAT_AREA]), k))
         regions = regions[: cfg.dense_points_per_round]
         points = [interior_point(comp == k) for k in regions]
-        for k, result in zip(regions, segmentor.segment(prepared, points), strict=True):
+        for point, result in zip(points, segmentor.segment(prepared, points), strict=True):
             if isinstance(result, ModelError):
                 return result
             mask = result.mask
             area = int(mask.sum())
             overlap = float((mask & covered).sum()) / area if area else 1.0
             if area < cfg.dense_min_area or result.score < cfg.dense_min_score or overlap > cfg.dense_max_overlap:
-                tried |= comp == k
+                # Mark what this prompt reached (and the point itself) as tried, not the whole uncovered
+                # region: the rest of the region may still hold good objects for the next round.
+                tried[mask] = 1
+                cv2.circle(tried, point, 3, 1, -1)
                 continue
             if len(accepted) < cfg.dense_budget:
                 accepted.append(Mask(mask=mask & ~covered, score=result.score))

@@ -40,3 +40,17 @@ def test_every_command_has_help():
         assert command.help, name
         result = runner.invoke(app, [name, "--help"])
         assert result.exit_code == 0 and "Usage" in result.output, name
+
+
+def test_readme_documents_every_column_and_config_key():
+    from pathlib import Path
+
+    from oval.schemas import TABLES, arrow_schema
+
+    readme = (Path(__file__).parents[2] / "README.md").read_text()
+    missing = [f"{t}.{f.name}" for t, m in TABLES.items() for f in arrow_schema(m) if f"| `{f.name}` |" not in readme]
+    assert missing == []
+    for model in _models(RunConfig):
+        for name, info in model.model_fields.items():
+            if not (isinstance(info.annotation, type) and issubclass(info.annotation, BaseModel)):
+                assert f"{name}` |" in readme, f"{model.__name__}.{name}"

@@ -47,3 +47,34 @@ def test_an_undecodable_image_is_an_error_row_and_the_rest_is_labeled(demo_image
     assert [e["record_id"] for e in result.errors] == [bad_id]
     assert result.errors[0]["error_kind"] == "corrupt" and "img0.png" in result.errors[0]["message"]
     assert result.rows and all(r["image_id"] == b.frames[1]["image_id"] for r in result.rows)
+
+
+class _FirstPromptFails:
+    """A segmentor whose very first answer is unusable (score 0), then behaves like the fake."""
+
+    def __init__(self) -> None:
+        from oval.adapters.fake import FakeSegmentor
+
+        self.inner, self.calls = FakeSegmentor(), 0
+
+    def identity(self) -> dict:
+        return {"kind": "first-fails"}
+
+    def prepare(self, image):
+        return self.inner.prepare(image)
+
+    def segment(self, prepared, points):
+        from oval.adapters.base import Mask
+
+        masks = self.inner.segment(prepared, points)
+        self.calls += 1
+        return [Mask(mask=masks[0].mask, score=0.0), *masks[1:]] if self.calls == 1 else masks
+
+
+def test_a_failed_prompt_does_not_end_the_dense_loop(demo_images):
+    from oval.config import ProposeConfig
+    from oval.stages.propose import dense_proposals
+
+    masks = dense_proposals(demo_images[0], _FirstPromptFails(), ProposeConfig())
+    assert len(masks) >= 10
+    assert np.stack([m.mask for m in masks]).any(axis=0).mean() > 0.8  # most of the image ends up covered
