@@ -21,8 +21,3 @@ def bbox(mask: np.ndarray) -> tuple[int, int, int, int]:
     if len(xs) == 0:
         return 0, 0, 0, 0
     return int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)
-
-
-def iou(a: np.ndarray, b: np.ndarray) -> float:
-    union = np.logical_or(a, b).sum()
-    return float(np.logical_and(a, b).sum() / union) if union else 0.0

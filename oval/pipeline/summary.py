@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import duckdb
 
-from oval.sharding import RunStore, read_marker, shard_name
+from oval.sharding import RunStore, read_marker
 from oval.stages import STAGES
 
 
@@ -101,4 +101,4 @@ def summarize(
     )
 
 
-__all__ = ["RunSummary", "committed_files", "shard_name", "summarize"]
+__all__ = ["RunSummary", "committed_files", "summarize"]

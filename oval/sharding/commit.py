@@ -73,7 +73,8 @@ class RunStore:
             with self.fs.open_output_stream(target) as f:  # a PUT is atomic on object stores
                 f.write(data)
             return
-        tmp = f"{target}.tmp-{os.getpid()}"
+        # Dot-prefixed: a temp file left by a killed worker stays invisible to pyarrow's discovery and globs.
+        tmp = f"{parent}/.{target.rsplit('/', 1)[1]}.tmp-{os.getpid()}"
         with open(tmp, "wb") as f:
             f.write(data)
             f.flush()

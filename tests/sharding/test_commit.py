@@ -18,7 +18,7 @@ def test_committed_shard_reads_back_and_is_recognised(tmp_path):
     marker = _commit(store)
     assert is_committed(store, "objects", 0, "fp1")
     assert read_committed(store, REL, marker).column("x").to_pylist()[:3] == [0, 1, 2]
-    assert not any(name.startswith("shard-00000.parquet.tmp") for name in os.listdir(tmp_path / "objects"))
+    assert not any(".tmp-" in name for name in os.listdir(tmp_path / "objects"))
 
 
 def test_other_fingerprint_or_missing_marker_is_not_committed(tmp_path):

@@ -9,11 +9,10 @@ from __future__ import annotations
 
 from typing import Any
 
-import cv2
 import numpy as np
 
 from oval.adapters.base import JudgeRequest, ModelError, Verdict
-from oval.adapters.fake.vision import category_scores, colour_name, features, known_category
+from oval.adapters.fake.vision import category_scores, colour_name, features, grow_region, known_category
 from oval.config import JudgeConfig
 from oval.ids import unit_float
 
@@ -35,14 +34,6 @@ class FakeJudge:
             "config": self.config.model_dump(),
         }
 
-    def _region(self, image: np.ndarray, x: int, y: int) -> np.ndarray:
-        h, w = image.shape[:2]
-        flood = np.zeros((h + 2, w + 2), np.uint8)
-        tol = (self.tolerance,) * 3
-        flags = 4 | cv2.FLOODFILL_MASK_ONLY | cv2.FLOODFILL_FIXED_RANGE | (1 << 8)
-        cv2.floodFill(image.copy(), flood, (x, y), 0, tol, tol, flags)
-        return flood[1:-1, 1:-1].astype(bool)
-
     def _look(self, image: np.ndarray, req: JudgeRequest) -> tuple[bool, str, bool]:
         """(label fits, reason, ambiguous)."""
         cfg = self.config
@@ -51,7 +42,7 @@ class FakeJudge:
         if not cfg.pixel_grounding:  # without coordinates the judge localises the point less precisely
             x = int(np.clip(x + (unit_float(req.object_id, "gx") - 0.5) * 0.06 * w, 0, w - 1))
             y = int(np.clip(y + (unit_float(req.object_id, "gy") - 0.5) * 0.06 * h, 0, h - 1))
-        region = self._region(image, x, y)
+        region = grow_region(image, x, y, self.tolerance)
         f = features(image, region)
         patch = image[max(0, y - 2) : y + 3, max(0, x - 2) : x + 3].reshape(-1, 3)
         colour = colour_name(np.median(patch, axis=0))

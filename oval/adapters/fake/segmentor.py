@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 
 from oval.adapters.base import Mask, ModelError
+from oval.adapters.fake.vision import grow_region
 
 
 class FakeSegmentor:
@@ -22,14 +23,9 @@ class FakeSegmentor:
         return cv2.medianBlur(image, 3)
 
     def segment(self, prepared: np.ndarray, points: list[tuple[int, int]]) -> list[Mask | ModelError]:
-        h, w = prepared.shape[:2]
         out: list[Mask | ModelError] = []
         for x, y in points:
-            flood = np.zeros((h + 2, w + 2), np.uint8)
-            tol = (self.tolerance,) * 3
-            flags = 4 | cv2.FLOODFILL_MASK_ONLY | cv2.FLOODFILL_FIXED_RANGE | (1 << 8)
-            cv2.floodFill(prepared.copy(), flood, (int(x), int(y)), 0, tol, tol, flags)
-            mask = flood[1:-1, 1:-1].astype(bool)
+            mask = grow_region(prepared, x, y, self.tolerance)
             area = int(mask.sum())
             ys, xs = np.nonzero(mask)
             extent = area / float((np.ptp(xs) + 1) * (np.ptp(ys) + 1)) if area else 0.0

@@ -119,3 +119,13 @@ def known_category(label: str) -> str | None:
         if label.endswith(name):
             return name
     return None
+
+
+def grow_region(image: np.ndarray, x: int, y: int, tolerance: int) -> np.ndarray:
+    """Pixels 4-connected to (x, y) whose colour is within `tolerance` of the seed's (a fixed-range flood fill)."""
+    h, w = image.shape[:2]
+    flood = np.zeros((h + 2, w + 2), np.uint8)
+    tol = (tolerance,) * 3
+    flags = 4 | cv2.FLOODFILL_MASK_ONLY | cv2.FLOODFILL_FIXED_RANGE | (1 << 8)
+    cv2.floodFill(image.copy(), flood, (int(x), int(y)), 0, tol, tol, flags)
+    return flood[1:-1, 1:-1].astype(bool)
