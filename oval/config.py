@@ -152,6 +152,8 @@ def build_config(cli_values: dict[str, Any], config_file: str | None = None) -> 
     """File values first, then the explicit command-line values on top."""
     values = load_config_file(config_file) if config_file else {}
     values = _merge(values, {k: v for k, v in cli_values.items() if v is not None})
-    if values.get("root"):
-        values["root"] = os.path.abspath(values["root"]) if "://" not in values["root"] else values["root"]
+    # Resolved once here, so every Ray worker sees the same absolute locations whatever its working directory.
+    for key in ("root", "run_dir"):
+        if values.get(key) and "://" not in values[key]:
+            values[key] = os.path.abspath(values[key])
     return RunConfig.model_validate(values)

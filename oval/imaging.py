@@ -6,6 +6,7 @@ EXIF orientation explicitly; `load()` is forced because a truncated JPEG passes 
 
 from __future__ import annotations
 
+import io
 import os
 import warnings
 
@@ -50,8 +51,6 @@ def decode_image(data: bytes, name: str) -> np.ndarray:
         raise ImageDecodeError("empty", f"{name}: file is empty (0 bytes)")
     if len(data) > MAX_BYTES:
         raise ImageDecodeError("too_large", f"{name}: {len(data)} bytes exceeds the {MAX_BYTES}-byte cap")
-    import io
-
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error", Image.DecompressionBombWarning)

@@ -2,7 +2,9 @@
 
 Every call is batched, and every per-item result may instead be a `ModelError` (the item failed after the
 adapter's own retries); stages record those in the errors table and go on with the rest of the batch.
-`identity()` names the model (name, file hash or endpoint) and enters the stage fingerprint.
+`identity()` names the model (name, file hash or endpoint) and enters the stage fingerprint. The driver
+builds adapters only to ask their identity, so constructors must be cheap: load weights or open sessions
+lazily, on first use inside the worker.
 """
 
 from __future__ import annotations

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import sys
+import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from rich.console import Console
@@ -26,6 +28,7 @@ RUN_FILE = "run.json"
 # What a run directory is *for*: resuming into it with any of these changed would mix meanings.
 IDENTITY_KEYS = ("dataset", "root", "proposer")
 TABLES = [s.output_table for s in STAGES]
+_SHARD_FILE = re.compile(r"_?shard-(\d{5})\.")  # data files and their `_`-prefixed markers
 
 
 class RunConflict(Exception):
@@ -34,8 +37,7 @@ class RunConflict(Exception):
 
 @dataclass
 class Plan:
-    shard_ids: list[int]
-    pending: dict[str, list[int]] = field(default_factory=dict)
+    pending: dict[str, list[int]]  # table -> shards not committed under its current fingerprint
 
     @property
     def stages_to_run(self) -> list[str]:
@@ -104,16 +106,16 @@ def commit_frames(store: RunStore, run: RunConfig, frames: list[dict[str, Any]],
     # Shards past the end (the frame list shrank) must not linger in any table.
     for table in ["frames", *TABLES]:
         for entry in store.list_dir(table):
-            digits = entry.lstrip("_")[6:11]
-            if entry.lstrip("_").startswith("shard-") and digits.isdigit() and int(digits) >= len(shards):
-                _drop_shard(store, table, int(digits))
+            match = _SHARD_FILE.match(entry)
+            if match and int(match[1]) >= len(shards):
+                _drop_shard(store, table, int(match[1]))
     return list(range(len(shards)))
 
 
 def plan(store: RunStore, shard_ids: list[int], fingerprints: dict[str, str]) -> Plan:
     # Shallow check here (sizes); each worker re-checks its shard's sha256 before trusting it.
     pending = {t: [s for s in shard_ids if not is_committed(store, t, s, fingerprints[t], deep=False)] for t in TABLES}
-    return Plan(shard_ids=shard_ids, pending=pending)
+    return Plan(pending=pending)
 
 
 def write_run_file(store: RunStore, run: RunConfig, fingerprints: dict[str, str], shard_ids: list[int]) -> None:
@@ -136,7 +138,9 @@ def label(run: RunConfig, console: Console | None = None) -> RunSummary:
     work = plan(store, shard_ids, fingerprints)
     if work.stages_to_run:
         tables = {s.output_table: s.name for s in STAGES if s.name in work.stages_to_run}
-        log_path = os.path.join(store.root, "logs", "ray.log") if store.is_local else os.path.join("logs", "ray.log")
+        # Ray's native log goes beside the run when it is local; a run on object storage logs to the temp dir.
+        log_dir = os.path.join(store.root, "logs") if store.is_local else tempfile.gettempdir()
+        log_path = os.path.join(log_dir, "ray.log")
         with native_stderr_to(log_path) as terminal:
             live = (
                 Console(file=terminal, force_terminal=console.is_terminal, width=console.width)

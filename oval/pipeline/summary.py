@@ -35,30 +35,27 @@ class RunSummary:
         return self.failed_images / self.images if self.images else 0.0
 
 
-def committed_files(store: RunStore, table: str, shard_ids: list[int], fingerprint: str) -> list[str]:
-    files = []
-    for s in shard_ids:
-        marker = read_marker(store, table, s)
-        if marker and marker["fingerprint"] == fingerprint:
-            files.extend(store.path(rel) for rel in marker["files"])
-    return files
+def committed_markers(store: RunStore, table: str, shard_ids: list[int], fingerprint: str) -> list[dict]:
+    """The markers of `table`'s shards committed under `fingerprint` (each read once)."""
+    markers = (read_marker(store, table, s) for s in shard_ids)
+    return [m for m in markers if m and m["fingerprint"] == fingerprint]
+
+
+def _files(store: RunStore, markers: list[dict], folder: str) -> list[str]:
+    return [store.path(rel) for m in markers for rel in m["files"] if rel.startswith(folder + "/")]
 
 
 def summarize(
     store: RunStore, shard_ids: list[int], fingerprints: dict[str, str], wall: float, shards_run: list[int]
 ) -> RunSummary:
+    markers = {
+        table: committed_markers(store, table, shard_ids, fingerprints[table])
+        for table in ("frames", *(s.output_table for s in STAGES))
+    }
+    images = sum(m["stats"]["rows"] for m in markers["frames"])
+    data = _files(store, markers["annotations"], "annotations")
+    errors = [f for s in STAGES for f in _files(store, markers[s.output_table], "errors")]
     con = duckdb.connect()
-    files = committed_files(store, "annotations", shard_ids, fingerprints["annotations"])
-    data = [f for f in files if "/annotations/" in f]
-    errors = [f for f in files if "/errors/" in f]
-    for s in STAGES[:-1]:
-        errors += [
-            f
-            for f in committed_files(store, s.output_table, shard_ids, fingerprints[s.output_table])
-            if "/errors/" in f
-        ]
-    frame_files = committed_files(store, "frames", shard_ids, fingerprints["frames"])
-    images = con.execute("select count(*) from read_parquet(?)", [frame_files]).fetchone()[0] if frame_files else 0
     counts = {"accept": 0, "reject": 0, "skip": 0}
     objects = labeled = 0
     if data:
@@ -68,22 +65,13 @@ def summarize(
             "select count(*), count(distinct image_id) from read_parquet(?)", [data]
         ).fetchone()
     failed: dict[str, dict[str, int]] = {}
-    failed_images = 0
     if errors:
         q = "select stage, error_kind, count(*) from read_parquet(?, union_by_name=true) group by 1, 2 order by 1, 2"
         for stage, kind, n in con.execute(q, [errors]).fetchall():
             failed.setdefault(stage, {})[kind] = n
-        failed_images = con.execute(
-            "select count(*) from read_parquet(?, union_by_name=true) where stage = 'propose'", [errors]
-        ).fetchone()[0]
-    seconds = {}
-    for s in STAGES:
-        total = 0.0
-        for shard in shard_ids:
-            marker = read_marker(store, s.output_table, shard)
-            if marker and marker["fingerprint"] == fingerprints[s.output_table]:
-                total += marker["stats"].get("seconds", 0.0)
-        seconds[s.name] = round(total, 2)
+    # Every propose error is one image: it failed to decode or its proposer call failed.
+    failed_images = sum(failed.get("propose", {}).values())
+    seconds = {s.name: round(sum(m["stats"].get("seconds", 0.0) for m in markers[s.output_table]), 2) for s in STAGES}
     return RunSummary(
         run_dir=store.root,
         images=images,
@@ -101,4 +89,4 @@ def summarize(
     )
 
 
-__all__ = ["RunSummary", "committed_files", "summarize"]
+__all__ = ["RunSummary", "committed_markers", "summarize"]

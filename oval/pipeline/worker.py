@@ -15,7 +15,7 @@ from oval.adapters import build_adapters
 from oval.config import RunConfig
 from oval.imaging import ImageDecodeError, read_image
 from oval.schemas import ErrorRow, to_table
-from oval.sharding import RunStore, ShardCorrupt, commit_shard, is_committed, read_committed, read_marker, shard_name
+from oval.sharding import RunStore, commit_shard, is_committed, read_committed, read_marker, shard_name
 from oval.stages import STAGES, ShardBatch, Stage
 
 STAGES_BY_NAME = {s.name: s for s in STAGES}
@@ -93,4 +93,4 @@ class ShardWorker:
         return {"shard_id": shard_id, "stage": stage.name, "skipped": False}
 
 
-__all__ = ["MissingInput", "ShardCorrupt", "ShardWorker", "load_table"]
+__all__ = ["MissingInput", "ShardWorker", "load_table"]

@@ -48,6 +48,10 @@ class ObjectRow(_Row):
 
     image_id: str = Field(description="Image the object belongs to.")
     object_id: str = Field(description="Stable object id (from proposals).")
+    proposer: Literal["sparse", "dense"] = Field(description="Proposal source.")
+    width: int = Field(description="Upright image width in pixels.")
+    height: int = Field(description="Upright image height in pixels.")
+    score: float = Field(description="Proposer confidence.")
     anchor_px_x: int = Field(description="Anchor column in pixels of the upright image.")
     anchor_px_y: int = Field(description="Anchor row in pixels of the upright image.")
     anchor_x: int = Field(description="Anchor x in integer 0-1000 image coordinates.")

@@ -57,6 +57,11 @@ class AnchorStage(Stage):
                 {
                     "image_id": p["image_id"],
                     "object_id": p["object_id"],
+                    # Carried along so later stages never re-read the mask-heavy proposals table.
+                    "proposer": p["proposer"],
+                    "width": p["width"],
+                    "height": p["height"],
+                    "score": p["score"],
                     "anchor_px_x": x,
                     "anchor_px_y": y,
                     "anchor_x": normalize(x, p["width"]),

@@ -5,19 +5,16 @@ from __future__ import annotations
 from oval.schemas import AnnotationRow
 from oval.stages.base import ShardBatch, ShardResult, Stage
 
-_PROPOSAL_COLUMNS = ["object_id", "proposer", "width", "height", "score"]
-
 
 class AnnotateStage(Stage):
     name = "annotate"
     output_table = "annotations"
     output_model = AnnotationRow
-    reads = ("proposals", "objects", "descriptions", "judgments", "pools")
+    reads = ("objects", "descriptions", "judgments", "pools")
 
     def process(self, batch: ShardBatch) -> ShardResult:
         out = ShardResult()
         frames = {f["image_id"]: f for f in batch.frames}
-        proposals = {p["object_id"]: p for p in batch.tables["proposals"].select(_PROPOSAL_COLUMNS).to_pylist()}
         descriptions = {d["object_id"]: d for d in batch.rows("descriptions")}
         judgments = {j["object_id"]: j for j in batch.rows("judgments")}
         pools = {p["object_id"]: p for p in batch.rows("pools")}
@@ -25,29 +22,23 @@ class AnnotateStage(Stage):
             oid = obj["object_id"]
             if oid not in descriptions or oid not in judgments or oid not in pools:
                 continue  # failed in a later stage: it is in that stage's errors table
-            frame, prop, desc, judg, pool = (
-                frames[obj["image_id"]],
-                proposals[oid],
-                descriptions[oid],
-                judgments[oid],
-                pools[oid],
-            )
+            frame, desc, judg, pool = frames[obj["image_id"]], descriptions[oid], judgments[oid], pools[oid]
             out.rows.append(
                 {
                     "dataset": frame["dataset"],
                     "image_id": obj["image_id"],
                     "image_path": frame["image_path"],
                     "object_id": oid,
-                    "proposer": prop["proposer"],
-                    "width": prop["width"],
-                    "height": prop["height"],
+                    "proposer": obj["proposer"],
+                    "width": obj["width"],
+                    "height": obj["height"],
                     "anchor_x": obj["anchor_x"],
                     "anchor_y": obj["anchor_y"],
                     "label": desc["label"],
                     "description": desc["description"],
                     "verdict": judg["verdict"],
                     "reason": judg["reason"],
-                    "score": prop["score"],
+                    "score": obj["score"],
                     "area_fraction": obj["area_fraction"],
                     "hard_negatives": pool["hard_negatives"],
                     "synonyms": pool["synonyms"],

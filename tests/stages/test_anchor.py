@@ -41,6 +41,8 @@ def _proposal(mask: np.ndarray) -> dict:
     return {
         "image_id": "img",
         "object_id": "o1",
+        "proposer": "sparse",
+        "score": 0.9,
         "mask_rle": encode_rle(mask),
         "height": mask.shape[0],
         "width": mask.shape[1],
@@ -60,6 +62,7 @@ def test_anchor_stage_stores_pixels_and_normalised_coordinates():
     assert (row["anchor_px_x"], row["anchor_px_y"]) == (350, 150)
     assert (row["anchor_x"], row["anchor_y"]) == (548, 314)
     assert row["interior_distance"] == 51.0
+    assert (row["proposer"], row["width"], row["height"], row["score"]) == ("sparse", 640, 480, 0.9)
     assert abs(row["area_fraction"] - 101 * 101 / (480 * 640)) < 1e-6
 
 

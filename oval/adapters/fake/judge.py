@@ -80,4 +80,5 @@ class FakeJudge:
         return Verdict(verdict="accept" if accept else "reject", reason=reason)
 
     def judge(self, image: np.ndarray, requests: list[JudgeRequest]) -> list[Verdict | ModelError]:
-        return [self._judge_one(image, r) for r in requests]
+        writable = image if image.flags.writeable else image.copy()  # one copy per image, not per object
+        return [self._judge_one(writable, r) for r in requests]

@@ -127,5 +127,6 @@ def grow_region(image: np.ndarray, x: int, y: int, tolerance: int) -> np.ndarray
     flood = np.zeros((h + 2, w + 2), np.uint8)
     tol = (tolerance,) * 3
     flags = 4 | cv2.FLOODFILL_MASK_ONLY | cv2.FLOODFILL_FIXED_RANGE | (1 << 8)
-    cv2.floodFill(image.copy(), flood, (int(x), int(y)), 0, tol, tol, flags)
+    # MASK_ONLY leaves the pixels alone, but OpenCV still refuses a read-only array (decoded frames are).
+    cv2.floodFill(image if image.flags.writeable else image.copy(), flood, (int(x), int(y)), 0, tol, tol, flags)
     return flood[1:-1, 1:-1].astype(bool)
