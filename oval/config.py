@@ -13,6 +13,8 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field
 
+AdapterKind = Literal["detector", "segmentor", "captioner", "condenser", "judge", "pools"]
+
 
 class _Config(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -95,6 +97,37 @@ class FakeConfig(_Config):
         default=0.06, ge=0, le=1, description="Share of captions with a wrong colour."
     )
     judge_noise: float = Field(default=0.06, ge=0, le=1, description="Share of judge verdicts flipped on purpose.")
+    # Fault injection emulates a flaky server or a dying worker; it is not part of any adapter's identity, so
+    # turning it off for a `resume --failed-only` keeps every committed shard valid.
+    fault_kinds: list[AdapterKind] = Field(
+        default_factory=list, description="Fault injection: adapter kinds that misbehave, e.g. [captioner, judge]."
+    )
+    transient_failure_rate: float = Field(
+        default=0.0, ge=0, le=1, description="Fault injection: share of items whose first calls fail transiently."
+    )
+    transient_failures: int = Field(
+        default=2, ge=1, description="Fault injection: how many calls of such an item fail before one succeeds."
+    )
+    permanent_failure_rate: float = Field(
+        default=0.0, ge=0, le=1, description="Fault injection: share of items whose every call fails."
+    )
+    crash_file: str | None = Field(
+        default=None,
+        description="Fault injection: if this file does not exist, the first faulty call creates it and kills "
+        "its worker process.",
+    )
+
+
+class RetryConfig(_Config):
+    """How adapters retry transient failures (timeouts, connection errors, HTTP 429 and 5xx)."""
+
+    max_attempts: int = Field(default=4, ge=1, description="Calls per item before it is recorded as failed.")
+    initial_backoff_s: float = Field(default=0.5, ge=0, description="Wait before the first retry, in seconds.")
+    max_backoff_s: float = Field(default=20.0, ge=0, description="Longest wait between two attempts, in seconds.")
+    multiplier: float = Field(default=2.0, ge=1, description="Growth of the wait after each failed attempt.")
+    jitter: float = Field(
+        default=0.5, ge=0, le=1, description="Random share taken off each wait, so workers do not retry in step."
+    )
 
 
 class StageResources(_Config):
@@ -124,6 +157,7 @@ class RunConfig(_Config):
     judge: JudgeConfig = Field(default_factory=JudgeConfig, description="Judge stage.")
     pools: PoolsConfig = Field(default_factory=PoolsConfig, description="Pools stage.")
     fake: FakeConfig = Field(default_factory=FakeConfig, description="Fake adapters.")
+    retry: RetryConfig = Field(default_factory=RetryConfig, description="Retries of transient model failures.")
     resources: StageResources = Field(default_factory=StageResources, description="Ray resources per stage.")
 
 
@@ -156,4 +190,10 @@ def build_config(cli_values: dict[str, Any], config_file: str | None = None) -> 
     for key in ("root", "run_dir"):
         if values.get(key) and "://" not in values[key]:
             values[key] = os.path.abspath(values[key])
+    return RunConfig.model_validate(values)
+
+
+def overlay_config(base: dict[str, Any], config_file: str | None) -> RunConfig:
+    """A stored config (a run's run.json) with a config file's values on top, e.g. for `oval resume`."""
+    values = _merge(base, load_config_file(config_file)) if config_file else base
     return RunConfig.model_validate(values)

@@ -1,4 +1,4 @@
-"""Model adapters: Protocols in `base`, deterministic CPU fakes in `fake`."""
+"""Model adapters: Protocols in `base`, deterministic CPU fakes in `fake`, retries in `retry`."""
 
 from __future__ import annotations
 
@@ -9,5 +9,12 @@ from oval.config import RunConfig
 def build_adapters(kinds: tuple[str, ...], run: RunConfig) -> dict[str, Adapter]:
     """Instantiate the adapters a stage needs (called once per worker, in the stage's setup)."""
     from oval.adapters.fake import build_fake
+    from oval.adapters.fake.faults import FaultyAdapter
 
-    return {kind: build_fake(kind, run) for kind in kinds}
+    adapters: dict[str, Adapter] = {}
+    for kind in kinds:
+        adapter = build_fake(kind, run)
+        if kind in run.fake.fault_kinds:
+            adapter = FaultyAdapter(adapter, kind, run.fake, run.retry, run.seed)
+        adapters[kind] = adapter
+    return adapters

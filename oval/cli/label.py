@@ -1,4 +1,4 @@
-"""`oval label`: label a dataset into a run directory (resuming whatever is already committed)."""
+"""`oval label` and `oval resume`: label a dataset into a run directory, computing what is not committed yet."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from oval.config import build_config
+from oval.config import RunConfig, build_config
 from oval.datasets import DatasetError, resolve_root
-from oval.pipeline.run import RunConflict, label
+from oval.pipeline.run import RunConflict, label, load_run
 from oval.pipeline.summary import RunSummary
 
 
@@ -28,6 +28,10 @@ def print_summary(s: RunSummary, console: Console) -> None:
     table.add_row("failed records", failed or "none")
     table.add_row("stage seconds", "  ".join(f"{k} {v:.1f}" for k, v in s.seconds_per_stage.items()))
     table.add_row("wall seconds", f"{s.wall_seconds:.1f} ({s.shards_run} of {s.shards} shards computed)")
+    if s.corrupt_recomputed:
+        table.add_row("recomputed", f"{s.corrupt_recomputed} corrupt shard file(s)")
+    if s.failed_shards:
+        table.add_row("failed shards", "\n".join(s.failed_shards))
     table.add_row("annotations", f"{s.run_dir}/annotations/*.parquet")
     console.print(table)
 
@@ -65,10 +69,45 @@ def label_command(
     except (DatasetError, RunConflict, ValueError) as exc:
         typer.echo(f"error: {exc}", err=True)  # one unwrapped line, whatever the terminal width
         raise typer.Exit(2) from exc
+    finish(summary, run, console)
+
+
+def finish(summary: RunSummary, run: RunConfig, console: Console) -> None:
+    """Print the summary; exit 1 if shards are unfinished or too many images failed."""
     print_summary(summary, Console())
+    if summary.failed_shards or summary.shards_incomplete:
+        console.print(
+            f"[red]{summary.shards_incomplete} of {summary.shards} shards are not finished; "
+            f"`oval status {summary.run_dir}` says why, `oval resume {summary.run_dir}` continues[/red]"
+        )
+        raise typer.Exit(1)
     if summary.failed_fraction > run.max_failed_fraction:
         console.print(
             f"[red]{summary.failed_images} of {summary.images} images failed "
             f"(more than {run.max_failed_fraction:.0%}); see {summary.run_dir}/errors/[/red]"
         )
         raise typer.Exit(1)
+
+
+def resume_command(
+    run_dir: Annotated[str, typer.Argument(help="Run directory made by `oval label`.")],
+    failed_only: Annotated[
+        bool, typer.Option("--failed-only", help="Only retry the records and shards that failed.")
+    ] = False,
+    config: Annotated[
+        str | None, typer.Option(help="YAML or JSON file whose values override the run's stored config.")
+    ] = None,
+) -> None:
+    """Continue a run from its run.json: compute what is missing and retry what failed.
+
+    Without --failed-only it also finishes shards a crash left undone; with it, only failed records are
+    retried and merged into their shards (and the stages after them are brought up to date).
+    """
+    console = Console(stderr=True)
+    try:
+        run = load_run(run_dir, config)
+        summary = label(run, console, retry_failed=True, failed_only=failed_only)
+    except (DatasetError, RunConflict, ValueError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from exc
+    finish(summary, run, console)

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import typer
 
-from oval.cli.label import label_command
+from oval.cli.label import label_command, resume_command
+from oval.cli.status import status_command
 
 app = typer.Typer(help="OVAL: open-vocabulary automatic labeling.", no_args_is_help=True, add_completion=False)
 app.command("label")(label_command)
+app.command("resume")(resume_command)
+app.command("status")(status_command)
 
 
 @app.command("datasets")

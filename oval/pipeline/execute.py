@@ -43,8 +43,8 @@ def init_ray(address: str | None) -> None:
 class _StageActor:
     """Ray Data callable class: builds the stage and its adapters once per actor."""
 
-    def __init__(self, stage_name: str, run_json: str, fingerprints: dict[str, str]) -> None:
-        self.worker = ShardWorker(stage_name, RunConfig.model_validate_json(run_json), fingerprints)
+    def __init__(self, stage_name: str, run_json: str, fingerprints: dict[str, str], retry_failed: bool) -> None:
+        self.worker = ShardWorker(stage_name, RunConfig.model_validate_json(run_json), fingerprints, retry_failed)
 
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, Any]:
         for shard_id in batch["shard_id"]:
@@ -52,8 +52,20 @@ class _StageActor:
         return batch
 
 
-def run_stages(run: RunConfig, fingerprints: dict[str, str], stage_names: list[str], shard_ids: list[int]) -> None:
-    """Run `stage_names` in order over `shard_ids` on Ray; returns when every shard went through all."""
+def run_stages(
+    run: RunConfig,
+    fingerprints: dict[str, str],
+    stage_names: list[str],
+    shard_ids: list[int],
+    retry_failed: bool = False,
+) -> None:
+    """Run `stage_names` in order over `shard_ids` on Ray; returns when every shard went through all.
+
+    A shard that fails inside a stage is recorded by the worker (not raised), so one bad shard never stops
+    the run. An actor whose process dies is restarted and its task retried (Ray Data's actor-pool defaults,
+    max_restarts=-1 and max_task_retries=-1, which tests/pipeline/test_faults.py relies on); the commit
+    protocol makes the second attempt rewrite the same files.
+    """
     import ray.data
 
     init_ray(run.ray_address)
@@ -67,7 +79,12 @@ def run_stages(run: RunConfig, fingerprints: dict[str, str], stage_names: list[s
         res = getattr(run.resources, name)
         ds = ds.map_batches(
             _StageActor,
-            fn_constructor_kwargs={"stage_name": name, "run_json": run_json, "fingerprints": fingerprints},
+            fn_constructor_kwargs={
+                "stage_name": name,
+                "run_json": run_json,
+                "fingerprints": fingerprints,
+                "retry_failed": retry_failed,
+            },
             batch_size=1,
             compute=ray.data.ActorPoolStrategy(size=res.concurrency),
             num_cpus=res.num_cpus,

@@ -6,6 +6,7 @@ Reading markers (not Ray internals) means progress works the same on a cluster a
 from __future__ import annotations
 
 import threading
+import time
 from typing import Any
 
 from rich.console import Console
@@ -22,10 +23,15 @@ class MarkerProgress:
         fingerprints: dict[str, str],
         shard_ids: list[int],
         console: Console,
+        to_run: list[int] | None = None,
         interval: float = 0.5,
     ) -> None:
         self.store, self.tables, self.fingerprints, self.shard_ids = store, tables, fingerprints, shard_ids
         self.interval = interval
+        # A shard being recomputed still has its old marker until its new one lands: count it only once the
+        # marker is newer than this run, so the bars show this run's work rather than the previous one's.
+        self.to_run = set(shard_ids if to_run is None else to_run)
+        self.since = time.time()
         self.done: dict[str, dict[int, dict[str, Any]]] = {t: {} for t in tables}
         self._stop = threading.Event()
         self.progress = Progress(
@@ -41,13 +47,15 @@ class MarkerProgress:
             t: self.progress.add_task(stage, total=len(shard_ids), info="") for t, stage in tables.items()
         }
 
-    def poll(self) -> None:
+    def poll(self, final: bool = False) -> None:
         for table, seen in self.done.items():
             for shard_id in self.shard_ids:
                 if shard_id in seen:
                     continue
                 marker = read_marker(self.store, table, shard_id)
-                if marker and marker.get("fingerprint") == self.fingerprints[table]:
+                if not marker or marker.get("fingerprint") != self.fingerprints[table]:
+                    continue
+                if final or shard_id not in self.to_run or marker.get("committed_at", 0) >= self.since:
                     seen[shard_id] = marker["stats"]
             stats = list(seen.values())
             rows = sum(s.get("rows", 0) for s in stats)
@@ -72,5 +80,5 @@ class MarkerProgress:
     def __exit__(self, *exc: object) -> None:
         self._stop.set()
         self._thread.join()
-        self.poll()
+        self.poll(final=True)  # shards a worker found already done keep their earlier marker
         self.progress.stop()

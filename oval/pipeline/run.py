@@ -1,30 +1,51 @@
-"""The label driver: resolve the run, list and commit frame shards, find pending work, run it, summarise."""
+"""The label driver: resolve the run, list and commit frame shards, plan what is missing, run it, summarise.
+
+Resume is the default: every invocation plans from what is on disk (markers and checksums), so after a
+crash, a kill or a failed shard, running the same command again computes exactly what is missing.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import re
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 from typing import Any
 
 from rich.console import Console
 
-from oval.config import RunConfig
+from oval.config import RunConfig, overlay_config
 from oval.datasets import DatasetError, get_reader
 from oval.ids import stable_hash
 from oval.pipeline.fingerprint import fingerprint_inputs, stage_fingerprints
 from oval.pipeline.progress import MarkerProgress
 from oval.pipeline.quiet import native_stderr_to
+from oval.pipeline.state import ShardState, shard_state
 from oval.pipeline.summary import RunSummary, summarize
 from oval.schemas import FrameRow, to_table
-from oval.sharding import RunStore, commit_shard, is_committed, marker_path, read_marker, shard_name, split_frames
+from oval.sharding import (
+    RunStore,
+    commit_shard,
+    failure_path,
+    is_committed,
+    marker_path,
+    read_failure,
+    read_marker,
+    remove_temp_files,
+    shard_name,
+    split_frames,
+)
 from oval.stages import STAGES
 
 RUN_FILE = "run.json"
+LOCK_FILE = ".lock"
 # What a run directory is *for*: resuming into it with any of these changed would mix meanings.
 IDENTITY_KEYS = ("dataset", "root", "proposer")
 TABLES = [s.output_table for s in STAGES]
@@ -32,21 +53,25 @@ _SHARD_FILE = re.compile(r"_?shard-(\d{5})\.")  # data files and their `_`-prefi
 
 
 class RunConflict(Exception):
-    """The run directory belongs to a different dataset, root or proposer."""
+    """The run directory belongs to a different run, is in use, or is not a run directory."""
 
 
 @dataclass
 class Plan:
-    pending: dict[str, list[int]]  # table -> shards not committed under its current fingerprint
+    states: dict[str, dict[int, ShardState]]  # stage -> shard -> what it needs
+    corrupt: list[str] = field(default_factory=list)  # 'table/shard-N: why'; their markers are already dropped
+
+    def pending(self, stage: str) -> list[int]:
+        return [s for s, st in self.states[stage].items() if st.action != "skip"]
 
     @property
     def stages_to_run(self) -> list[str]:
-        first = next((i for i, s in enumerate(STAGES) if self.pending[s.output_table]), None)
+        first = next((i for i, s in enumerate(STAGES) if self.pending(s.name)), None)
         return [] if first is None else [s.name for s in STAGES[first:]]
 
     @property
     def shards_to_run(self) -> list[int]:
-        return sorted({s for ids in self.pending.values() for s in ids})
+        return sorted({s for stage in self.states for s in self.pending(stage)})
 
 
 def check_identity(store: RunStore, run: RunConfig) -> None:
@@ -78,6 +103,7 @@ def _drop_shard(store: RunStore, table: str, shard_id: int) -> None:
     stage = next((s.name for s in STAGES if s.output_table == table), None)
     if stage:
         store.remove(f"errors/{stage}/{name}.parquet")
+    store.remove(failure_path(table, shard_id))
 
 
 def commit_frames(store: RunStore, run: RunConfig, frames: list[dict[str, Any]], fingerprint: str) -> list[int]:
@@ -112,10 +138,51 @@ def commit_frames(store: RunStore, run: RunConfig, frames: list[dict[str, Any]],
     return list(range(len(shards)))
 
 
-def plan(store: RunStore, shard_ids: list[int], fingerprints: dict[str, str]) -> Plan:
-    # Shallow check here (sizes); each worker re-checks its shard's sha256 before trusting it.
-    pending = {t: [s for s in shard_ids if not is_committed(store, t, s, fingerprints[t], deep=False)] for t in TABLES}
-    return Plan(pending=pending)
+def plan(
+    store: RunStore,
+    run: RunConfig,
+    shard_ids: list[int],
+    fingerprints: dict[str, str],
+    retry_failed: bool = False,
+    deep: bool = True,
+) -> Plan:
+    """What each (stage, shard) needs, from the markers and (with `deep`) the sha256 of every committed file.
+
+    A corrupt file loses its marker here, so it is recomputed and no worker trusts it on a size match.
+    Files are hashed on a thread pool: hashing releases the GIL, and on object storage the reads overlap.
+    """
+    stages = [cls(run) for cls in STAGES]
+
+    def one(shard_id: int) -> tuple[int, dict[str, ShardState], list[str]]:
+        states, corrupt = {}, []
+        for stage in stages:
+            state = shard_state(store, stage, shard_id, fingerprints, retry_failed, deep)
+            if state.corrupt:
+                corrupt.append(f"{stage.output_table}/{shard_name(shard_id)}: {state.reason}")
+                store.remove(marker_path(stage.output_table, shard_id))
+            states[stage.name] = state
+        return shard_id, states, corrupt
+
+    result = Plan(states={s.name: {} for s in stages})
+    with ThreadPoolExecutor(max_workers=8) as pool:
+        for shard_id, states, corrupt in pool.map(one, shard_ids):
+            for name, state in states.items():
+                result.states[name][shard_id] = state
+            result.corrupt.extend(corrupt)
+    return result
+
+
+def has_failures(store: RunStore, shard_id: int, fingerprints: dict[str, str]) -> bool:
+    """True if any stage of the shard recorded failed records or failed as a whole (the `--failed-only` set)."""
+    for stage in STAGES:
+        table = stage.output_table
+        marker = read_marker(store, table, shard_id)
+        if marker and marker.get("fingerprint") == fingerprints[table] and marker["stats"].get("errors", 0) > 0:
+            return True
+        failure = read_failure(store, table, shard_id)
+        if failure and failure.get("fingerprint") == fingerprints[table]:
+            return True
+    return False
 
 
 def write_run_file(store: RunStore, run: RunConfig, fingerprints: dict[str, str], shard_ids: list[int]) -> None:
@@ -123,30 +190,82 @@ def write_run_file(store: RunStore, run: RunConfig, fingerprints: dict[str, str]
     store.write_bytes_atomic(RUN_FILE, json.dumps(payload, indent=1).encode())
 
 
-def label(run: RunConfig, console: Console | None = None) -> RunSummary:
-    """Label a dataset into `run.run_dir`, resuming whatever an earlier invocation left undone."""
+def load_run(run_dir: str, config_file: str | None = None) -> RunConfig:
+    """The config a run directory was made with (its run.json), with a config file's values on top."""
+    if "://" not in run_dir and not os.path.isdir(run_dir):
+        raise RunConflict(f"{run_dir}: no such run directory")
+    data = RunStore.open(run_dir).read_json(RUN_FILE)
+    if not data or "config" not in data:
+        raise RunConflict(f"{run_dir}/{RUN_FILE}: missing or unreadable; is this an OVAL run directory?")
+    # The directory given wins over the stored one, so a run moved elsewhere still resumes in place.
+    where = run_dir if "://" in run_dir else os.path.abspath(run_dir)
+    return overlay_config({**data["config"], "run_dir": where}, config_file)
+
+
+@contextlib.contextmanager
+def run_lock(store: RunStore) -> Iterator[None]:
+    """One writer per local run directory: a second `oval label` on it fails at once instead of racing."""
+    if not store.is_local:
+        yield  # object stores have no locks; run one driver per run directory (see the README)
+        return
+    fd = os.open(os.path.join(store.root, LOCK_FILE), os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError as exc:
+            raise RunConflict(f"{store.root}: another oval process is writing to this run directory") from exc
+        yield
+    finally:
+        os.close(fd)  # closing releases the lock, also when the process is killed
+
+
+def _frame_shards(store: RunStore, run: RunConfig, fingerprints: dict[str, str], reuse: bool) -> list[int]:
+    if reuse:  # resume: the frame list is already committed, so the dataset need not be listed again
+        previous = store.read_json(RUN_FILE) or {}
+        ids = list(range(previous.get("shards", 0)))
+        if ids and all(is_committed(store, "frames", s, fingerprints["frames"]) for s in ids):
+            return ids
+    return commit_frames(store, run, list_frames(run), fingerprints["frames"])
+
+
+def label(
+    run: RunConfig,
+    console: Console | None = None,
+    retry_failed: bool = False,
+    failed_only: bool = False,
+) -> RunSummary:
+    """Label a dataset into `run.run_dir`, computing whatever is not committed yet.
+
+    `retry_failed` also retries the records (and shards) that failed before; `failed_only` does only that.
+    """
     from oval.pipeline.execute import run_stages
 
     console = console or Console(stderr=True)
     started = time.perf_counter()
     store = RunStore.open(run.run_dir)
-    check_identity(store, run)
-    fingerprints = stage_fingerprints(run)
-    frames = list_frames(run)
-    shard_ids = commit_frames(store, run, frames, fingerprints["frames"])
-    write_run_file(store, run, fingerprints, shard_ids)
-    work = plan(store, shard_ids, fingerprints)
-    if work.stages_to_run:
-        tables = {s.output_table: s.name for s in STAGES if s.name in work.stages_to_run}
-        # Ray's native log goes beside the run when it is local; a run on object storage logs to the temp dir.
-        log_dir = os.path.join(store.root, "logs") if store.is_local else tempfile.gettempdir()
-        log_path = os.path.join(log_dir, "ray.log")
-        with native_stderr_to(log_path) as terminal:
-            live = (
-                Console(file=terminal, force_terminal=console.is_terminal, width=console.width)
-                if console.file is sys.stderr
-                else console
-            )
-            with MarkerProgress(store, tables, fingerprints, shard_ids, live):
-                run_stages(run, fingerprints, work.stages_to_run, work.shards_to_run)
-    return summarize(store, shard_ids, fingerprints, time.perf_counter() - started, work.shards_to_run)
+    with run_lock(store):
+        check_identity(store, run)
+        remove_temp_files(store)
+        fingerprints = stage_fingerprints(run)
+        shard_ids = _frame_shards(store, run, fingerprints, reuse=retry_failed)
+        write_run_file(store, run, fingerprints, shard_ids)
+        candidates = [s for s in shard_ids if has_failures(store, s, fingerprints)] if failed_only else shard_ids
+        work = plan(store, run, candidates, fingerprints, retry_failed or failed_only)
+        for problem in work.corrupt:
+            console.print(f"[yellow]recomputing {problem}[/yellow]")
+        if work.stages_to_run:
+            tables = {s.output_table: s.name for s in STAGES if s.name in work.stages_to_run}
+            # Ray's native log goes beside the run when it is local; a run on object storage logs to the temp dir.
+            log_dir = os.path.join(store.root, "logs") if store.is_local else tempfile.gettempdir()
+            log_path = os.path.join(log_dir, "ray.log")
+            with native_stderr_to(log_path) as terminal:
+                live = (
+                    Console(file=terminal, force_terminal=console.is_terminal, width=console.width)
+                    if console.file is sys.stderr
+                    else console
+                )
+                with MarkerProgress(store, tables, fingerprints, shard_ids, live, work.shards_to_run):
+                    run_stages(run, fingerprints, work.stages_to_run, work.shards_to_run, retry_failed or failed_only)
+        return summarize(
+            store, shard_ids, fingerprints, time.perf_counter() - started, work.shards_to_run, len(work.corrupt)
+        )

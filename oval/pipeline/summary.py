@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import duckdb
 
-from oval.sharding import RunStore, read_marker
+from oval.sharding import RunStore, read_failure, read_marker
 from oval.stages import STAGES
 
 
@@ -25,6 +25,9 @@ class RunSummary:
     wall_seconds: float = 0.0
     shards: int = 0
     shards_run: int = 0
+    shards_incomplete: int = 0  # shards without committed annotations
+    failed_shards: list[str] = field(default_factory=list)  # 'stage shard-N: error', one per failed shard
+    corrupt_recomputed: int = 0
 
     @property
     def objects_per_image(self) -> float:
@@ -45,8 +48,24 @@ def _files(store: RunStore, markers: list[dict], folder: str) -> list[str]:
     return [store.path(rel) for m in markers for rel in m["files"] if rel.startswith(folder + "/")]
 
 
+def failed_shards(store: RunStore, shard_ids: list[int], fingerprints: dict[str, str]) -> list[str]:
+    """One line per (stage, shard) that failed as a whole under the current config."""
+    out = []
+    for stage in STAGES:
+        for s in shard_ids:
+            failure = read_failure(store, stage.output_table, s)
+            if failure and failure.get("fingerprint") == fingerprints[stage.output_table]:
+                out.append(f"{stage.name} shard-{s:05d}: {failure['error'].splitlines()[0]}")
+    return out
+
+
 def summarize(
-    store: RunStore, shard_ids: list[int], fingerprints: dict[str, str], wall: float, shards_run: list[int]
+    store: RunStore,
+    shard_ids: list[int],
+    fingerprints: dict[str, str],
+    wall: float,
+    shards_run: list[int],
+    corrupt_recomputed: int = 0,
 ) -> RunSummary:
     markers = {
         table: committed_markers(store, table, shard_ids, fingerprints[table])
@@ -86,7 +105,10 @@ def summarize(
         wall_seconds=round(wall, 2),
         shards=len(shard_ids),
         shards_run=len(shards_run),
+        shards_incomplete=len(shard_ids) - len(markers["annotations"]),
+        failed_shards=failed_shards(store, shard_ids, fingerprints),
+        corrupt_recomputed=corrupt_recomputed,
     )
 
 
-__all__ = ["RunSummary", "committed_markers", "summarize"]
+__all__ = ["RunSummary", "committed_markers", "failed_shards", "summarize"]

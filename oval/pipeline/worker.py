@@ -1,43 +1,86 @@
-"""One stage on one shard: read committed inputs, decode pixels once, process, commit. No Ray here.
+"""One stage on one shard: decide, read committed inputs, decode pixels once, process, commit. No Ray here.
 
-`ShardWorker` is what a Ray actor holds (see `execute.py`), and what tests call directly.
+`ShardWorker` is what a Ray actor holds (see `execute.py`), and what tests call directly. A shard is
+computed in full, or as a delta that computes only some records and merges them with the committed rows
+(see `state.py`); either way the output is sorted into the stage's record order, so a shard assembled
+over several runs is byte-for-byte what one uninterrupted run writes.
 """
 
 from __future__ import annotations
 
+import logging
 import time
+import traceback
 from collections import Counter
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
 
 from oval.adapters import build_adapters
 from oval.config import RunConfig
 from oval.imaging import ImageDecodeError, read_image
+from oval.pipeline.state import MAX_LINEAGE, ShardState, shard_state
 from oval.schemas import ErrorRow, to_table
-from oval.sharding import RunStore, commit_shard, is_committed, read_committed, read_marker, shard_name
+from oval.sharding import (
+    RunStore,
+    ShardCorrupt,
+    commit_shard,
+    data_sha,
+    failure_path,
+    marker_path,
+    read_committed,
+    read_marker,
+    record_failure,
+    shard_name,
+)
 from oval.stages import STAGES, ShardBatch, Stage
 
+log = logging.getLogger(__name__)
 STAGES_BY_NAME = {s.name: s for s in STAGES}
+VERDICTS = ("accept", "reject", "skip")
 
 
 class MissingInput(Exception):
     """An upstream shard a stage needs is not committed under the expected fingerprint."""
 
 
-def load_table(store: RunStore, table: str, shard_id: int, fingerprint: str):
+def load_table(store: RunStore, table: str, shard_id: int, fingerprint: str, rel: str | None = None) -> pa.Table:
+    """A committed file of `table`'s shard (its data file unless `rel` names another), verified first.
+
+    A file that fails verification loses its marker, so the next run recomputes it instead of tripping on it.
+    """
     marker = read_marker(store, table, shard_id)
     if marker is None or marker.get("fingerprint") != fingerprint:
         raise MissingInput(f"{store.path(table, shard_name(shard_id))}: not committed for the current config")
-    return read_committed(store, f"{table}/{shard_name(shard_id)}.parquet", marker)
+    try:
+        return read_committed(store, rel or f"{table}/{shard_name(shard_id)}.parquet", marker)
+    except ShardCorrupt:
+        store.remove(marker_path(table, shard_id))
+        raise
+
+
+def _keep(table: pa.Table, column: str, values: set[str]) -> pa.Table:
+    return table.filter(pc.is_in(table.column(column), pa.array(sorted(values), pa.string())))
+
+
+def _order(records: list[str]) -> dict[str, int]:
+    order: dict[str, int] = {}
+    for i, key in enumerate(records):
+        order.setdefault(key, i)
+    return order
 
 
 class ShardWorker:
     """Holds one stage with its adapters (set up once) and runs it shard by shard."""
 
-    def __init__(self, stage_name: str, run: RunConfig, fingerprints: dict[str, str]) -> None:
+    def __init__(
+        self, stage_name: str, run: RunConfig, fingerprints: dict[str, str], retry_failed: bool = False
+    ) -> None:
         self.run = run
         self.fingerprints = fingerprints
+        self.retry_failed = retry_failed
         self.store = RunStore.open(run.run_dir)
         self.stage: Stage = STAGES_BY_NAME[stage_name](run)
         self.stage.setup(build_adapters(self.stage.adapter_kinds, run))
@@ -57,40 +100,122 @@ class ShardWorker:
 
     def run_shard(self, shard_id: int) -> dict[str, Any]:
         stage = self.stage
+        state = shard_state(self.store, stage, shard_id, self.fingerprints, self.retry_failed)
+        outcome = {"shard_id": shard_id, "stage": stage.name, "action": state.action, "reason": state.reason}
+        if state.action in ("skip", "blocked"):
+            return outcome
         table = stage.output_table
-        fingerprint = self.fingerprints[table]
-        if is_committed(self.store, table, shard_id, fingerprint, deep=True):
-            return {"shard_id": shard_id, "stage": stage.name, "skipped": True}
+        try:
+            self._compute(shard_id, state)
+        except Exception as exc:  # a bug or a broken input must cost this shard only, never the run
+            error = f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=8)}"
+            log.error("%s shard %d failed: %s", stage.name, shard_id, error)
+            record_failure(self.store, table, shard_id, self.fingerprints[table], error)
+            return {**outcome, "action": "failed", "reason": f"{type(exc).__name__}: {exc}"}
+        self.store.remove(failure_path(table, shard_id))
+        return outcome
+
+    def _restrict(self, batch: ShardBatch, todo: set[str]) -> tuple[ShardBatch, set[str]]:
+        """The part of `batch` needed to recompute `todo`, and the records whose old output it replaces."""
+        stage = self.stage
+        tables = dict(batch.tables)
+        if stage.retry_scope == "record":
+            if stage.primary == "frames":
+                frames = [f for f in batch.frames if f[stage.record_key] in todo]
+            else:
+                frames = batch.frames
+                tables = {
+                    t: _keep(tbl, stage.record_key, todo) if stage.record_key in tbl.column_names else tbl
+                    for t, tbl in tables.items()
+                }
+            return ShardBatch(batch.shard_id, frames, tables), todo
+        # Image scope: every record of each affected image, with all of that image's context.
+        image_of: dict[str, str] = {}
+        for tbl in tables.values():
+            if {"object_id", "image_id"} <= set(tbl.column_names):
+                image_of.update(
+                    zip(tbl.column("object_id").to_pylist(), tbl.column("image_id").to_pylist(), strict=True)
+                )
+        images = {image_of[k] for k in todo if k in image_of}
+        objects = {o for o, i in image_of.items() if i in images}
+        tables = {
+            t: _keep(tbl, "image_id", images) if "image_id" in tbl.column_names else _keep(tbl, "object_id", objects)
+            for t, tbl in tables.items()
+        }
+        frames = [f for f in batch.frames if f["image_id"] in images]
+        return ShardBatch(batch.shard_id, frames, tables), objects | todo
+
+    def _compute(self, shard_id: int, state: ShardState) -> None:
+        stage, store, fps = self.stage, self.store, self.fingerprints
+        table, key = stage.output_table, stage.record_key
+        name = shard_name(shard_id)
+        data_rel, errors_rel = f"{table}/{name}.parquet", f"errors/{stage.name}/{name}.parquet"
         started = time.perf_counter()
-        frames = load_table(self.store, "frames", shard_id, self.fingerprints["frames"]).to_pylist()
-        tables = {t: load_table(self.store, t, shard_id, self.fingerprints[t]) for t in stage.reads}
-        images = {}
+        frames = load_table(store, "frames", shard_id, fps["frames"]).to_pylist()
+        tables = {t: load_table(store, t, shard_id, fps[t]) for t in stage.reads}
+        batch = ShardBatch(shard_id=shard_id, frames=frames, tables=tables)
+        records = stage.records(batch)
+        old_rows: list[dict[str, Any]] = []
+        old_errors: list[dict[str, Any]] = []
+        replaced: set[str] = set()
+        if state.action == "delta":
+            old_rows = load_table(store, table, shard_id, fps[table]).to_pylist()
+            old_errors = load_table(store, table, shard_id, fps[table], errors_rel).to_pylist()
+            todo = {e["record_id"] for e in old_errors} if state.retry_failed else set()
+            if state.changed:  # records new in the input: neither computed nor failed before
+                seen = {r[key] for r in old_rows} | {e["record_id"] for e in old_errors}
+                todo |= set(records) - seen
+            batch, replaced = self._restrict(batch, todo & set(records))
         if stage.needs_pixels:
             # Decode only images that still have work: an image with no objects is not decoded again.
-            wanted = set(tables[stage.reads[0]].column("image_id").to_pylist()) if stage.reads else None
-            images = self._images(frames, wanted)
-        result = stage.process(ShardBatch(shard_id=shard_id, frames=frames, tables=tables, images=images))
+            wanted = set(batch.tables[stage.reads[0]].column("image_id").to_pylist()) if stage.reads else None
+            batch.images = self._images(batch.frames, wanted)
+        result = stage.process(batch)
         errors = [{**e, "stage": stage.name, "shard_id": shard_id} for e in result.errors]
-        name = shard_name(shard_id)
-        stats = {
-            **result.stats,
-            "rows": len(result.rows),
-            "errors": len(errors),
-            "errors_by_kind": dict(Counter(e["error_kind"] for e in errors)),
-            "seconds": round(time.perf_counter() - started, 4),
-        }
+        if state.action == "delta":
+            tried = Counter()
+            for e in old_errors:
+                if e["record_id"] in replaced:
+                    tried[e["record_id"]] += e["attempts"]
+            for e in errors:  # attempts add up over retries, so a user sees how hard a record was tried
+                e["attempts"] += tried[e["record_id"]]
+            rows = [r for r in old_rows if r[key] not in replaced] + result.rows
+            errors = [e for e in old_errors if e["record_id"] not in replaced] + errors
+        else:
+            rows = result.rows
+        order = _order(records)
+        rows.sort(key=lambda r: order.get(r[key], len(order)))
+        errors.sort(key=lambda e: (order.get(e["record_id"], len(order)), e["record_id"]))
+        old = state.marker if state.action == "delta" else None
+        stats = self._stats(rows, errors, result.stats, old["stats"] if old else {})
+        stats["seconds"] = round((old["stats"].get("seconds", 0.0) if old else 0.0) + time.perf_counter() - started, 4)
+        lineage = [*old.get("lineage", []), data_sha(old)][-MAX_LINEAGE:] if old else []
         commit_shard(
-            self.store,
+            store,
             table,
             shard_id,
-            fingerprint,
-            {
-                f"{table}/{name}.parquet": to_table(stage.output_model, result.rows),
-                f"errors/{stage.name}/{name}.parquet": to_table(ErrorRow, errors),
-            },
+            fps[table],
+            {data_rel: to_table(stage.output_model, rows), errors_rel: to_table(ErrorRow, errors)},
             stats,
+            {"inputs": state.inputs, "lineage": lineage},
         )
-        return {"shard_id": shard_id, "stage": stage.name, "skipped": False}
+
+    @staticmethod
+    def _stats(
+        rows: list[dict[str, Any]], errors: list[dict[str, Any]], new: dict[str, int], old: dict[str, Any]
+    ) -> dict[str, Any]:
+        """Counters of the whole shard: stage counters add up over deltas; what rows can tell is recounted."""
+        stats: dict[str, Any] = {k: v for k, v in old.items() if isinstance(v, int) and not isinstance(v, bool)}
+        for k, v in new.items():
+            stats[k] = stats.get(k, 0) + v
+        stats.update(rows=len(rows), objects=len(rows), errors=len(errors))
+        stats["errors_by_kind"] = dict(Counter(e["error_kind"] for e in errors))
+        if rows and "verdict" in rows[0]:
+            counts = Counter(r["verdict"] for r in rows)
+            stats.update({v: counts.get(v, 0) for v in VERDICTS})
+            if "suppressed" in rows[0]:
+                stats["suppressed"] = sum(bool(r["suppressed"]) for r in rows)
+        return stats
 
 
 __all__ = ["MissingInput", "ShardWorker", "load_table"]

@@ -132,10 +132,12 @@ def commit_shard(
     fingerprint: str,
     tables: dict[str, pa.Table],
     stats: dict[str, Any],
+    provenance: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Commit several files of one (stage, shard) under one marker, written last.
 
-    `tables` maps a relative path (e.g. 'objects/shard-00003.parquet') to its content.
+    `tables` maps a relative path (e.g. 'objects/shard-00003.parquet') to its content. `provenance` holds
+    what the shard was computed from (the sha256 of each input shard, the versions it was merged from).
     """
     store.remove(marker_path(table_name, shard_id))  # an old marker must never vouch for new bytes
     files = {}
@@ -150,6 +152,7 @@ def commit_shard(
         "fingerprint": fingerprint,
         "files": files,
         "stats": stats,
+        **(provenance or {}),
         "committed_at": time.time(),
     }
     store.write_bytes_atomic(marker_path(table_name, shard_id), json.dumps(marker, indent=1).encode())
@@ -160,18 +163,61 @@ def read_marker(store: RunStore, table_name: str, shard_id: int) -> dict[str, An
     return store.read_json(marker_path(table_name, shard_id))
 
 
+def check_files(store: RunStore, marker: dict[str, Any], deep: bool = True) -> str | None:
+    """Why the files a marker lists no longer match it (None when they all do). sha256 only when `deep`."""
+    for rel, entry in marker["files"].items():
+        info = store.fs.get_file_info(store.path(rel))
+        if info.type != pafs.FileType.File:
+            return f"{rel} is missing"
+        if info.size != entry["bytes"]:
+            return f"{rel} has {info.size} bytes, its marker says {entry['bytes']} (truncated or rewritten)"
+        if deep and hashlib.sha256(store.read_bytes(rel)).hexdigest() != entry["sha256"]:
+            return f"{rel} does not match its sha256 (corrupt on disk)"
+    return None
+
+
 def is_committed(store: RunStore, table_name: str, shard_id: int, fingerprint: str, deep: bool = True) -> bool:
     """True if the shard has a marker for `fingerprint` and its files match (sha256 when `deep`)."""
     marker = read_marker(store, table_name, shard_id)
     if marker is None or marker.get("fingerprint") != fingerprint or marker.get("version") != MARKER_VERSION:
         return False
-    for rel, entry in marker["files"].items():
-        info = store.fs.get_file_info(store.path(rel))
-        if info.type != pafs.FileType.File or info.size != entry["bytes"]:
-            return False
-        if deep and hashlib.sha256(store.read_bytes(rel)).hexdigest() != entry["sha256"]:
-            return False
-    return True
+    return check_files(store, marker, deep) is None
+
+
+def data_file(table_name: str, shard_id: int) -> str:
+    return f"{table_name}/{shard_name(shard_id)}.parquet"
+
+
+def data_sha(marker: dict[str, Any]) -> str:
+    """The sha256 of a marker's main data file: the identity of that shard's content."""
+    return marker["files"][data_file(marker["table"], marker["shard_id"])]["sha256"]
+
+
+def failure_path(table_name: str, shard_id: int) -> str:
+    return f"{table_name}/_{shard_name(shard_id)}.failed.json"
+
+
+def record_failure(store: RunStore, table_name: str, shard_id: int, fingerprint: str, error: str) -> None:
+    """Note that a whole (stage, shard) failed; it stays uncommitted and the next run tries it again."""
+    payload = {"table": table_name, "shard_id": shard_id, "fingerprint": fingerprint, "error": error}
+    store.write_bytes_atomic(failure_path(table_name, shard_id), json.dumps({**payload, "at": time.time()}).encode())
+
+
+def read_failure(store: RunStore, table_name: str, shard_id: int) -> dict[str, Any] | None:
+    return store.read_json(failure_path(table_name, shard_id))
+
+
+def remove_temp_files(store: RunStore) -> int:
+    """Delete the temp files that killed writers left behind (dot-prefixed, never read). Returns how many."""
+    if not store.is_local:
+        return 0
+    removed = 0
+    for dirpath, _, names in os.walk(store.root):
+        for name in names:
+            if name.startswith(".") and ".tmp-" in name:
+                os.remove(os.path.join(dirpath, name))
+                removed += 1
+    return removed
 
 
 def read_committed(store: RunStore, rel: str, marker: dict[str, Any]) -> pa.Table:

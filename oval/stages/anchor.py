@@ -37,6 +37,7 @@ class AnchorStage(Stage):
     output_table = "objects"
     output_model = ObjectRow
     reads = ("proposals",)
+    primary = "proposals"
 
     def config(self) -> AnchorConfig:
         return self.run.anchor

@@ -11,6 +11,8 @@ class AnnotateStage(Stage):
     output_table = "annotations"
     output_model = AnnotationRow
     reads = ("objects", "descriptions", "judgments", "pools")
+    primary = "objects"
+    retry_scope = "shard"
 
     def process(self, batch: ShardBatch) -> ShardResult:
         out = ShardResult()

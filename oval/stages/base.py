@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import pyarrow as pa
@@ -68,6 +68,13 @@ class Stage(ABC):
     reads: ClassVar[tuple[str, ...]] = ()
     needs_pixels: ClassVar[bool] = False
     adapter_kinds: ClassVar[tuple[str, ...]] = ()
+    # What one record of this stage is, for errors, output order and `resume --failed-only`: the rows of
+    # `primary` keyed by `record_key`. Each record yields output rows or an error row, never silence.
+    primary: ClassVar[str] = "frames"
+    record_key: ClassVar[str] = "object_id"
+    # How much must be recomputed to retry one record exactly as an uninterrupted run would have computed it:
+    # the record alone, every record of its image (the judge deduplicates within an image), or the shard.
+    retry_scope: ClassVar[Literal["record", "image", "shard"]] = "record"
 
     def __init__(self, run: RunConfig) -> None:
         self.run = run
@@ -82,6 +89,11 @@ class Stage(ABC):
         if missing:
             raise ValueError(f"stage {self.name} needs adapters {sorted(missing)}")
         self.adapters = adapters
+
+    def records(self, batch: ShardBatch) -> list[str]:
+        """The keys of the records this stage owes a row or an error for, in output order."""
+        table = batch.frames if self.primary == "frames" else batch.rows(self.primary)
+        return [r[self.record_key] for r in table]
 
     @abstractmethod
     def process(self, batch: ShardBatch) -> ShardResult:

@@ -35,6 +35,7 @@ class DescribeStage(Stage):
     output_table = "descriptions"
     output_model = DescriptionRow
     reads = ("proposals",)
+    primary = "proposals"
     needs_pixels = True
     adapter_kinds = ("captioner", "condenser")
 

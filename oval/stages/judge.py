@@ -46,11 +46,18 @@ class JudgeStage(Stage):
     output_table = "judgments"
     output_model = JudgmentRow
     reads = ("objects", "descriptions")
+    primary = "descriptions"
+    retry_scope = "image"
     needs_pixels = True
     adapter_kinds = ("judge",)
 
     def config(self) -> JudgeConfig:
         return self.run.judge
+
+    def records(self, batch: ShardBatch) -> list[str]:
+        # An object whose anchor failed has a description but nothing to judge; it is in anchor's errors.
+        anchored = {o["object_id"] for o in batch.rows("objects")}
+        return [d["object_id"] for d in batch.rows("descriptions") if d["object_id"] in anchored]
 
     def process(self, batch: ShardBatch) -> ShardResult:
         out = ShardResult()

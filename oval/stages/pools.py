@@ -31,6 +31,8 @@ class PoolsStage(Stage):
     output_table = "pools"
     output_model = PoolRow
     reads = ("descriptions", "judgments")
+    primary = "judgments"
+    retry_scope = "shard"  # distractors are drawn from the shard's vocabulary
     adapter_kinds = ("pools",)
 
     def config(self) -> PoolsConfig:

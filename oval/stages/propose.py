@@ -63,6 +63,8 @@ class ProposeStage(Stage):
     output_table = "proposals"
     output_model = ProposalRow
     needs_pixels = True
+    primary = "frames"
+    record_key = "image_id"
 
     @property
     def adapter_kinds(self) -> tuple[str, ...]:  # type: ignore[override]

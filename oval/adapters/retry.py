@@ -1,0 +1,89 @@
+"""Retries with capped exponential backoff for transient model failures.
+
+Adapters raise `TransientModelError` (or let a known transient exception through, see `is_transient`) for
+failures worth another try: timeouts, refused connections, HTTP 429 and 5xx. Anything else is permanent and
+is not retried. After the last attempt the item becomes a `ModelError` carrying the attempt count, which the
+stage stores in the errors table; nothing is raised past the adapter.
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from collections.abc import Callable
+from typing import TypeVar
+
+from oval.adapters.base import ModelError
+from oval.config import RetryConfig
+
+T = TypeVar("T")
+
+TRANSIENT_HTTP_STATUS = frozenset({408, 409, 425, 429, 500, 502, 503, 504})
+
+
+class TransientModelError(Exception):
+    """A failure that may succeed when tried again (the server was busy, slow or briefly unreachable)."""
+
+    def __init__(self, message: str, kind: str = "unavailable") -> None:
+        super().__init__(message)
+        self.kind = kind
+
+
+class PermanentModelError(Exception):
+    """A failure that will not go away by retrying (bad request, unparseable answer after re-asking)."""
+
+    def __init__(self, message: str, kind: str = "model") -> None:
+        super().__init__(message)
+        self.kind = kind
+
+
+def is_transient(exc: BaseException) -> bool:
+    """Transient by type: our own marker, timeouts and connection errors, or an HTTP status worth retrying."""
+    if isinstance(exc, TransientModelError | TimeoutError | ConnectionError):
+        return True
+    status = getattr(exc, "status_code", None)
+    if status is None:
+        status = getattr(getattr(exc, "response", None), "status_code", None)
+    if isinstance(status, int):
+        return status in TRANSIENT_HTTP_STATUS
+    # The openai client's timeout and connection errors carry no status; match them by name to avoid importing it.
+    return type(exc).__name__ in {"APITimeoutError", "APIConnectionError", "ReadTimeout", "ConnectTimeout"}
+
+
+def backoff_seconds(policy: RetryConfig, attempt: int, rng: random.Random) -> float:
+    """Wait before attempt `attempt + 1` (attempt counts from 1): exponential, capped, with jitter taken off."""
+    wait = min(policy.max_backoff_s, policy.initial_backoff_s * policy.multiplier ** (attempt - 1))
+    return wait * (1.0 - policy.jitter * rng.random())
+
+
+def call_with_retries(
+    fn: Callable[[int], T],
+    policy: RetryConfig,
+    sleep: Callable[[float], None] = time.sleep,
+    rng: random.Random | None = None,
+) -> T | ModelError:
+    """Call `fn(attempt)` until it returns, a permanent error occurs, or `policy.max_attempts` is reached."""
+    rng = rng or random.Random()
+    for attempt in range(1, policy.max_attempts + 1):
+        try:
+            return fn(attempt)
+        except PermanentModelError as exc:
+            return ModelError(exc.kind, str(exc), attempt)
+        except Exception as exc:
+            if not is_transient(exc):
+                raise
+            if attempt == policy.max_attempts:
+                timeout = "timeout" in type(exc).__name__.lower()
+                kind = getattr(exc, "kind", None) or ("timeout" if timeout else "unavailable")
+                return ModelError(kind, f"gave up after {attempt} attempts: {exc}", attempt)
+            sleep(backoff_seconds(policy, attempt, rng))
+    raise AssertionError("unreachable")  # the loop always returns
+
+
+__all__ = [
+    "PermanentModelError",
+    "TransientModelError",
+    "backoff_seconds",
+    "call_with_retries",
+    "is_transient",
+]

@@ -1,0 +1,46 @@
+"""`oval status`: what a run has done, what failed and why, and what to run next."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from oval.pipeline.run import RunConflict
+from oval.pipeline.status import RunStatus, run_status
+
+
+def print_status(status: RunStatus, console: Console) -> None:
+    table = Table(title=f"{status.run_dir}  ({status.dataset}, {status.proposer}, {status.shards} shards)")
+    for column in ("stage", "done", "failed", "pending", "rows", "failed records", "why pending"):
+        table.add_column(column, justify="right" if column in ("done", "failed", "pending", "rows") else "left")
+    for s in status.stages:
+        kinds = ", ".join(f"{k}: {n}" for k, n in sorted(s.records_failed.items())) or "-"
+        why = ", ".join(f"{r} ({n})" for r, n in s.pending_reasons.items()) or "-"
+        table.add_row(s.stage, f"{s.done}/{s.shards}", str(s.failed), str(s.pending), str(s.rows), kinds, why)
+    console.print(table)
+    for line in status.failed_shards:
+        console.print(f"[red]failed[/red] {line}")
+    for line in status.corrupt:
+        console.print(f"[yellow]corrupt[/yellow] {line}")
+    console.print(status.next_step())
+
+
+def status_command(
+    run_dir: Annotated[str, typer.Argument(help="Run directory made by `oval label`.")],
+    verify: Annotated[bool, typer.Option(help="Also check every committed file against its sha256.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the status as JSON.")] = False,
+) -> None:
+    """Per stage: shards done / failed / pending, records failed by kind, and what to run next."""
+    try:
+        status = run_status(run_dir, verify=verify)
+    except RunConflict as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from exc
+    if as_json:
+        typer.echo(json.dumps(status.to_dict(), indent=1))
+    else:
+        print_status(status, Console(width=160))

@@ -1,0 +1,98 @@
+"""`oval status`: per stage, shards done / failed / pending and records failed by kind, read from markers.
+
+Read-only and Ray-free. The fingerprints are recomputed from the run's stored config with the code that is
+installed now, so the status says what a `resume` would do, including shards made stale by a code change.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from oval.pipeline.fingerprint import stage_fingerprints
+from oval.pipeline.run import RUN_FILE, load_run
+from oval.pipeline.state import shard_state
+from oval.sharding import RunStore, read_failure
+from oval.stages import STAGES
+
+
+@dataclass
+class StageStatus:
+    stage: str
+    shards: int
+    done: int = 0
+    failed: int = 0  # the stage raised on the shard; it is retried by the next label or resume
+    pending: int = 0  # not computed, stale, or waiting for an upstream shard
+    rows: int = 0
+    records_failed: dict[str, int] = field(default_factory=dict)  # error kind -> records
+    pending_reasons: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass
+class RunStatus:
+    run_dir: str
+    dataset: str
+    proposer: str
+    shards: int
+    stages: list[StageStatus]
+    failed_shards: list[str]
+    corrupt: list[str]
+
+    @property
+    def records_failed(self) -> int:
+        return sum(sum(s.records_failed.values()) for s in self.stages)
+
+    @property
+    def complete(self) -> bool:
+        return all(s.done == s.shards for s in self.stages)
+
+    def next_step(self) -> str:
+        if not self.complete:
+            left = max(s.shards - s.done for s in self.stages)
+            return f"{left} shard(s) not finished: run `oval resume {self.run_dir}`"
+        if self.records_failed:
+            return (
+                f"complete; {self.records_failed} record(s) failed: `oval resume {self.run_dir} --failed-only` "
+                "retries exactly those"
+            )
+        return "complete, nothing failed"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**asdict(self), "complete": self.complete, "next_step": self.next_step()}
+
+
+def run_status(run_dir: str, verify: bool = False) -> RunStatus:
+    """The state of every (stage, shard) of a run; `verify` also checks each committed file's sha256."""
+    run = load_run(run_dir)
+    store = RunStore.open(run.run_dir)
+    fingerprints = stage_fingerprints(run)
+    shard_ids = list(range((store.read_json(RUN_FILE) or {}).get("shards", 0)))
+    stages, failed, corrupt = [], [], []
+    for cls in STAGES:
+        stage = cls(run)
+        table = stage.output_table
+        st = StageStatus(stage=stage.name, shards=len(shard_ids))
+        kinds: Counter[str] = Counter()
+        reasons: Counter[str] = Counter()
+        for s in shard_ids:
+            state = shard_state(store, stage, s, fingerprints, deep=verify)
+            failure = read_failure(store, table, s)
+            if state.action == "skip":
+                st.done += 1
+                st.rows += state.marker["stats"].get("rows", 0)
+                kinds.update(state.marker["stats"].get("errors_by_kind", {}))
+            elif failure and failure.get("fingerprint") == fingerprints[table]:
+                st.failed += 1
+                failed.append(f"{stage.name} shard-{s:05d}: {failure['error'].splitlines()[0]}")
+            else:
+                st.pending += 1
+                reasons[state.reason] += 1
+                if state.corrupt:
+                    corrupt.append(f"{table}/shard-{s:05d}: {state.reason}")
+        st.records_failed, st.pending_reasons = dict(kinds), dict(reasons)
+        stages.append(st)
+    return RunStatus(store.root, run.dataset, run.proposer, len(shard_ids), stages, failed, corrupt)
+
+
+__all__ = ["RunStatus", "StageStatus", "run_status"]
