@@ -1,0 +1,148 @@
+"""Resume through the CLI and Ray: kill -9 at several points, a dying worker, flaky servers, config edits."""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from oval.cli.main import app
+
+from .serial import digests
+
+runner = CliRunner()
+ARGS = ["--limit", "16", "--shard-size", "4"]  # 4 shards, so a kill can land between any two commits
+MARKERS = 4 * 7  # frames + six stages, per shard
+
+
+def _label(run_dir: Path, demo_root: str, *extra: str):
+    return runner.invoke(app, ["label", "demo", "--root", demo_root, "--run-dir", str(run_dir), *ARGS, *extra])
+
+
+def _config(path: Path, values: dict) -> str:
+    path.write_text(yaml.safe_dump(values))
+    return str(path)
+
+
+def _markers(run_dir: Path) -> int:
+    return len(glob.glob(f"{run_dir}/*/_shard-*.done.json"))
+
+
+def _committed_at(run_dir: Path) -> dict[str, float]:
+    return {
+        p.parent.name + "/" + p.name: json.loads(p.read_text())["committed_at"]
+        for p in sorted(run_dir.glob("*/_shard-*.done.json"))
+    }
+
+
+@pytest.fixture(scope="module")
+def reference(ray_session, demo_root, tmp_path_factory) -> Path:
+    run_dir = tmp_path_factory.mktemp("reference") / "run"
+    result = _label(run_dir, demo_root)
+    assert result.exit_code == 0, result.output
+    return run_dir
+
+
+@pytest.mark.parametrize("kill_after", [1, 9, 20])
+def test_kill_9_then_rerun_gives_exactly_the_uninterrupted_result(reference, demo_root, tmp_path, kill_after):
+    run_dir = tmp_path / "run"
+    cmd = [sys.executable, "-m", "oval.cli.main", "label", "demo", "--root", demo_root, "--run-dir", str(run_dir)]
+    # Its own session, so SIGKILL takes the driver and its local Ray (raylet, workers) down together.
+    proc = subprocess.Popen(
+        [*cmd, *ARGS], start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    deadline = time.time() + 120
+    while _markers(run_dir) < kill_after and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert _markers(run_dir) < MARKERS, "the run finished before it could be killed"
+
+    result = _label(run_dir, demo_root)
+    assert result.exit_code == 0, result.output
+    assert digests(run_dir) == digests(reference)  # same files, same bytes: nothing missing, nothing twice
+    assert not [p for p in run_dir.rglob(".*") if ".tmp-" in p.name]  # killed writers' temp files are gone
+    status = runner.invoke(app, ["status", str(run_dir), "--json"])
+    assert json.loads(status.output)["next_step"] == "complete, nothing failed"
+
+
+def test_a_worker_killed_mid_shard_is_restarted_without_duplicates(reference, demo_root, tmp_path):
+    crash = tmp_path / "crashed"
+    cfg = _config(tmp_path / "crash.yaml", {"fake": {"fault_kinds": ["captioner"], "crash_file": str(crash)}})
+    result = _label(tmp_path / "run", demo_root, "--config", cfg)
+    assert result.exit_code == 0, result.output
+    assert crash.exists() and "killed by fault injection" in crash.read_text()  # a describe actor did die
+    assert digests(tmp_path / "run") == digests(reference)
+
+
+def test_flaky_servers_lose_nothing_and_failed_records_are_retried_exactly(reference, demo_root, tmp_path):
+    flaky = {"fault_kinds": ["captioner", "condenser", "judge", "pools"], "transient_failure_rate": 0.4}
+    retry = {"initial_backoff_s": 0.0}
+    result = _label(
+        tmp_path / "flaky", demo_root, "--config", _config(tmp_path / "f.yaml", {"fake": flaky, "retry": retry})
+    )
+    assert result.exit_code == 0, result.output
+    assert "failed records │ none" in result.output
+    assert digests(tmp_path / "flaky") == digests(reference)
+
+    broken = {**flaky, "permanent_failure_rate": 0.1}
+    run_dir = tmp_path / "broken"
+    result = _label(run_dir, demo_root, "--config", _config(tmp_path / "b.yaml", {"fake": broken, "retry": retry}))
+    assert result.exit_code == 0, result.output  # no image failed: object records are below the threshold
+    status = json.loads(runner.invoke(app, ["status", str(run_dir), "--json"]).output)
+    failed = {s["stage"]: s["records_failed"] for s in status["stages"] if s["records_failed"]}
+    assert set(failed) <= {"describe", "judge", "pools"} and all(set(k) == {"model"} for k in failed.values())
+    assert "--failed-only" in status["next_step"] and status["complete"]
+    text = runner.invoke(app, ["status", str(run_dir)]).output
+    assert "describe" in text and "model:" in text and "4/4" in text
+
+    healed = _config(tmp_path / "h.yaml", {"fake": {"fault_kinds": []}})
+    result = runner.invoke(app, ["resume", str(run_dir), "--failed-only", "--config", healed])
+    assert result.exit_code == 0, result.output
+    assert "failed records │ none" in result.output
+    assert digests(run_dir) == digests(reference)
+
+
+def test_a_judge_change_rewrites_judge_pools_and_annotations_only(reference, demo_root, tmp_path):
+    run_dir = tmp_path / "run"
+    shutil.copytree(reference, run_dir)
+    before = _committed_at(run_dir)
+    before_digests = digests(run_dir)
+    result = _label(run_dir, demo_root, "--config", _config(tmp_path / "j.yaml", {"judge": {"reasoning": "none"}}))
+    assert result.exit_code == 0, result.output
+    after = _committed_at(run_dir)
+    rewritten = sorted({k.split("/")[0] for k in before if after[k] != before[k]})
+    assert rewritten == ["annotations", "judgments", "pools"]
+    kept = [k for k in digests(run_dir) if k.split("/")[0] in ("frames", "proposals", "objects", "descriptions")]
+    assert all(digests(run_dir)[k] == before_digests[k] for k in kept)
+
+
+def test_a_corrupt_committed_file_is_found_and_recomputed(reference, demo_root, tmp_path):
+    run_dir = tmp_path / "run"
+    shutil.copytree(reference, run_dir)
+    target = run_dir / "annotations" / "shard-00002.parquet"
+    data = bytearray(target.read_bytes())
+    data[len(data) // 3] ^= 0xFF
+    target.write_bytes(bytes(data))
+    verify = runner.invoke(app, ["status", str(run_dir), "--verify"])
+    assert "corrupt annotations/shard-00002" in verify.output
+    result = _label(run_dir, demo_root)
+    assert result.exit_code == 0, result.output
+    assert "recomputing annotations/shard-00002" in result.output and "1 of 4 shards computed" in result.output
+    assert digests(run_dir) == digests(reference)
+
+
+def test_status_and_resume_name_a_missing_run_directory(tmp_path):
+    for cmd in (["status", str(tmp_path / "nope")], ["resume", str(tmp_path / "nope")]):
+        result = runner.invoke(app, cmd)
+        assert result.exit_code == 2 and "no such run directory" in result.output
