@@ -8,10 +8,12 @@ LIMIT ?=
 ROOT ?=
 DATA_ROOT ?= $(ROOT)
 RUN_DIR ?=
+RUN ?= runs/$(DATASET)-$(PROPOSER)
+FAILED_ONLY ?=
 
 LABEL_ARGS := --proposer $(PROPOSER) $(if $(LIMIT),--limit $(LIMIT)) $(if $(DATA_ROOT),--root $(DATA_ROOT)) $(if $(RUN_DIR),--run-dir $(RUN_DIR))
 
-.PHONY: install label test lint format clean
+.PHONY: install label resume status test lint format clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +27,13 @@ install: $(BIN)/.installed
 
 label: install
 	$(BIN)/oval label $(DATASET) $(LABEL_ARGS)
+
+# Continue a run from its run.json (RUN=runs/demo-sparse); FAILED_ONLY=1 retries only the failed records.
+resume: install
+	$(BIN)/oval resume $(RUN) $(if $(FAILED_ONLY),--failed-only)
+
+status: install
+	$(BIN)/oval status $(RUN)
 
 test: install
 	$(BIN)/pytest

@@ -16,6 +16,7 @@ from PIL import Image, ImageFile, ImageOps
 ImageFile.LOAD_TRUNCATED_IMAGES = False
 
 MAX_PIXELS = 100_000_000  # far beyond any camera frame in the paper's datasets; larger is a decompression bomb
+Image.MAX_IMAGE_PIXELS = MAX_PIXELS  # Pillow's own guard (warns above, raises above twice this) on the same cap
 MAX_BYTES = 200 * 1024 * 1024
 SUPPORTED_FORMATS = frozenset({"JPEG", "PNG", "BMP", "TIFF", "WEBP"})
 
@@ -67,7 +68,7 @@ def decode_image(data: bytes, name: str) -> np.ndarray:
     except ImageDecodeError:
         raise
     except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
-        raise ImageDecodeError("decompression_bomb", f"{name}: {exc}") from exc
+        raise ImageDecodeError("decompression_bomb", f"{name}: over the {MAX_PIXELS}-pixel cap ({exc})") from exc
     except Image.UnidentifiedImageError as exc:
         raise ImageDecodeError("not_an_image", f"{name}: not a decodable image") from exc
     except (OSError, ValueError, SyntaxError) as exc:

@@ -23,6 +23,8 @@ log = logging.getLogger(__name__)
 def init_ray(address: str | None) -> None:
     import ray
 
+    for name in ("ray", "ray.data", "ray.data._internal"):
+        logging.getLogger(name).setLevel(logging.ERROR)
     if ray.is_initialized():
         return
     address = address or os.environ.get("RAY_ADDRESS")
@@ -36,7 +38,7 @@ def init_ray(address: str | None) -> None:
     else:
         # Local instance: loopback only, no dashboard (Ray lets any client run arbitrary code).
         ray.init(include_dashboard=False, _node_ip_address="127.0.0.1", **quiet)
-    for name in ("ray", "ray.data", "ray.data._internal"):
+    for name in ("ray", "ray.data", "ray.data._internal"):  # ray.init reconfigures its loggers
         logging.getLogger(name).setLevel(logging.ERROR)
 
 
