@@ -66,10 +66,20 @@ def label_command(
             config,
         )
         summary = label(run, console)
+    except KeyboardInterrupt:
+        _interrupted(run.run_dir)
     except (DatasetError, RunConflict, ValueError) as exc:
         typer.echo(f"error: {exc}", err=True)  # one unwrapped line, whatever the terminal width
         raise typer.Exit(2) from exc
     finish(summary, run, console)
+
+
+def _interrupted(run_dir: str) -> None:
+    typer.echo(
+        f"interrupted: every committed shard is kept; `oval resume {run_dir}` (or the same command) finishes the rest",
+        err=True,
+    )
+    raise typer.Exit(130)
 
 
 def finish(summary: RunSummary, run: RunConfig, console: Console) -> None:
@@ -107,6 +117,8 @@ def resume_command(
     try:
         run = load_run(run_dir, config)
         summary = label(run, console, retry_failed=True, failed_only=failed_only)
+    except KeyboardInterrupt:
+        _interrupted(run.run_dir)
     except (DatasetError, RunConflict, ValueError) as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from exc

@@ -23,8 +23,12 @@ def _interior(mask: np.ndarray) -> tuple[int, int, float]:
     crop = mask[y0 : ys.max() + 1, x0 : xs.max() + 1]  # outside the bbox is background: same answer, less work
     padded = np.pad(crop.astype(np.uint8), 1)  # the image border counts as the mask's boundary
     dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
-    y, x = np.unravel_index(int(np.argmax(dist)), dist.shape)
-    return int(x) + x0, int(y) + y0, float(dist[y, x])
+    # The exact transform's values are square roots of integers, but OpenCV's SIMD paths round the last bits
+    # differently from process to process, which flips ties. Rounded squares are exact integers, so the
+    # maximum (and the row-major tie-break) is the same on every worker.
+    squared = np.rint(dist.astype(np.float64) ** 2).astype(np.int64)
+    y, x = np.unravel_index(int(np.argmax(squared)), squared.shape)
+    return int(x) + x0, int(y) + y0, float(np.sqrt(squared[y, x]))
 
 
 def normalize(px: int, size: int) -> int:
@@ -36,6 +40,7 @@ class AnchorStage(Stage):
     name = "anchor"
     output_table = "objects"
     output_model = ObjectRow
+    version = 2  # 2: tie-break on exact integer squared distances
     reads = ("proposals",)
     primary = "proposals"
 

@@ -60,6 +60,7 @@ def dense_proposals(image: np.ndarray, segmentor: Segmentor, cfg: ProposeConfig)
 
 class ProposeStage(Stage):
     name = "propose"
+    version = 2  # 2: dense query points use the deterministic interior point
     output_table = "proposals"
     output_model = ProposalRow
     needs_pixels = True

@@ -2,7 +2,7 @@ import numpy as np
 
 from oval.masks import encode_rle
 from oval.stages import AnchorStage
-from oval.stages.anchor import interior_point, normalize
+from oval.stages.anchor import _interior, interior_point, normalize
 from tests.stages.helpers import batch, make_stage
 
 
@@ -76,3 +76,10 @@ def test_center_anchor_can_fall_outside_a_ring_while_interior_never_does():
     )
     assert mask[interior["anchor_px_y"], interior["anchor_px_x"]]
     assert not mask[center["anchor_px_y"], center["anchor_px_x"]]
+
+
+def test_ties_go_to_the_first_pixel_in_row_major_order_with_an_exact_distance():
+    mask = np.zeros((20, 30), bool)
+    mask[5:11, 7:17] = True  # 6 rows x 10 columns: the maximum (3) is shared by 2 x 6 pixels
+    x, y, depth = _interior(mask)
+    assert (x, y, depth) == (7 + 2, 5 + 2, 3.0)
