@@ -52,6 +52,12 @@ class AnchorConfig(_Config):
 
 class DescribeConfig(_Config):
     max_label_words: int = Field(default=6, ge=1, description="A label longer than this is a parse error.")
+    max_asks: int = Field(
+        default=2,
+        ge=1,
+        description="Times a caption or condensed answer that fails validation (empty, looping, too long) is "
+        "asked for before the object is recorded as a parse error.",
+    )
 
 
 class JudgeConfig(_Config):
@@ -110,6 +116,13 @@ class FakeConfig(_Config):
     )
     permanent_failure_rate: float = Field(
         default=0.0, ge=0, le=1, description="Fault injection: share of items whose every call fails."
+    )
+    malformed_output_rate: float = Field(
+        default=0.0,
+        ge=0,
+        le=1,
+        description="Fault injection: share of items whose first answer is malformed (an empty caption, a "
+        "looping label).",
     )
     crash_file: str | None = Field(
         default=None,

@@ -10,11 +10,22 @@ from oval.imaging import ImageDecodeError
 from oval.masks import decode_rle
 from oval.schemas import DescriptionRow
 from oval.stages.base import ShardBatch, ShardResult, Stage
+from oval.stages.reask import ask_until_valid
 from oval.text import clean_text, has_repetition
 
 MAX_LONG_CHARS = 4000
 MAX_LABEL_CHARS = 80
 MAX_SHORT_CHARS = 300
+
+
+def check_caption(text: str) -> str | ModelError:
+    """A caption fit to condense, or why not."""
+    text = clean_text(text, MAX_LONG_CHARS)
+    if not text:
+        return ModelError("parse", "empty caption")
+    if has_repetition(text, n=3, max_repeats=4):
+        return ModelError("parse", f"caption repeats itself: {text[:60]!r}")
+    return text
 
 
 def check_condensed(c: Condensed, cfg: DescribeConfig) -> tuple[str, str] | ModelError:
@@ -49,6 +60,7 @@ class DescribeStage(Stage):
             by_image[p["image_id"]].append(p)
         captioner: Captioner = self.adapters["captioner"]  # type: ignore[assignment]
         condenser: Condenser = self.adapters["condenser"]  # type: ignore[assignment]
+        cfg = self.run.describe
         for iid, props in by_image.items():
             image = batch.images.get(iid)
             if image is None or isinstance(image, ImageDecodeError):
@@ -56,16 +68,18 @@ class DescribeStage(Stage):
                     out.fail(p["object_id"], "decode", f"image {iid} could not be decoded for describe")
                 continue
             masks = [decode_rle(p["mask_rle"], p["height"], p["width"]) for p in props]
-            captions = captioner.describe(image, masks)
-            ok = [
-                (p, clean_text(c, MAX_LONG_CHARS)) for p, c in zip(props, captions, strict=True) if isinstance(c, str)
-            ]
-            for p, c in zip(props, captions, strict=True):
-                if isinstance(c, ModelError):
-                    out.fail_model(p["object_id"], c)
-            condensed = condenser.condense([text for _, text in ok])
-            for (p, text), c in zip(ok, condensed, strict=True):
-                checked = c if isinstance(c, ModelError) else check_condensed(c, self.run.describe)
+            captions = ask_until_valid(
+                masks, lambda ms, image=image: captioner.describe(image, ms), check_caption, cfg.max_asks
+            )
+            ok = []
+            for p, caption in zip(props, captions, strict=True):
+                if isinstance(caption, ModelError):
+                    out.fail_model(p["object_id"], caption)
+                else:
+                    ok.append((p, caption))
+            texts = [text for _, text in ok]
+            condensed = ask_until_valid(texts, condenser.condense, lambda c: check_condensed(c, cfg), cfg.max_asks)
+            for (p, text), checked in zip(ok, condensed, strict=True):
                 if isinstance(checked, ModelError):
                     out.fail_model(p["object_id"], checked)
                     continue

@@ -77,6 +77,19 @@ class ProposeStage(Stage):
         return {"proposer": self.run.proposer, **{k: v for k, v in cfg.items() if k.startswith(prefix)}}
 
     def _masks(self, image: np.ndarray) -> list[tuple[np.ndarray, float, str | None]] | ModelError:
+        masks = self._raw_masks(image)
+        if isinstance(masks, ModelError):
+            return masks
+        for mask, score, _ in masks:  # an answer that does not fit the image is an error, never a label
+            if mask.shape != image.shape[:2] or mask.dtype != bool:
+                return ModelError(
+                    "parse", f"proposer returned a {mask.dtype} {mask.shape} mask for a {image.shape[:2]} image"
+                )
+            if not 0.0 <= score <= 1.0 or score != score:
+                return ModelError("parse", f"proposer returned score {score!r} outside [0, 1]")
+        return masks
+
+    def _raw_masks(self, image: np.ndarray) -> list[tuple[np.ndarray, float, str | None]] | ModelError:
         if self.run.proposer == "sparse":
             detector: Detector = self.adapters["detector"]  # type: ignore[assignment]
             (result,) = detector.detect([image])

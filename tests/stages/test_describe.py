@@ -58,3 +58,23 @@ def test_describe_stage_writes_one_row_per_object():
     ).process(b)
     (row,) = result.rows
     assert row["object_id"] == "o1" and row["label"].startswith("red ") and "red" in row["long_description"]
+
+
+def _described(**overrides):
+    image, mask = _scene()
+    iid = batch([image]).frames[0]["image_id"]
+    proposals = [{"image_id": iid, "object_id": "o1", "mask_rle": encode_rle(mask), "height": 480, "width": 640}]
+    b = batch([image], proposals=proposals)
+    return make_stage(DescribeStage, **overrides).process(b)
+
+
+def test_malformed_answers_are_asked_again_then_recorded_never_labeled():
+    clean = _described()
+    for kind in ("captioner", "condenser"):
+        faults = {"fault_kinds": [kind], "malformed_output_rate": 1.0}  # every first answer is malformed
+        assert _described(fake=faults).rows == clean.rows  # the second answer is fine and is used
+        once = _described(fake=faults, describe={"max_asks": 1})
+        assert once.rows == []
+        (error,) = once.errors
+        assert error["error_kind"] == "parse" and error["attempts"] == 1 and "asked 1 times" in error["message"]
+        assert ("empty caption" if kind == "captioner" else "repetitive") in error["message"]

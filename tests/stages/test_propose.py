@@ -78,3 +78,32 @@ def test_a_failed_prompt_does_not_end_the_dense_loop(demo_images):
     masks = dense_proposals(demo_images[0], _FirstPromptFails(), ProposeConfig())
     assert len(masks) >= 10
     assert np.stack([m.mask for m in masks]).any(axis=0).mean() > 0.8  # most of the image ends up covered
+
+
+class _BrokenDetector:
+    """Answers that do not fit the image: a mask of the wrong size, then a score out of range."""
+
+    def __init__(self, answer):
+        self.answer = answer
+
+    def identity(self):
+        return {"kind": "broken"}
+
+    def detect(self, images):
+        return [self.answer for _ in images]
+
+
+def test_detections_that_do_not_fit_the_image_are_errors_not_labels(demo_images):
+    from oval.adapters.base import Detection
+
+    image = demo_images[0]
+    h, w = image.shape[:2]
+    for answer, why in (
+        ([Detection(mask=np.ones((h // 2, w), bool), score=0.9, label=None)], "mask for a"),
+        ([Detection(mask=np.ones((h, w), bool), score=1.7, label=None)], "outside [0, 1]"),
+    ):
+        stage = make_stage(ProposeStage)
+        stage.setup({"detector": _BrokenDetector(answer)})
+        result = stage.process(batch([image]))
+        assert result.rows == [] and len(result.errors) == 1
+        assert result.errors[0]["error_kind"] == "parse" and why in result.errors[0]["message"]

@@ -14,7 +14,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from oval.adapters.base import Adapter, ModelError
+from oval.adapters.base import Adapter, Condensed, ModelError
 from oval.adapters.retry import PermanentModelError, TransientModelError, call_with_retries
 from oval.config import FakeConfig, RetryConfig
 from oval.ids import unit_float
@@ -34,6 +34,7 @@ class FaultyAdapter:
     def __init__(self, inner: Adapter, kind: str, faults: FakeConfig, retry: RetryConfig, seed: int) -> None:
         self.inner, self.kind, self.faults, self.retry, self.seed = inner, kind, faults, retry, seed
         self.calls = 0  # attempts made, for tests that count retries
+        self.answers: dict[str, int] = {}  # answers given per item, so only the first can be malformed
 
     def identity(self) -> dict[str, Any]:
         return self.inner.identity()  # faults model the server's health, not the model
@@ -48,6 +49,12 @@ class FaultyAdapter:
         except FileExistsError:
             return
         os._exit(17)
+
+    def _malformed(self, key: str) -> bool:
+        """Whether this answer for `key` is to be malformed: the first one, for the chosen share of items."""
+        self.answers[key] = self.answers.get(key, 0) + 1
+        chosen = unit_float(self.seed, "malformed", self.kind, key) < self.faults.malformed_output_rate
+        return chosen and self.answers[key] == 1
 
     def _call(self, key: str, one: Callable[[], R]) -> R | ModelError:
         def attempt(n: int) -> R:
@@ -74,10 +81,22 @@ class FaultyAdapter:
         return [self._call(f"{key}:{p}", lambda p=p: self.inner.segment(inner, [p])[0]) for p in points]
 
     def describe(self, image: np.ndarray, masks: list[np.ndarray]) -> list[Any]:
-        return [self._call(_digest(m), lambda m=m: self.inner.describe(image, [m])[0]) for m in masks]
+        out = []
+        for m in masks:
+            key = _digest(m)
+            answer = self._call(key, lambda m=m: self.inner.describe(image, [m])[0])
+            out.append("" if self._malformed(key) and isinstance(answer, str) else answer)
+        return out
 
     def condense(self, texts: list[str]) -> list[Any]:
-        return [self._call(_digest(t), lambda t=t: self.inner.condense([t])[0]) for t in texts]
+        out = []
+        for t in texts:
+            key = _digest(t)
+            answer = self._call(key, lambda t=t: self.inner.condense([t])[0])
+            if self._malformed(key) and isinstance(answer, Condensed):  # a generation stuck in a loop
+                answer = Condensed(label="chair chair chair chair", description="a chair " * 12)
+            out.append(answer)
+        return out
 
     def judge(self, image: np.ndarray, requests: list[Any]) -> list[Any]:
         return [self._call(r.object_id, lambda r=r: self.inner.judge(image, [r])[0]) for r in requests]
