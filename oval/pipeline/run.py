@@ -148,7 +148,8 @@ def plan(
 ) -> Plan:
     """What each (stage, shard) needs, from the markers and (with `deep`) the sha256 of every committed file.
 
-    A corrupt file loses its marker here, so it is recomputed and no worker trusts it on a size match.
+    A corrupt file loses its marker here, so it is recomputed and no worker trusts it on a size match; a
+    shard made under another fingerprint is deleted with its errors.
     Files are hashed on a thread pool: hashing releases the GIL, and on object storage the reads overlap.
     """
     stages = [cls(run) for cls in STAGES]
@@ -160,6 +161,10 @@ def plan(
             if state.corrupt:
                 corrupt.append(f"{stage.output_table}/{shard_name(shard_id)}: {state.reason}")
                 store.remove(marker_path(stage.output_table, shard_id))
+            elif state.stale:
+                # Superseded by a new config: removed now, so a table never holds two configs' rows, even
+                # while (or if) the recomputation is interrupted.
+                _drop_shard(store, stage.output_table, shard_id)
             states[stage.name] = state
         return shard_id, states, corrupt
 

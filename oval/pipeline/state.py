@@ -28,6 +28,7 @@ class ShardState:
     changed: list[str] = field(default_factory=list)  # inputs that differ from what the marker recorded
     retry_failed: bool = False  # a delta that retries the stage's own failed records
     corrupt: bool = False  # the committed files no longer match their marker
+    stale: bool = False  # committed under another fingerprint (config, code or model changed)
 
 
 def input_state(
@@ -53,15 +54,18 @@ def shard_state(
     retry_failed: bool = False,
     deep: bool = False,
 ) -> ShardState:
+    marker = read_marker(store, stage.output_table, shard_id)
+    stale = marker is not None and (
+        marker.get("version") != MARKER_VERSION or marker.get("fingerprint") != fingerprints[stage.output_table]
+    )
     ready = input_state(store, stage, shard_id, fingerprints)
     if isinstance(ready, str):
-        return ShardState("blocked", ready)
+        return ShardState("blocked", ready, stale=stale)
     inputs, lineage = ready
-    marker = read_marker(store, stage.output_table, shard_id)
     if marker is None:
         return ShardState("full", "not computed yet", inputs=inputs)
-    if marker.get("version") != MARKER_VERSION or marker.get("fingerprint") != fingerprints[stage.output_table]:
-        return ShardState("full", "config, code or model changed", inputs=inputs)
+    if stale:
+        return ShardState("full", "config, code or model changed", inputs=inputs, stale=True)
     problem = check_files(store, marker, deep)
     if problem:
         return ShardState("full", problem, inputs=inputs, corrupt=True)

@@ -116,3 +116,14 @@ def test_a_judge_change_recomputes_judge_pools_and_annotate_only(clean, demo_roo
         "annotate": {"blocked"},
     }
     assert work.stages_to_run == ["judge", "pools", "annotate"]
+
+
+def test_a_table_never_holds_shards_of_two_configs(clean, demo_root, tmp_path):
+    run = make_run(tmp_path / "run", demo_root)
+    run_serial(run)
+    changed = make_run(tmp_path / "run", demo_root, judge={"votes": 3})
+    plan(RunStore.open(run.run_dir), changed, [0, 1], stage_fingerprints(changed))
+    # Planning alone (say the recomputation is then interrupted) removes the superseded shards.
+    for table in ("judgments", "pools", "annotations"):
+        assert not list((tmp_path / "run" / table).glob("*shard-*")), table
+    assert len(list((tmp_path / "run" / "descriptions").glob("shard-*.parquet"))) == 2
