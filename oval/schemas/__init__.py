@@ -1,6 +1,7 @@
 """Table row models and their Arrow schemas."""
 
 from oval.schemas.arrow import arrow_schema, to_table
+from oval.schemas.golden import GoldenRow
 from oval.schemas.tables import (
     AnnotationRow,
     DescriptionRow,
@@ -21,6 +22,7 @@ TABLES = {
     "pools": PoolRow,
     "annotations": AnnotationRow,
     "errors": ErrorRow,
+    "golden": GoldenRow,
 }
 
 __all__ = [
@@ -29,6 +31,7 @@ __all__ = [
     "DescriptionRow",
     "ErrorRow",
     "FrameRow",
+    "GoldenRow",
     "JudgmentRow",
     "ObjectRow",
     "PoolRow",

@@ -1,0 +1,134 @@
+"""`oval golden ...` and `oval report ...`: golden sets and the DuckDB reports."""
+
+from __future__ import annotations
+
+import os
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from oval.reports.agreement import AgreementReport, fmt, golden_report, write_report
+from oval.reports.metrics import METRICS
+from oval.reports.runs import ReportError
+
+golden_app = typer.Typer(help="Golden sets: human verdicts to measure the judge against.", no_args_is_help=True)
+report_app = typer.Typer(help="Reports over runs and golden sets, computed with DuckDB.", no_args_is_help=True)
+
+DEMO_RUNS = ["runs/demo-sparse", "runs/demo-dense"]
+
+
+def fail(exc: Exception) -> None:
+    typer.echo(f"error: {exc}", err=True)
+    raise typer.Exit(2) from exc
+
+
+def print_metrics(report: AgreementReport, console: Console, first: str = "slice") -> None:
+    table = Table(title=report.title)
+    table.add_column(first)
+    for m in METRICS:
+        table.add_column(m, justify="right")
+    for name, row in report.rows():
+        table.add_row(name, *(fmt(row.get(m)) for m in METRICS))
+    console.print(table)
+
+
+@golden_app.command("export")
+def golden_export(
+    runs: Annotated[list[str], typer.Argument(help="Run directories to sample from.")],
+    out: Annotated[str, typer.Option(help="Golden folder to write.")],
+    images: Annotated[int, typer.Option(help="Images to sample, stratified by dataset and proposer.")] = 100,
+    seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
+) -> None:
+    """Sample whole images from runs into a golden folder for humans to judge (golden.csv + overlays)."""
+    from oval.reports.golden import export_golden
+
+    try:
+        rows = export_golden(runs, out, images, seed)
+    except (ReportError, ValueError) as exc:
+        fail(exc)
+    n_images = len({r.image_id for r in rows})
+    typer.echo(f"{len(rows)} objects on {n_images} images -> {os.path.join(out, 'golden.csv')}")
+    typer.echo(
+        f"fill human_correct (see {os.path.join(out, 'HOWTO.txt')}), then: oval report golden RUN --golden {out}"
+    )
+
+
+@golden_app.command("demo")
+def golden_demo(
+    out: Annotated[str, typer.Option(help="Golden folder to write.")] = "golden/demo",
+    runs: Annotated[
+        list[str] | None,
+        typer.Option("--run", help="Demo runs to sample (default: runs/demo-sparse, runs/demo-dense)."),
+    ] = None,
+    images: Annotated[int, typer.Option(help="Images to sample.")] = 100,
+    seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
+) -> None:
+    """The demo's golden set: "human" verdicts read off the demo's ground truth."""
+    from oval.reports.golden import demo_golden
+
+    runs = runs or [r for r in DEMO_RUNS if os.path.isdir(r)]
+    if not runs:
+        fail(ReportError("no demo runs found: run `make label` (and `make label PROPOSER=dense`) first"))
+    try:
+        rows = demo_golden(runs, out, images, seed)
+    except (ReportError, ValueError, FileNotFoundError) as exc:
+        fail(exc)
+    good = sum(bool(r.human_correct) for r in rows)
+    typer.echo(
+        f"{len(rows)} objects on {len({r.image_id for r in rows})} images from {', '.join(runs)}; "
+        f"{good} ({100.0 * good / len(rows):.1f}%) correct -> {os.path.join(out, 'golden.csv')}"
+    )
+
+
+@report_app.command("golden")
+def report_golden(
+    runs: Annotated[list[str], typer.Argument(help="Run directories whose verdicts are measured.")],
+    golden: Annotated[str, typer.Option(help="Golden folder (golden.csv or golden.parquet).")],
+    out: Annotated[str | None, typer.Option(help="Folder for golden.md / golden.json; default RUN/reports.")] = None,
+) -> None:
+    """Agreement, kappa, MCC, balanced accuracy, recalls and precision of the judge against human labels."""
+    try:
+        report = golden_report(runs, golden)
+    except (ReportError, ValueError) as exc:
+        fail(exc)
+    print_metrics(report, Console(width=200))
+    md, js = write_report(out or os.path.join(runs[0], "reports"), "golden", report.markdown(), report.to_dict())
+    typer.echo(f"wrote {md} and {js}")
+
+
+@report_app.command("judge-ablation")
+def report_judge_ablation(
+    golden: Annotated[str, typer.Option(help="Golden folder with human verdicts.")] = "golden/demo",
+    variants: Annotated[
+        str | None, typer.Option(help="Comma-separated variants (default: all); see the README.")
+    ] = None,
+    out: Annotated[
+        str | None, typer.Option(help="Folder for judge-ablation.md / .json; default GOLDEN/reports.")
+    ] = None,
+    ray_address: Annotated[
+        str | None, typer.Option(help="Existing Ray cluster (else RAY_ADDRESS, else local).")
+    ] = None,
+) -> None:
+    """Re-run the judge on the golden objects under each variant (Ray-parallel, cached) and compare them."""
+    from oval.pipeline.ablation import run_ablation
+    from oval.reports.ablation import ABLATION_COLUMNS, VARIANTS, ablation_markdown, ablation_report
+
+    names = [v.strip() for v in variants.split(",") if v.strip()] if variants else list(VARIANTS)
+    try:
+        verdicts, computed = run_ablation(golden, names, ray_address)
+        report = ablation_report(golden, verdicts)
+    except (ReportError, ValueError) as exc:
+        fail(exc)
+    table = Table(title=f"Judge ablation on {golden} ({report['golden_objects']} judged objects)")
+    table.add_column("variant")
+    table.add_column("change")
+    for c in ABLATION_COLUMNS:
+        table.add_column(c, justify="right")
+    for row in report["variants"]:
+        table.add_row(row["variant"], row["change"], *(fmt(row[c]) for c in ABLATION_COLUMNS))
+    Console(width=200).print(table)
+    md, js = write_report(out or os.path.join(golden, "reports"), "judge-ablation", ablation_markdown(report), report)
+    cached = len(names) - len(computed)
+    typer.echo(f"{len(computed)} variant(s) computed, {cached} from cache; wrote {md} and {js}")

@@ -1,0 +1,25 @@
+"""Paths taken from files OVAL did not write (golden tables, manifests) must stay inside their root."""
+
+from __future__ import annotations
+
+import os
+
+
+class UnsafePath(ValueError):
+    """A relative path from a table or index that is absolute or escapes its root."""
+
+
+def resolve_inside(root: str, rel: str, what: str = "path") -> str:
+    """`root/rel` as a real path, or UnsafePath if `rel` is absolute, has '..', or a symlink leads outside."""
+    if not rel or os.path.isabs(rel) or rel.startswith(("/", "\\")) or "\\" in rel:
+        raise UnsafePath(f"{what} {rel!r} must be a relative POSIX path inside {root}")
+    if ".." in rel.split("/"):
+        raise UnsafePath(f"{what} {rel!r} must not contain '..'")
+    base = os.path.realpath(root)
+    full = os.path.realpath(os.path.join(base, rel))
+    if os.path.commonpath([base, full]) != base:
+        raise UnsafePath(f"{what} {rel!r} resolves outside {root} (through a symlink)")
+    return full
+
+
+__all__ = ["UnsafePath", "resolve_inside"]

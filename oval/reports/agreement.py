@@ -1,0 +1,130 @@
+"""`oval report golden`: the judge's verdicts in runs against the humans' verdicts in a golden set.
+
+Overall and per slice (proposer, dataset, anchor method), every metric of `metrics.py`, computed by DuckDB
+over the committed annotation shards joined with the golden table on `object_id`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+import duckdb
+import pyarrow as pa
+
+from oval.reports.db import report_connection
+from oval.reports.golden import load_golden
+from oval.reports.metrics import METRICS, agreement
+from oval.reports.runs import ReportError, anchor_method, table_files
+from oval.schemas import GoldenRow, arrow_schema
+
+SLICES = ("proposer", "dataset", "anchor_method")
+
+
+@dataclass
+class AgreementReport:
+    title: str
+    golden_objects: int
+    matched: int
+    overall: dict[str, Any]
+    slices: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "title": self.title,
+            "golden_objects": self.golden_objects,
+            "matched": self.matched,
+            "overall": self.overall,
+            **{f"by_{k}": v for k, v in self.slices.items()},
+        }
+
+    def rows(self) -> list[tuple[str, dict[str, Any]]]:
+        out = [("overall", self.overall)]
+        for key, groups in self.slices.items():
+            out += [(f"{key}={g[key]}", g) for g in groups]
+        return out
+
+    def markdown(self) -> str:
+        lines = [
+            f"# {self.title}",
+            "",
+            f"{self.matched} of {self.golden_objects} golden objects matched a judged object.",
+            "",
+            "| slice | " + " | ".join(METRICS) + " |",
+            "|---|" + "---:|" * len(METRICS),
+        ]
+        lines += [f"| {name} | " + " | ".join(fmt(row.get(m)) for m in METRICS) + " |" for name, row in self.rows()]
+        return "\n".join(lines) + "\n"
+
+
+def fmt(value: Any) -> str:
+    if value is None:
+        return "n/a"
+    if isinstance(value, float):
+        return f"{value:.3f}"
+    return str(value)
+
+
+def golden_table(rows: list[GoldenRow]) -> pa.Table:
+    schema = arrow_schema(GoldenRow)
+    return pa.Table.from_pylist([r.model_dump() for r in rows], schema=schema)
+
+
+def judged_table(con: duckdb.DuckDBPyConnection, run_dirs: list[str]) -> None:
+    """TEMP TABLE verdicts(object_id, verdict, proposer, dataset, anchor_method) from the runs' annotations."""
+    con.execute(
+        "CREATE TEMP TABLE verdicts (object_id VARCHAR, verdict VARCHAR, proposer VARCHAR, dataset VARCHAR, "
+        "anchor_method VARCHAR)"
+    )
+    for run_dir in run_dirs:
+        con.execute(
+            "INSERT INTO verdicts SELECT object_id, verdict, proposer, dataset, ? "
+            "FROM read_parquet(?, union_by_name = true)",
+            [anchor_method(run_dir) or "unknown", table_files(run_dir, "annotations")],
+        )
+
+
+def agreement_report(
+    con: duckdb.DuckDBPyConnection, golden: list[GoldenRow], verdicts: str, title: str
+) -> AgreementReport:
+    """Metrics of `verdicts` (a table with object_id, verdict and the slice columns) against `golden`."""
+    con.register("golden_rows", golden_table(golden))
+    con.execute(
+        f"CREATE OR REPLACE TEMP TABLE judged AS SELECT g.human_correct AS good, v.* "
+        f"FROM golden_rows g JOIN {verdicts} v USING (object_id) WHERE g.human_correct IS NOT NULL"
+    )
+    matched = con.execute("SELECT count(*) FROM judged").fetchone()[0]
+    judged_columns = {d[0] for d in con.execute("SELECT * FROM judged LIMIT 0").description}
+    slices = {s: agreement(con, "judged", (s,)) for s in SLICES if s in judged_columns}
+    (overall,) = agreement(con, "judged")
+    return AgreementReport(title, sum(r.human_correct is not None for r in golden), matched, overall, slices)
+
+
+def golden_report(run_dirs: list[str], golden_dir: str) -> AgreementReport:
+    golden = load_golden(golden_dir)
+    con = report_connection(golden_dir, *run_dirs)
+    judged_table(con, run_dirs)
+    report = agreement_report(
+        con, golden, "verdicts", f"Judge vs. human golden labels ({os.path.basename(golden_dir.rstrip('/'))})"
+    )
+    if report.matched == 0:
+        raise ReportError(
+            f"{golden_dir}: none of its {report.golden_objects} judged objects is in {', '.join(run_dirs)} "
+            "(was the golden set exported from these runs?)"
+        )
+    return report
+
+
+def write_report(out_dir: str, name: str, markdown: str, data: dict[str, Any]) -> tuple[str, str]:
+    os.makedirs(out_dir, exist_ok=True)
+    md, js = os.path.join(out_dir, f"{name}.md"), os.path.join(out_dir, f"{name}.json")
+    with open(md, "w") as f:
+        f.write(markdown)
+    with open(js, "w") as f:
+        json.dump(data, f, indent=1)
+    return md, js
+
+
+__all__ = ["AgreementReport", "agreement_report", "fmt", "golden_report", "golden_table", "write_report"]

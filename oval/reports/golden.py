@@ -1,0 +1,232 @@
+"""Golden sets: sample whole images from runs for humans to judge, read their verdicts back, validated.
+
+A golden folder holds `golden.csv` (one row per object, `GoldenRow`), `images/<image_id>.png` (the upright
+image the run labeled, lossless so a judge re-run sees the same pixels) and `overlays/<image_id>.jpg` (the
+image with each object's anchor drawn and numbered, the number being the row's `marker`). A person opens
+an overlay, and for each marker writes true or false into `human_correct`.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from collections import defaultdict
+from typing import Any
+
+import cv2
+import numpy as np
+import pyarrow.parquet as pq
+from pydantic import ValidationError
+
+from oval.ids import stable_hash
+from oval.imaging import ImageDecodeError, read_image
+from oval.paths import UnsafePath, resolve_inside
+from oval.reports.db import report_connection
+from oval.reports.runs import ReportError, anchor_method, run_meta, table_files
+from oval.schemas import GoldenRow
+
+GOLDEN_CSV = "golden.csv"
+GOLDEN_PARQUET = "golden.parquet"
+COLUMNS = list(GoldenRow.model_fields)
+_OPTIONAL = {name for name, f in GoldenRow.model_fields.items() if not f.is_required()}
+MAX_ROW_ERRORS = 20
+
+
+class GoldenError(ReportError):
+    """A golden table that cannot be used; the message lists each bad row."""
+
+
+def pixel_of(coord: int, size: int) -> int:
+    """The pixel a 0-1000 coordinate falls on (the inverse of the anchor stage's normalisation)."""
+    return int(min(size - 1, max(0, round(coord * size / 1000.0 - 0.5))))
+
+
+def _read_rows(folder: str) -> tuple[str, list[dict[str, Any]]]:
+    parquet, text = os.path.join(folder, GOLDEN_PARQUET), os.path.join(folder, GOLDEN_CSV)
+    if os.path.exists(parquet):
+        return parquet, pq.read_table(parquet).to_pylist()
+    if os.path.exists(text):
+        with open(text, newline="", encoding="utf-8") as f:
+            rows = [{k: (None if v == "" and k in _OPTIONAL else v) for k, v in r.items()} for r in csv.DictReader(f)]
+        return text, rows
+    raise GoldenError(f"{folder}: no {GOLDEN_CSV} or {GOLDEN_PARQUET} (make one with `oval golden export`)")
+
+
+def load_golden(folder: str) -> list[GoldenRow]:
+    """The golden table of `folder`, every row validated; all bad rows are reported at once."""
+    path, raw = _read_rows(folder)
+    rows: list[GoldenRow] = []
+    problems: list[str] = []
+    seen: set[str] = set()
+    for line, values in enumerate(raw, start=2 if path.endswith(".csv") else 1):  # CSV line 1 is the header
+        where = f"row {line}" + (f" ({values.get('object_id')})" if values.get("object_id") else "")
+        unknown = [k for k in values if k not in GoldenRow.model_fields and k is not None]
+        try:
+            row = GoldenRow.model_validate({k: v for k, v in values.items() if k in GoldenRow.model_fields})
+            resolve_inside(folder, row.image_path, "image_path")
+        except ValidationError as exc:
+            problems += [f"{where}: {'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors()]
+            continue
+        except UnsafePath as exc:
+            problems.append(f"{where}: {exc}")
+            continue
+        if unknown:
+            problems.append(f"{where}: unknown column(s) {unknown}")
+        if row.object_id in seen:
+            problems.append(f"{where}: object_id {row.object_id} appears twice")
+        seen.add(row.object_id)
+        rows.append(row)
+    if problems:
+        shown = "\n  ".join(problems[:MAX_ROW_ERRORS])
+        more = f"\n  ... and {len(problems) - MAX_ROW_ERRORS} more" if len(problems) > MAX_ROW_ERRORS else ""
+        raise GoldenError(f"{path}: {len(problems)} problem(s):\n  {shown}{more}")
+    if not rows:
+        raise GoldenError(f"{path}: no rows")
+    return rows
+
+
+def write_golden(folder: str, rows: list[GoldenRow]) -> str:
+    path = os.path.join(folder, GOLDEN_CSV)
+    tmp = path + ".tmp"
+    with open(tmp, "w", newline="", encoding="utf-8") as f:
+        writer = csv.DictWriter(f, fieldnames=COLUMNS)
+        writer.writeheader()
+        for row in rows:
+            values = row.model_dump()
+            values["human_correct"] = "" if row.human_correct is None else str(row.human_correct).lower()
+            writer.writerow({k: "" if v is None else v for k, v in values.items()})
+    os.replace(tmp, path)
+    return path
+
+
+def _allocate(counts: dict[tuple[str, str], int], total: int) -> dict[tuple[str, str], int]:
+    """Images per stratum, proportional to its size (largest remainder), at least one each where possible."""
+    strata = sorted(counts)
+    total = min(total, sum(counts.values()))
+    base = {s: min(counts[s], 1 if total >= len(strata) else 0) for s in strata}
+    left = total - sum(base.values())
+    weight = sum(counts.values())
+    share = {s: left * counts[s] / weight for s in strata}
+    alloc = {s: base[s] + min(counts[s] - base[s], int(share[s])) for s in strata}
+    for s in sorted(strata, key=lambda s: (-(share[s] - int(share[s])), s)):
+        if sum(alloc.values()) >= total:
+            break
+        if alloc[s] < counts[s]:
+            alloc[s] += 1
+    return alloc
+
+
+def _draw_overlay(image: np.ndarray, points: list[tuple[int, int, int]]) -> np.ndarray:
+    """Numbered markers at the anchors, in one neutral colour: the overlay must not hint at the judge's verdict."""
+    canvas = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    for x, y, number in points:
+        cv2.circle(canvas, (x, y), 7, (0, 0, 0), -1)
+        cv2.circle(canvas, (x, y), 5, (0, 230, 255), -1)
+        cv2.putText(canvas, str(number), (x + 8, y - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
+        cv2.putText(canvas, str(number), (x + 8, y - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 230, 255), 1, cv2.LINE_AA)
+    return canvas
+
+
+def export_golden(run_dirs: list[str], out: str, images: int = 100, seed: int = 0) -> list[GoldenRow]:
+    """Sample whole images from the runs, stratified by (dataset, proposer), into a golden folder to judge."""
+    if images < 1:
+        raise GoldenError("--images must be at least 1")
+    objects: list[dict[str, Any]] = []
+    roots: dict[str, str] = {}
+    for run_dir in run_dirs:
+        files = table_files(run_dir, "annotations")
+        root = run_meta(run_dir).get("config", {}).get("root")
+        if not root:
+            raise ReportError(f"{run_dir}/run.json: no dataset root recorded; cannot copy its images")
+        con = report_connection(run_dir, root)
+        cursor = con.execute(
+            "SELECT object_id, image_id, image_path, width, height, anchor_x, anchor_y, label, description, "
+            "proposer, dataset FROM read_parquet(?, union_by_name = true)",
+            [files],
+        )
+        names = [d[0] for d in cursor.description]
+        method = anchor_method(run_dir)
+        for values in cursor.fetchall():
+            row = dict(zip(names, values, strict=True))
+            row["anchor_method"], row["root"] = method, root
+            roots[row["image_id"]] = root
+            objects.append(row)
+    by_stratum: dict[tuple[str, str], set[str]] = defaultdict(set)
+    for o in objects:
+        by_stratum[(o["dataset"], o["proposer"])].add(o["image_id"])
+    alloc = _allocate({s: len(ids) for s, ids in by_stratum.items()}, images)
+    chosen: set[tuple[str, str, str]] = set()
+    for stratum, ids in by_stratum.items():
+        ranked = sorted(ids, key=lambda i: stable_hash("golden", seed, i))
+        chosen |= {(*stratum, i) for i in ranked[: alloc[stratum]]}
+    os.makedirs(os.path.join(out, "images"), exist_ok=True)
+    os.makedirs(os.path.join(out, "overlays"), exist_ok=True)
+    picked = [o for o in objects if (o["dataset"], o["proposer"], o["image_id"]) in chosen]
+    picked.sort(key=lambda o: (stable_hash("golden", seed, o["image_id"]), o["proposer"], o["object_id"]))
+    per_image: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for o in picked:
+        per_image[o["image_id"]].append(o)
+    rows: list[GoldenRow] = []
+    for image_id, objs in per_image.items():
+        first = objs[0]
+        try:
+            image = read_image(first["root"], first["image_path"])
+        except ImageDecodeError as exc:
+            raise ReportError(f"{first['root']}: {exc}") from exc
+        rel = f"images/{image_id}.png"
+        cv2.imwrite(os.path.join(out, rel), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+        points = []
+        for number, o in enumerate(objs, start=1):
+            x, y = pixel_of(o["anchor_x"], o["width"]), pixel_of(o["anchor_y"], o["height"])
+            points.append((x, y, number))
+            rows.append(
+                GoldenRow(
+                    **{k: o[k] for k in COLUMNS if k in o and k != "image_path"},
+                    image_path=rel,
+                    marker=number,
+                    human_correct=None,
+                )
+            )
+        cv2.imwrite(os.path.join(out, "overlays", f"{image_id}.jpg"), _draw_overlay(image, points))
+    write_golden(out, rows)
+    with open(os.path.join(out, "HOWTO.txt"), "w") as f:
+        f.write(
+            "For each row of golden.csv, open overlays/<image_id>.jpg, find the yellow marker numbered `marker`,\n"
+            "and write true in human_correct if `label` correctly names the object under that point, else false.\n"
+            "Leave it empty to skip the object. Then: oval report golden RUN --golden <this folder>\n"
+        )
+    return rows
+
+
+def demo_golden(run_dirs: list[str], out: str, images: int = 100, seed: int = 0) -> list[GoldenRow]:
+    """A golden set of demo images whose "human" verdicts come from the demo's ground truth."""
+    from oval.datasets.demo.truth import DemoTruth
+
+    rows = export_golden(run_dirs, out, images, seed)
+    roots = {run_meta(r).get("config", {}).get("root") for r in run_dirs}
+    datasets = {run_meta(r).get("config", {}).get("dataset") for r in run_dirs}
+    if datasets != {"demo"} or len(roots) != 1:
+        raise GoldenError(
+            f"golden demo needs runs of the demo dataset with one root, got {sorted(map(str, datasets))}"
+        )
+    truth = DemoTruth(roots.pop())
+    source_paths = _source_paths(run_dirs)
+    judged = []
+    for row in rows:
+        px = (pixel_of(row.anchor_x, row.width), pixel_of(row.anchor_y, row.height))
+        correct = truth.is_correct(source_paths[row.image_id], row.label, px, (row.width, row.height))
+        judged.append(row.model_copy(update={"human_correct": correct}))
+    write_golden(out, judged)
+    return judged
+
+
+def _source_paths(run_dirs: list[str]) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for run_dir in run_dirs:
+        con = report_connection(run_dir)
+        files = table_files(run_dir, "frames")
+        out.update(con.execute("SELECT image_id, image_path FROM read_parquet(?)", [files]).fetchall())
+    return out
+
+
+__all__ = ["GoldenError", "demo_golden", "export_golden", "load_golden", "pixel_of", "write_golden"]
