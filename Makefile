@@ -13,7 +13,7 @@ FAILED_ONLY ?=
 
 LABEL_ARGS := --proposer $(PROPOSER) $(if $(LIMIT),--limit $(LIMIT)) $(if $(DATA_ROOT),--root $(DATA_ROOT)) $(if $(RUN_DIR),--run-dir $(RUN_DIR))
 
-.PHONY: install label resume status test lint format clean
+.PHONY: install label resume status golden-demo judge-ablation test lint format clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -35,6 +35,19 @@ resume: install
 status: install
 	$(BIN)/oval status $(RUN)
 
+GOLDEN ?= golden/demo
+VARIANTS ?=
+
+# The demo's golden set needs both demo runs; `oval label` on a finished run computes nothing.
+golden-demo: install
+	$(BIN)/oval label demo
+	$(BIN)/oval label demo --proposer dense
+	$(BIN)/oval golden demo --out $(GOLDEN)
+
+judge-ablation: install
+	test -f $(GOLDEN)/golden.csv || $(MAKE) golden-demo GOLDEN=$(GOLDEN)
+	$(BIN)/oval report judge-ablation --golden $(GOLDEN) $(if $(VARIANTS),--variants $(VARIANTS))
+
 test: install
 	$(BIN)/pytest
 
@@ -47,4 +60,4 @@ format: install
 	$(BIN)/ruff check --fix oval tests
 
 clean:
-	rm -rf runs data/demo
+	rm -rf runs data/demo golden/demo

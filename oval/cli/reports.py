@@ -38,7 +38,9 @@ def print_metrics(report: AgreementReport, console: Console, first: str = "slice
 def golden_export(
     runs: Annotated[list[str], typer.Argument(help="Run directories to sample from.")],
     out: Annotated[str, typer.Option(help="Golden folder to write.")],
-    images: Annotated[int, typer.Option(help="Images to sample, stratified by dataset and proposer.")] = 100,
+    images: Annotated[
+        int, typer.Option(help="Images to sample, stratified by dataset; each brings every run's objects on it.")
+    ] = 100,
     seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
 ) -> None:
     """Sample whole images from runs into a golden folder for humans to judge (golden.csv + overlays)."""
@@ -132,3 +134,44 @@ def report_judge_ablation(
     md, js = write_report(out or os.path.join(golden, "reports"), "judge-ablation", ablation_markdown(report), report)
     cached = len(names) - len(computed)
     typer.echo(f"{len(computed)} variant(s) computed, {cached} from cache; wrote {md} and {js}")
+
+
+@report_app.command("stats")
+def report_stats(
+    runs: Annotated[list[str], typer.Argument(help="Run directories.")],
+    out: Annotated[str | None, typer.Option(help="Folder for stats.md / stats.json; default RUN/reports.")] = None,
+) -> None:
+    """Per dataset and proposer: frames, accepted / rejected objects, objects per image, top rejection reasons."""
+    from oval.reports.stats import COLUMNS, stats_markdown, stats_report
+
+    try:
+        report = stats_report(runs)
+    except (ReportError, ValueError) as exc:
+        fail(exc)
+    table = Table(title="Objects per dataset and proposer")
+    for c in COLUMNS:
+        table.add_column(c, justify="left" if c in ("dataset", "proposer") else "right")
+    table.add_column("top rejection reasons")
+    for row in report["rows"]:
+        reasons = "\n".join(f"{r['n']:>5}  {r['reason']}" for r in row["top_rejection_reasons"])
+        table.add_row(*(fmt(row[c]) for c in COLUMNS), reasons)
+    Console(width=200).print(table)
+    md, js = write_report(out or os.path.join(runs[0], "reports"), "stats", stats_markdown(report), report)
+    typer.echo(f"wrote {md} and {js}")
+
+
+@report_app.command("view")
+def report_view(
+    run: Annotated[str, typer.Argument(help="Run directory.")],
+    images: Annotated[int, typer.Option(help="Sample images to draw.")] = 24,
+    seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
+    out: Annotated[str | None, typer.Option(help="HTML file to write; default RUN/reports/view.html.")] = None,
+) -> None:
+    """A self-contained HTML page: sample images with anchors, labels and reasons, and summary plots."""
+    from oval.reports.view import write_view
+
+    try:
+        path = write_view(run, out, images, seed)
+    except (ReportError, ValueError) as exc:
+        fail(exc)
+    typer.echo(f"wrote {path} ({os.path.getsize(path) // 1024} KiB); open it in a browser")

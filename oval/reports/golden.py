@@ -99,7 +99,7 @@ def write_golden(folder: str, rows: list[GoldenRow]) -> str:
     return path
 
 
-def _allocate(counts: dict[tuple[str, str], int], total: int) -> dict[tuple[str, str], int]:
+def _allocate(counts: dict[str, int], total: int) -> dict[str, int]:
     """Images per stratum, proportional to its size (largest remainder), at least one each where possible."""
     strata = sorted(counts)
     total = min(total, sum(counts.values()))
@@ -128,7 +128,7 @@ def _draw_overlay(image: np.ndarray, points: list[tuple[int, int, int]]) -> np.n
 
 
 def export_golden(run_dirs: list[str], out: str, images: int = 100, seed: int = 0) -> list[GoldenRow]:
-    """Sample whole images from the runs, stratified by (dataset, proposer), into a golden folder to judge."""
+    """Sample whole images from the runs, stratified by dataset, into a golden folder to judge."""
     if images < 1:
         raise GoldenError("--images must be at least 1")
     objects: list[dict[str, Any]] = []
@@ -151,18 +151,20 @@ def export_golden(run_dirs: list[str], out: str, images: int = 100, seed: int = 
             row["anchor_method"], row["root"] = method, root
             roots[row["image_id"]] = root
             objects.append(row)
-    by_stratum: dict[tuple[str, str], set[str]] = defaultdict(set)
+    # Strata are datasets; a chosen image brings the objects of every run (every proposer) on it, so the
+    # proposers are compared on the same images and `images` counts what a person has to look at.
+    by_stratum: dict[str, set[str]] = defaultdict(set)
     for o in objects:
-        by_stratum[(o["dataset"], o["proposer"])].add(o["image_id"])
+        by_stratum[o["dataset"]].add(o["image_id"])
     alloc = _allocate({s: len(ids) for s, ids in by_stratum.items()}, images)
-    chosen: set[tuple[str, str, str]] = set()
+    chosen: set[tuple[str, str]] = set()
     for stratum, ids in by_stratum.items():
         ranked = sorted(ids, key=lambda i: stable_hash("golden", seed, i))
-        chosen |= {(*stratum, i) for i in ranked[: alloc[stratum]]}
+        chosen |= {(stratum, i) for i in ranked[: alloc[stratum]]}
     os.makedirs(os.path.join(out, "images"), exist_ok=True)
     os.makedirs(os.path.join(out, "overlays"), exist_ok=True)
-    picked = [o for o in objects if (o["dataset"], o["proposer"], o["image_id"]) in chosen]
-    picked.sort(key=lambda o: (stable_hash("golden", seed, o["image_id"]), o["proposer"], o["object_id"]))
+    picked = [o for o in objects if (o["dataset"], o["image_id"]) in chosen]
+    picked.sort(key=lambda o: (stable_hash("golden", seed, o["image_id"]), o["proposer"]))  # stable: rank order kept
     per_image: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for o in picked:
         per_image[o["image_id"]].append(o)

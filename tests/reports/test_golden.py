@@ -1,0 +1,111 @@
+import csv
+import json
+import shutil
+
+import duckdb
+import pytest
+from sklearn.metrics import balanced_accuracy_score, cohen_kappa_score, matthews_corrcoef
+from typer.testing import CliRunner
+
+from oval.cli.main import app
+from oval.datasets.demo.generate import generate_image
+from oval.datasets.demo.truth import DemoTruth, label_is_right
+from oval.masks import decode_rle
+from oval.reports.golden import GoldenError, export_golden, load_golden
+from oval.reports.metrics import METRICS
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def golden(demo_run, tmp_path_factory):
+    out = tmp_path_factory.mktemp("golden") / "demo"
+    result = runner.invoke(app, ["golden", "demo", "--run", str(demo_run), "--out", str(out), "--images", "12"])
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def test_demo_truth_reads_the_instance_under_the_point(demo_root):
+    rel_path, _, instances = generate_image(0)
+    truth = DemoTruth(demo_root)
+    inst = next(r for r in instances if r["category"] not in ("wall", "floor"))
+    mask = decode_rle(inst["mask_rle"], 480, 640)
+    ys, xs = mask.nonzero()
+    x, y = int(xs[len(xs) // 2]), int(ys[len(ys) // 2])
+    label = f"{inst['colour']} {inst['category']}"
+    assert truth.is_correct(rel_path, label, (x, y), (640, 480))
+    assert not truth.is_correct(
+        rel_path, f"purple {inst['category']}" if inst["colour"] != "purple" else "red x", (x, y), (640, 480)
+    )
+    assert label_is_right("red seat", "chair", "red") and not label_is_right("red stool", "chair", "red")
+
+
+def test_golden_demo_samples_whole_images_with_verdicts_and_overlays(golden, demo_run):
+    rows = load_golden(str(golden))
+    images = {r.image_id for r in rows}
+    assert len(images) == 12 and all(r.human_correct is not None for r in rows)
+    assert {True, False} == {r.human_correct for r in rows}
+    for image_id in images:
+        assert (golden / "images" / f"{image_id}.png").exists() and (golden / "overlays" / f"{image_id}.jpg").exists()
+    # Whole images: every object the run has on a sampled image is in the golden set.
+    per_image = dict(
+        duckdb.sql(f"select image_id, count(*) from '{demo_run}/annotations/*.parquet' group by 1").fetchall()
+    )
+    assert all(per_image[i] == sum(r.image_id == i for r in rows) for i in images)
+
+
+def test_export_leaves_verdicts_empty_and_import_reports_every_bad_row(demo_run, tmp_path):
+    out = tmp_path / "g"
+    rows = export_golden([str(demo_run)], str(out), images=3)
+    assert rows and all(r.human_correct is None for r in rows)
+    with open(out / "golden.csv", newline="") as f:
+        table = list(csv.DictReader(f))
+    assert {r["human_correct"] for r in table} == {""}
+    table[0]["anchor_x"] = "1200"
+    table[1]["image_path"] = "../outside.png"
+    table[2]["human_correct"] = "maybe"
+    table[3]["object_id"] = table[4]["object_id"]
+    with open(out / "golden.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(table[0]))
+        writer.writeheader()
+        writer.writerows(table)
+    with pytest.raises(GoldenError) as err:
+        load_golden(str(out))
+    message = str(err.value)
+    assert "golden.csv: 4 problem(s)" in message
+    assert "row 2" in message and "anchor_x" in message and "less than or equal to 1000" in message
+    assert "row 3" in message and "'..'" in message
+    assert "row 4" in message and "human_correct" in message
+    assert "appears twice" in message
+
+
+def test_report_golden_matches_sklearn_on_the_joined_verdicts(golden, demo_run, tmp_path):
+    result = runner.invoke(app, ["report", "golden", str(demo_run), "--golden", str(golden), "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    assert "balanced_accuracy" in result.output and "proposer=sparse" in result.output
+    report = json.loads((tmp_path / "golden.json").read_text())
+    assert set(report["overall"]) == set(METRICS)
+    assert (tmp_path / "golden.md").read_text().startswith("# Judge vs. human golden labels")
+    verdicts = dict(duckdb.sql(f"select object_id, verdict from '{demo_run}/annotations/*.parquet'").fetchall())
+    pairs = [(r.human_correct, verdicts[r.object_id]) for r in load_golden(str(golden))]
+    t = [int(h) for h, v in pairs if v != "skip"]
+    p = [int(v == "accept") for h, v in pairs if v != "skip"]
+    overall = report["overall"]
+    assert overall["n"] == len(t) == report["matched"]
+    assert overall["kappa"] == pytest.approx(cohen_kappa_score(t, p))
+    assert overall["mcc"] == pytest.approx(matthews_corrcoef(t, p))
+    assert overall["balanced_accuracy"] == pytest.approx(balanced_accuracy_score(t, p))
+    assert overall["label_accuracy"] == pytest.approx(sum(h for h, _ in pairs) / len(pairs))
+
+
+def test_a_golden_set_from_other_runs_is_a_clear_error(golden, tmp_path, demo_run):
+    other = tmp_path / "other"
+    shutil.copytree(golden, other)
+    with open(other / "golden.csv") as f:
+        text = f.read()
+    ids = {r.object_id for r in load_golden(str(golden))}
+    for i, oid in enumerate(sorted(ids)):
+        text = text.replace(oid, f"{i:016x}")
+    (other / "golden.csv").write_text(text)
+    result = runner.invoke(app, ["report", "golden", str(demo_run), "--golden", str(other)])
+    assert result.exit_code == 2 and "none of its" in result.output
