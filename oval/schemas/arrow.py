@@ -35,6 +35,8 @@ def _arrow_type(annotation: Any) -> tuple[pa.DataType, bool]:
         return pa.list_(item_type), False
     if annotation in _SCALARS:
         return _SCALARS[annotation], False
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):  # nested rows become structs
+        return pa.struct(list(arrow_schema(annotation))), False
     raise TypeError(f"no Arrow mapping for {annotation!r}")
 
 

@@ -58,6 +58,10 @@ class ObjectRow(_Row):
     anchor_y: int = Field(description="Anchor y in integer 0-1000 image coordinates.")
     interior_distance: float = Field(description="Distance in pixels from the anchor to the mask boundary.")
     area_fraction: float = Field(description="Mask area as a fraction of the image area.")
+    box_x0: int = Field(description="Mask bounding box, left edge, in 0-1000 image coordinates.")
+    box_y0: int = Field(description="Mask bounding box, top edge, in 0-1000 image coordinates.")
+    box_x1: int = Field(description="Mask bounding box, right edge, in 0-1000 image coordinates.")
+    box_y1: int = Field(description="Mask bounding box, bottom edge, in 0-1000 image coordinates.")
 
 
 class DescriptionRow(_Row):
@@ -105,6 +109,10 @@ class AnnotationRow(_Row):
     reason: str = Field(description="Judge reason.")
     score: float = Field(description="Proposer confidence.")
     area_fraction: float = Field(description="Mask area as a fraction of the image.")
+    box_x0: int = Field(description="Mask bounding box, left edge, in 0-1000 image coordinates.")
+    box_y0: int = Field(description="Mask bounding box, top edge, in 0-1000 image coordinates.")
+    box_x1: int = Field(description="Mask bounding box, right edge, in 0-1000 image coordinates.")
+    box_y1: int = Field(description="Mask bounding box, bottom edge, in 0-1000 image coordinates.")
     hard_negatives: list[str] = Field(description="Hard-negative labels (corruption pool).")
     synonyms: list[str] = Field(description="Synonym labels (corruption pool).")
     distractors: list[str] = Field(description="Random distractor labels (corruption pool).")

@@ -130,7 +130,7 @@ def commit_shard(
     table_name: str,
     shard_id: int,
     fingerprint: str,
-    tables: dict[str, pa.Table],
+    tables: dict[str, pa.Table | bytes],
     stats: dict[str, Any],
     provenance: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
@@ -141,10 +141,20 @@ def commit_shard(
     """
     store.remove(marker_path(table_name, shard_id))  # an old marker must never vouch for new bytes
     files = {}
-    for rel, table in tables.items():
-        data = encode_parquet(table)
+    for rel, content in tables.items():
+        if isinstance(content, bytes):  # a text file (e.g. JSONL) committed beside the Parquet files
+            store.write_bytes_atomic(rel, content)
+            files[rel] = {
+                "path": rel,
+                "rows": content.count(b"\n"),
+                "bytes": len(content),
+                "sha256": hashlib.sha256(content).hexdigest(),
+                "schema_hash": None,
+            }
+            continue
+        data = encode_parquet(content)
         store.write_bytes_atomic(rel, data)
-        files[rel] = _file_entry(rel, data, table)
+        files[rel] = _file_entry(rel, data, content)
     marker = {
         "version": MARKER_VERSION,
         "table": table_name,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 
@@ -40,7 +42,7 @@ class AnchorStage(Stage):
     name = "anchor"
     output_table = "objects"
     output_model = ObjectRow
-    version = 2  # 2: tie-break on exact integer squared distances
+    version = 3  # 2: tie-break on exact integer squared distances; 3: mask bounding box in 0-1000 units
     reads = ("proposals",)
     primary = "proposals"
 
@@ -74,6 +76,11 @@ class AnchorStage(Stage):
                     "anchor_y": normalize(y, p["height"]),
                     "interior_distance": round(depth, 4),
                     "area_fraction": round(p["area"] / float(p["width"] * p["height"]), 6),
+                    # The box travels with the anchor (no mask does), so scores can test "point inside object".
+                    "box_x0": int(math.floor(p["bbox_x"] * 1000 / p["width"])),
+                    "box_y0": int(math.floor(p["bbox_y"] * 1000 / p["height"])),
+                    "box_x1": int(math.ceil((p["bbox_x"] + p["bbox_w"]) * 1000 / p["width"])),
+                    "box_y1": int(math.ceil((p["bbox_y"] + p["bbox_h"]) * 1000 / p["height"])),
                 }
             )
         out.count("objects", len(out.rows))

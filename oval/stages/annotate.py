@@ -12,6 +12,7 @@ class AnnotateStage(Stage):
     output_model = AnnotationRow
     reads = ("objects", "descriptions", "judgments", "pools")
     primary = "objects"
+    version = 2  # 2: mask bounding boxes
     retry_scope = "shard"
 
     def process(self, batch: ShardBatch) -> ShardResult:
@@ -42,6 +43,7 @@ class AnnotateStage(Stage):
                     "reason": judg["reason"],
                     "score": obj["score"],
                     "area_fraction": obj["area_fraction"],
+                    **{k: obj[k] for k in ("box_x0", "box_y0", "box_x1", "box_y1")},
                     "hard_negatives": pool["hard_negatives"],
                     "synonyms": pool["synonyms"],
                     "distractors": pool["distractors"],

@@ -1,0 +1,120 @@
+"""`oval mix`, `oval mix stats` and `oval score`: training-task mixtures and how a model does on them."""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Annotated, Any
+
+import typer
+from pydantic import ValidationError
+from rich.console import Console
+from rich.table import Table
+
+from oval.config import load_config_file
+from oval.reports.agreement import fmt
+from oval.reports.runs import ReportError
+
+
+def fail(exc: Exception) -> None:
+    typer.echo(f"error: {exc}", err=True)
+    raise typer.Exit(2) from exc
+
+
+def _manifest(out: str) -> dict[str, Any]:
+    path = os.path.join(out, "manifest.json")
+    if not os.path.exists(path):
+        raise ReportError(f"{path}: not found; is {out} a mixture made by `oval mix`?")
+    with open(path) as f:
+        return json.load(f)
+
+
+def print_stats(stats: dict[str, Any], console: Console) -> None:
+    table = Table(title=f"Mixture: {stats['examples']} examples")
+    for c in ("quantity", "configured", "realised", "n", "check"):
+        table.add_column(c, justify="left" if c == "quantity" else "right")
+    for row in stats["proportions"]:
+        table.add_row(row["quantity"], fmt(row["configured"]), fmt(row["realised"]), str(row["n"]), row["check"])
+    q = stats["q"]
+    table.add_row(
+        "q per example (mean)",
+        f"U[{q['configured'][0]}, {q['configured'][1]}] -> {q['expected_mean']:.3f}",
+        fmt(q["mean"]),
+        str(q["n"]),
+        f"min {fmt(q['min'])} max {fmt(q['max'])}",
+    )
+    table.add_row(
+        "per-object draw rate (before forcing)",
+        fmt(stats["expected_draw_rate"]),
+        fmt(stats["per_object_draw_rate"]),
+        "",
+        stats["draw_rate_check"],
+    )
+    table.add_row(
+        "per-object corruption rate (after forcing)",
+        "",
+        fmt(stats["per_object_corruption_rate"]),
+        "",
+        f"{stats['forced_examples']} examples forced",
+    )
+    d = stats["displacement_ranges"]
+    real = d["realised"]
+    table.add_row(
+        "displacement: jitter / edit / remove",
+        f"<= {d['configured']['jitter_max']:.0f} / "
+        f"{d['configured']['edit'][0]:.0f}-{d['configured']['edit'][1]:.0f} / >= {d['configured']['remove_min']:.0f}",
+        " / ".join(
+            "-" if r is None else f"{r[0]:.0f}-{r[1]:.0f}" for r in (real["jitter"], real["edit"], real["remove"])
+        ),
+        "",
+        "disjoint" if d["disjoint"] else "OVERLAP",
+    )
+    for name, count in sorted(stats["violations"].items()) or [("invariant violations", 0)]:
+        table.add_row(name, "0", str(count), "", "ok" if count == 0 else "OFF")
+    console.print(table)
+
+
+def mix_command(
+    runs: Annotated[list[str], typer.Argument(help="Run directories (or: `oval mix stats MIXTURE`).")],
+    out: Annotated[str | None, typer.Option(help="Mixture folder to write.")] = None,
+    weighting: Annotated[str | None, typer.Option(help="Dataset weighting: default, sqrt or uniform.")] = None,
+    seed: Annotated[int | None, typer.Option(help="Mixture seed.")] = None,
+    config: Annotated[str | None, typer.Option(help="YAML or JSON file with MixConfig values.")] = None,
+    ray_address: Annotated[
+        str | None, typer.Option(help="Existing Ray cluster (else RAY_ADDRESS, else local).")
+    ] = None,
+) -> None:
+    """Build ADD and EDIT-REMOVE training examples from labeled runs into a mixture folder."""
+    from oval.mixtures.config import MixConfig
+
+    if runs[0] == "stats" and not os.path.exists(os.path.join(runs[0], "run.json")):
+        if len(runs) != 2:
+            fail(ValueError("usage: oval mix stats MIXTURE"))
+        try:
+            manifest = _manifest(runs[1])
+        except ReportError as exc:
+            fail(exc)
+        from oval.mixtures.stats import mixture_stats
+
+        print_stats(mixture_stats(runs[1], manifest), Console(width=160))
+        return
+    if out is None:
+        fail(ValueError("--out is required: the mixture folder to write"))
+    from oval.pipeline.mix import build_mixture
+
+    try:
+        values = load_config_file(config) if config else {}
+        values.update({k: v for k, v in {"weighting": weighting, "seed": seed}.items() if v is not None})
+        cfg = MixConfig.model_validate(values)
+        manifest = build_mixture(runs, out, cfg, ray_address=ray_address)
+    except ValidationError as exc:
+        fail(ValueError(f"mixture config: {exc}"))
+    except (ReportError, ValueError, FileNotFoundError) as exc:
+        fail(exc)
+    stats = manifest["stats"]
+    print_stats(stats, Console(width=160))
+    rate = stats["examples"] / manifest["seconds"] if manifest["seconds"] else 0.0
+    typer.echo(
+        f"{stats['examples']} examples in {manifest['shards']} shards ({manifest['shards_computed']} computed, "
+        f"{manifest['seconds']:.1f} s, {rate:.0f} examples/s) -> {out}/conversations/*.jsonl, {out}/examples/*.parquet"
+    )

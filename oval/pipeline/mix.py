@@ -1,0 +1,159 @@
+"""`oval mix`: build a mixture from labeled runs, one Ray task per annotations shard, committed and resumable.
+
+The driver lists the committed annotations shards of every run, counts images per dataset for the
+weighting, and hands each shard to a Ray Data task; the examples themselves never pass through the
+driver, so memory stays flat in the number of examples. A rerun with the same recipe and inputs skips
+committed shards; a changed recipe or input recomputes everything and removes the old shards.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from typing import Any
+
+import numpy as np
+from rich.console import Console
+
+from oval import __version__
+from oval.ids import stable_hash
+from oval.mixtures.build import BUILD_VERSION
+from oval.mixtures.config import MixConfig
+from oval.mixtures.shard import EXAMPLES, mix_shard
+from oval.mixtures.weighting import dataset_factors
+from oval.pipeline.progress import MarkerProgress
+from oval.pipeline.quiet import native_stderr_to
+from oval.reports.db import report_connection
+from oval.reports.runs import ReportError, run_meta, table_files
+from oval.sharding import RunStore, read_marker
+
+MANIFEST = "manifest.json"
+
+
+def _units(run_dirs: list[str]) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    units, inputs = [], {}
+    for run_dir in run_dirs:
+        run_dir = os.path.abspath(run_dir)
+        meta = run_meta(run_dir)
+        fingerprint = meta.get("fingerprints", {}).get("annotations")
+        root = meta.get("config", {}).get("root")
+        if not fingerprint or not root:
+            raise ReportError(f"{run_dir}/run.json: not a finished OVAL run (no annotations fingerprint or root)")
+        store = RunStore.open(run_dir)
+        shards = [
+            s
+            for s in range(meta.get("shards", 0))
+            if (m := read_marker(store, "annotations", s)) and m["fingerprint"] == fingerprint
+        ]
+        if not shards:
+            raise ReportError(f"{run_dir}/annotations: no committed shards (has the run finished?)")
+        missing = meta.get("shards", 0) - len(shards)
+        inputs[run_dir] = {
+            "dataset": meta["config"].get("dataset"),
+            "proposer": meta["config"].get("proposer"),
+            "fingerprints": meta.get("fingerprints", {}),
+            "shards_used": len(shards),
+            "shards_missing": missing,
+        }
+        units += [{"run": run_dir, "root": root, "shard_id": s} for s in shards]
+    for index, unit in enumerate(units):
+        unit["index"] = index
+    return units, inputs
+
+
+def _images_per_dataset(run_dirs: list[str]) -> dict[str, int]:
+    con = report_connection(*run_dirs)
+    files = [f for r in run_dirs for f in table_files(r, "annotations")]
+    rows = con.execute(
+        "SELECT dataset, count(DISTINCT image_id) FILTER (WHERE verdict = 'accept') "
+        "FROM read_parquet(?, union_by_name = true) GROUP BY 1",
+        [files],
+    ).fetchall()
+    return {d: int(n) for d, n in rows}
+
+
+def _mix_batch(
+    batch: dict[str, np.ndarray], cfg_json: str, factors: dict[str, float], out: str, fingerprint: str
+) -> dict[str, Any]:
+    cfg = MixConfig.model_validate_json(cfg_json)
+    counts = [mix_shard(json.loads(str(u)), cfg, factors, out, fingerprint) for u in batch["unit"]]
+    return {"examples": np.array(counts)}
+
+
+def build_mixture(
+    run_dirs: list[str], out: str, cfg: MixConfig, console: Console | None = None, ray_address: str | None = None
+) -> dict[str, Any]:
+    """Build (or finish) the mixture in `out`; returns the manifest written to `out/manifest.json`."""
+    import ray.data
+
+    from oval.pipeline.execute import init_ray
+    from oval.pipeline.run import _drop_shard
+
+    console = console or Console(stderr=True)
+    started = time.perf_counter()
+    units, inputs = _units(run_dirs)
+    images = _images_per_dataset([u for u in inputs])
+    factors = dataset_factors(images, cfg)
+    fingerprint = stable_hash(
+        "mixture",
+        BUILD_VERSION,
+        cfg.model_dump_json(),
+        json.dumps({r: i["fingerprints"] for r, i in inputs.items()}, sort_keys=True),
+        json.dumps([(u["run"], u["shard_id"]) for u in units]),
+        json.dumps(factors, sort_keys=True),
+        length=32,
+    )
+    store = RunStore.open(out)
+    for entry in store.list_dir(EXAMPLES):  # a different recipe or input: its shards must not mix with these
+        if entry.startswith("_shard-") and entry.endswith(".done.json"):
+            shard = int(entry[len("_shard-") : len("_shard-") + 5])
+            marker = read_marker(store, EXAMPLES, shard)
+            if not marker or marker["fingerprint"] != fingerprint or shard >= len(units):
+                _drop_shard(store, EXAMPLES, shard)
+                store.remove(f"conversations/shard-{shard:05d}.jsonl")
+    pending = [
+        u for u in units if not (m := read_marker(store, EXAMPLES, u["index"])) or m["fingerprint"] != fingerprint
+    ]
+    if pending:
+        with native_stderr_to(os.path.join(store.root, "logs", "ray.log")) as terminal:
+            init_ray(ray_address)
+            ctx = ray.data.DataContext.get_current()
+            ctx.enable_progress_bars = False
+            ctx.print_on_execution_start = False
+            live = Console(file=terminal, force_terminal=console.is_terminal, width=console.width)
+            with MarkerProgress(store, {EXAMPLES: "mix"}, {EXAMPLES: fingerprint}, [u["index"] for u in units], live):
+                ds = ray.data.from_items([{"unit": json.dumps(u)} for u in pending], override_num_blocks=len(pending))
+                ds = ds.map_batches(
+                    _mix_batch,
+                    batch_size=1,
+                    num_cpus=0.5,
+                    fn_kwargs={
+                        "cfg_json": cfg.model_dump_json(),
+                        "factors": factors,
+                        "out": store.root,
+                        "fingerprint": fingerprint,
+                    },
+                )
+                for _ in ds.iter_rows():
+                    pass
+    from oval.mixtures.stats import mixture_stats
+
+    manifest = {
+        "oval_version": __version__,
+        "recipe": cfg.model_dump(mode="json"),
+        "seed": cfg.seed,
+        "fingerprint": fingerprint,
+        "inputs": inputs,
+        "images_per_dataset": images,
+        "factors": factors,
+        "shards": len(units),
+        "shards_computed": len(pending),
+        "seconds": round(time.perf_counter() - started, 2),
+    }
+    manifest["stats"] = mixture_stats(store.root, manifest)
+    store.write_bytes_atomic(MANIFEST, json.dumps(manifest, indent=1).encode())
+    return manifest
+
+
+__all__ = ["MANIFEST", "build_mixture"]
