@@ -13,7 +13,7 @@ FAILED_ONLY ?=
 
 LABEL_ARGS := --proposer $(PROPOSER) $(if $(LIMIT),--limit $(LIMIT)) $(if $(DATA_ROOT),--root $(DATA_ROOT)) $(if $(RUN_DIR),--run-dir $(RUN_DIR))
 
-.PHONY: install label resume status golden-demo judge-ablation test lint format clean
+.PHONY: install label resume status golden-demo judge-ablation mix test lint format clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -48,6 +48,13 @@ judge-ablation: install
 	test -f $(GOLDEN)/golden.csv || $(MAKE) golden-demo GOLDEN=$(GOLDEN)
 	$(BIN)/oval report judge-ablation --golden $(GOLDEN) $(if $(VARIANTS),--variants $(VARIANTS))
 
+RUNS ?= runs/demo-sparse
+OUT ?= mixtures/demo
+WEIGHTING ?= default
+
+mix: install
+	$(BIN)/oval mix $(RUNS) --out $(OUT) --weighting $(WEIGHTING)
+
 test: install
 	$(BIN)/pytest
 
@@ -60,4 +67,4 @@ format: install
 	$(BIN)/ruff check --fix oval tests
 
 clean:
-	rm -rf runs data/demo golden/demo
+	rm -rf runs data/demo golden/demo mixtures/demo

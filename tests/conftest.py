@@ -38,6 +38,20 @@ def demo_root(tmp_path_factory: pytest.TempPathFactory) -> str:
 
 
 @pytest.fixture(scope="session")
+def demo_run(ray_session, demo_root, tmp_path_factory):
+    """A labeled 24-image sparse demo run, shared by report and mixture tests."""
+    from typer.testing import CliRunner
+
+    from oval.cli.main import app
+
+    run_dir = tmp_path_factory.mktemp("shared-run") / "demo-sparse"
+    args = ["label", "demo", "--root", demo_root, "--run-dir", str(run_dir), "--shard-size", "8"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    return run_dir
+
+
+@pytest.fixture(scope="session")
 def demo_images(demo_root: str):
     from oval.datasets.demo.generate import generate_image
 

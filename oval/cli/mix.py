@@ -118,3 +118,33 @@ def mix_command(
         f"{stats['examples']} examples in {manifest['shards']} shards ({manifest['shards_computed']} computed, "
         f"{manifest['seconds']:.1f} s, {rate:.0f} examples/s) -> {out}/conversations/*.jsonl, {out}/examples/*.parquet"
     )
+
+
+def score_command(
+    mixture: Annotated[str, typer.Argument(help="Mixture folder made by `oval mix`.")],
+    predictions: Annotated[str, typer.Argument(help='JSONL: {"id": example_id, "output": "<answer>"} per line.')],
+    out: Annotated[str | None, typer.Option(help="Folder for score.json; default MIXTURE/reports.")] = None,
+) -> None:
+    """Score a model's answers on a mixture: ADD R_pos / R_obj / loops, EDIT-REMOVE decision and action metrics."""
+    from oval.mixtures.score import score_mixture
+
+    try:
+        result = score_mixture(mixture, _manifest(mixture), predictions)
+    except (ReportError, OSError) as exc:
+        fail(exc)
+    table = Table(title=f"{predictions} on {mixture}: {result['scored']} of {result['examples']} examples scored")
+    table.add_column("task")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    for task in ("add", "edit_remove"):
+        for metric, value in result[task].items():
+            table.add_row(task, metric, fmt(value))
+    for problem, n in result["problems"].items():
+        table.add_row("answers", problem, str(n))
+    Console(width=120).print(table)
+    folder = out or os.path.join(mixture, "reports")
+    os.makedirs(folder, exist_ok=True)
+    path = os.path.join(folder, "score.json")
+    with open(path, "w") as f:
+        json.dump(result, f, indent=1)
+    typer.echo(f"wrote {path}")
