@@ -158,6 +158,16 @@ class RunConfig(_Config):
     run_dir: str = Field(description="Run directory (local path or s3://...).")
     proposer: Literal["sparse", "dense"] = Field(default="sparse", description="Proposal source.")
     limit: int | None = Field(default=None, ge=1, description="Label only the first N frames.")
+    frame_step: int = Field(default=1, ge=1, description="Keep every N-th frame of each scene.")
+    min_travel: float | None = Field(
+        default=None, gt=0, description="Keep a frame only after the camera moved this far (pose units, metres)."
+    )
+    exclude: list[str] = Field(
+        default_factory=list, description="Files listing scenes (ids or fnmatch patterns) never to label."
+    )
+    exclude_defaults: bool = Field(
+        default=True, description="Also exclude the evaluation scenes OVAL ships or finds in the dataset root."
+    )
     shard_size: int = Field(default=32, ge=1, description="Frames per shard (the unit of work, commit and resume).")
     seed: int = Field(default=0, description="Run seed; all randomness derives from it and record ids.")
     ray_address: str | None = Field(default=None, description="Ray cluster address; None starts a local instance.")
@@ -203,6 +213,7 @@ def build_config(cli_values: dict[str, Any], config_file: str | None = None) -> 
     for key in ("root", "run_dir"):
         if values.get(key) and "://" not in values[key]:
             values[key] = os.path.abspath(values[key])
+    values["exclude"] = [os.path.abspath(p) for p in values.get("exclude") or []]
     return RunConfig.model_validate(values)
 
 

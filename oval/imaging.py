@@ -75,11 +75,26 @@ def decode_image(data: bytes, name: str) -> np.ndarray:
         raise ImageDecodeError("corrupt", f"{name}: {exc}") from exc
 
 
-def read_image(root: str, rel_path: str) -> np.ndarray:
-    path = os.path.join(root, rel_path)
+def read_image(root: str, rel_path: str, offset: int | None = None, length: int | None = None) -> np.ndarray:
+    """Decode `root/rel_path` (or `length` bytes at `offset` inside it, a frame of a container file).
+
+    `root` may be a local path or a URI (s3://..., file://...) read through pyarrow's filesystems.
+    """
+    name = rel_path if offset is None else f"{rel_path}@{offset}"
+    if length is not None and length > MAX_BYTES:
+        raise ImageDecodeError("too_large", f"{name}: {length} bytes exceeds the {MAX_BYTES}-byte cap")
     try:
-        with open(path, "rb") as f:
-            data = f.read(MAX_BYTES + 1)
+        if "://" in root:
+            from oval.datasets.storage import DataRoot
+
+            data = DataRoot.open(root).read_bytes(rel_path, offset, length, limit=MAX_BYTES + 1)
+        else:
+            with open(os.path.join(root, rel_path), "rb") as f:
+                if offset is not None:
+                    f.seek(offset)
+                data = f.read(MAX_BYTES + 1 if length is None else length)
     except OSError as exc:
-        raise ImageDecodeError("unreadable", f"{rel_path}: {exc.strerror or exc}") from exc
-    return decode_image(data, rel_path)
+        raise ImageDecodeError("unreadable", f"{name}: {exc.strerror or exc}") from exc
+    if length is not None and len(data) != length:
+        raise ImageDecodeError("corrupt", f"{name}: container ends after {len(data)} of {length} bytes")
+    return decode_image(data, name)

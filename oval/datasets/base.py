@@ -4,11 +4,23 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterator
-from typing import ClassVar, Protocol
+from typing import Any, ClassVar, Protocol
 
 from oval.ids import image_id
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+FRAME_FIELDS = (
+    "split",
+    "scene",
+    "frame_index",
+    "camera",
+    "width",
+    "height",
+    "pose",
+    "intrinsics",
+    "byte_offset",
+    "byte_length",
+)
 
 
 class DatasetError(Exception):
@@ -23,6 +35,19 @@ class DatasetReader(Protocol):
     def frames(self, root: str) -> Iterator[dict]: ...
 
 
+def frame(dataset: str, rel: str, key: str | None = None, **fields: Any) -> dict[str, Any]:
+    """A frames row. `key` names the image when `rel` is a container holding many (e.g. 'x.sens#40')."""
+    unknown = set(fields) - set(FRAME_FIELDS)
+    if unknown:
+        raise TypeError(f"unknown frame fields {sorted(unknown)}")
+    return {
+        "dataset": dataset,
+        "image_id": image_id(dataset, key or rel),
+        "image_path": rel,
+        **{k: fields.get(k) for k in FRAME_FIELDS},
+    }
+
+
 def frame_row(
     dataset: str,
     root: str,
@@ -32,14 +57,7 @@ def frame_row(
     split: str | None = None,
 ) -> dict:
     rel = os.path.relpath(path, root).replace(os.sep, "/")
-    return {
-        "dataset": dataset,
-        "image_id": image_id(dataset, rel),
-        "image_path": rel,
-        "split": split,
-        "scene": scene,
-        "frame_index": frame_index,
-    }
+    return frame(dataset, rel, scene=scene, frame_index=frame_index, split=split)
 
 
 def walk_images(root: str) -> list[str]:
@@ -51,6 +69,23 @@ def walk_images(root: str) -> list[str]:
     return sorted(found)
 
 
+def is_image(rel: str) -> bool:
+    return rel.lower().endswith(IMAGE_SUFFIXES)
+
+
 def require_root(dataset: str, root: str, env: str) -> None:
-    if not os.path.isdir(root):
+    from oval.datasets.storage import DataRoot
+
+    if not DataRoot.open(root).is_dir():
         raise DatasetError(f"dataset {dataset!r}: root {root} does not exist; pass --root or set {env}")
+
+
+def trailing_int(name: str) -> int | None:
+    """The number a frame file name ends with ('frame-000042.color.jpg' -> 42), if any."""
+    stem = name.rsplit("/", 1)[-1].split(".")[0]
+    digits = ""
+    for ch in reversed(stem):
+        if not ch.isdigit():
+            break
+        digits = ch + digits
+    return int(digits) if digits else None

@@ -1,27 +1,50 @@
-"""A plain folder of images (searched recursively); the first sub-folder level is taken as the scene."""
+"""A plain folder of images (searched recursively) or a glob; the first sub-folder level is the scene."""
 
 from __future__ import annotations
 
+import fnmatch
 from collections.abc import Iterator
 
-from oval.datasets.base import DatasetError, frame_row, require_root, walk_images
+from oval.datasets.base import DatasetError, frame, is_image, require_root
+from oval.datasets.storage import DataRoot
+
+GLOB_CHARS = "*?["
+
+
+def split_glob(root: str) -> tuple[str, str | None]:
+    """'/data/imgs/**/*.jpg' -> ('/data/imgs', '**/*.jpg'); a plain folder has no pattern."""
+    parts = root.split("/")
+    for i, part in enumerate(parts):
+        if any(c in part for c in GLOB_CHARS):
+            return "/".join(parts[:i]) or "/", "/".join(parts[i:])
+    return root, None
+
+
+def matches(rel: str, pattern: str) -> bool:
+    # '**/' matches any number of folders, including none.
+    return fnmatch.fnmatchcase(rel, pattern) or (pattern.startswith("**/") and fnmatch.fnmatchcase(rel, pattern[3:]))
 
 
 class FolderReader:
     name = "folder"
-    layout = "ROOT/**/*.{jpg,jpeg,png,bmp,tif,webp}; scene = first folder below ROOT"
+    layout = (
+        "ROOT/**/*.{jpg,jpeg,png,bmp,tif,webp}, or a glob such as 'ROOT/**/*.jpg'; scene = first folder below ROOT"
+    )
     root_env = "OVAL_FOLDER_ROOT"
 
     def __init__(self, dataset: str = "folder") -> None:
         self.dataset = dataset
 
+    def image_root(self, root: str) -> str:
+        return split_glob(root)[0]
+
     def frames(self, root: str) -> Iterator[dict]:
-        require_root(self.dataset, root, self.root_env)
-        paths = walk_images(root)
+        base, pattern = split_glob(root)
+        require_root(self.dataset, base, self.root_env)
+        data = DataRoot.open(base)
+        paths = [r for r in data.list_files() if is_image(r) and (pattern is None or matches(r, pattern))]
         if not paths:
             raise DatasetError(f"dataset {self.dataset!r}: no images under {root}")
-        for path in paths:
-            row = frame_row(self.dataset, root, path)
-            parts = row["image_path"].split("/")
-            row["scene"] = parts[0] if len(parts) > 1 else None
-            yield row
+        for rel in paths:
+            parts = rel.split("/")
+            yield frame(self.dataset, rel, scene=parts[0] if len(parts) > 1 else None)

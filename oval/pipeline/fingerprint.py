@@ -18,7 +18,7 @@ from oval.config import RunConfig
 from oval.ids import stable_hash
 from oval.stages import STAGES
 
-FRAMES_VERSION = 1
+FRAMES_VERSION = 2  # 2: camera, size, pose, intrinsics and byte ranges on frames
 
 
 def _canonical(value: Any) -> str:

@@ -23,6 +23,8 @@ from rich.console import Console
 
 from oval.config import RunConfig, overlay_config
 from oval.datasets import DatasetError, get_reader
+from oval.datasets.exclusions import exclusion_patterns, is_excluded
+from oval.datasets.subsample import subsample
 from oval.ids import stable_hash
 from oval.pipeline.fingerprint import fingerprint_inputs, stage_fingerprints
 from oval.pipeline.progress import MarkerProgress
@@ -32,10 +34,12 @@ from oval.pipeline.summary import RunSummary, summarize
 from oval.schemas import FrameRow, to_table
 from oval.sharding import (
     RunStore,
+    ShardCorrupt,
     commit_shard,
     failure_path,
     is_committed,
     marker_path,
+    read_committed,
     read_failure,
     read_marker,
     remove_temp_files,
@@ -88,11 +92,18 @@ def check_identity(store: RunStore, run: RunConfig) -> None:
 
 
 def list_frames(run: RunConfig) -> list[dict[str, Any]]:
+    """The frames to label: the reader's listing minus excluded scenes, subsampled, then limited."""
     frames = list(get_reader(run.dataset).frames(run.root))
+    patterns = [
+        p for ps in exclusion_patterns(run.dataset, run.root, run.exclude, run.exclude_defaults).values() for p in ps
+    ]
+    if patterns:
+        frames = [f for f in frames if not is_excluded(f.get("scene"), patterns)]
+    frames = subsample(frames, run.frame_step, run.min_travel)
     if run.limit is not None:
         frames = frames[: run.limit]
     if not frames:
-        raise DatasetError(f"dataset {run.dataset!r}: no frames under {run.root}")
+        raise DatasetError(f"dataset {run.dataset!r}: no frames under {run.root} (after exclusions and subsampling)")
     return frames
 
 
@@ -106,9 +117,50 @@ def _drop_shard(store: RunStore, table: str, shard_id: int) -> None:
     store.remove(failure_path(table, shard_id))
 
 
+def _existing_frames(store: RunStore, fingerprint: str) -> dict[int, list[str]]:
+    """image ids of every frame shard committed under `fingerprint`, by shard."""
+    out: dict[int, list[str]] = {}
+    for entry in store.list_dir("frames"):
+        match = _SHARD_FILE.match(entry)
+        if not (match and entry.endswith(".done.json")):
+            continue
+        shard_id = int(match[1])
+        marker = read_marker(store, "frames", shard_id)
+        if marker and marker.get("fingerprint") == fingerprint:
+            try:
+                table = read_committed(store, f"frames/{shard_name(shard_id)}.parquet", marker)
+            except ShardCorrupt:
+                continue
+            out[shard_id] = table.column("image_id").to_pylist()
+    return out
+
+
+def assign_shards(
+    frames: list[dict[str, Any]], existing: dict[int, list[str]], shard_size: int
+) -> list[list[dict[str, Any]]]:
+    """Frames per shard, stable under growth: a frame already in a shard stays there, new frames fill new
+    shards after the last one, so adding frames (or a scene that sorts first) never reshuffles done work."""
+    where = {iid: s for s, ids in existing.items() for iid in ids}
+    count = max(existing, default=-1) + 1
+    shards: list[list[dict[str, Any]]] = [[] for _ in range(count)]
+    new = []
+    for f in frames:
+        s = where.get(f["image_id"])
+        if s is None:
+            new.append(f)
+        else:
+            shards[s].append(f)
+    if count and not any(shards):  # nothing of the old listing is left: start over
+        shards, count = [], 0
+    shards += split_frames(new, shard_size)
+    return shards
+
+
 def commit_frames(store: RunStore, run: RunConfig, frames: list[dict[str, Any]], fingerprint: str) -> list[int]:
     """Commit each frame shard whose content changed, and invalidate everything computed from it."""
-    shards = split_frames(frames, run.shard_size)
+    shards = assign_shards(frames, _existing_frames(store, fingerprint), run.shard_size)
+    while shards and not shards[-1]:
+        shards.pop()
     for shard_id, rows in enumerate(shards):
         ids_hash = stable_hash(*(r["image_id"] for r in rows), length=32)
         marker = read_marker(store, "frames", shard_id)

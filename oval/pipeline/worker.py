@@ -20,6 +20,7 @@ import pyarrow.compute as pc
 
 from oval.adapters import build_adapters
 from oval.config import RunConfig
+from oval.datasets import image_root
 from oval.imaging import ImageDecodeError, read_image
 from oval.pipeline.state import MAX_LINEAGE, ShardState, shard_state
 from oval.schemas import ErrorRow, to_table
@@ -82,6 +83,7 @@ class ShardWorker:
         self.fingerprints = fingerprints
         self.retry_failed = retry_failed
         self.store = RunStore.open(run.run_dir)
+        self.image_root = image_root(run.dataset, run.root)
         self.stage: Stage = STAGES_BY_NAME[stage_name](run)
         self.stage.setup(build_adapters(self.stage.adapter_kinds, run))
 
@@ -93,7 +95,9 @@ class ShardWorker:
             if wanted is not None and frame["image_id"] not in wanted:
                 continue
             try:
-                images[frame["image_id"]] = read_image(self.run.root, frame["image_path"])
+                images[frame["image_id"]] = read_image(
+                    self.image_root, frame["image_path"], frame.get("byte_offset"), frame.get("byte_length")
+                )
             except ImageDecodeError as exc:
                 images[frame["image_id"]] = exc
         return images

@@ -22,6 +22,19 @@ class FrameRow(_Row):
     split: str | None = Field(default=None, description="Dataset split, where the dataset has one.")
     scene: str | None = Field(default=None, description="Scene or sequence id, where the dataset has one.")
     frame_index: int | None = Field(default=None, description="Frame number inside the scene, where known.")
+    camera: str | None = Field(default=None, description="Camera or channel, where the dataset has several.")
+    width: int | None = Field(default=None, description="Image width in pixels, where the index records it.")
+    height: int | None = Field(default=None, description="Image height in pixels, where the index records it.")
+    pose: list[float] | None = Field(
+        default=None, description="Camera-to-world 4x4 matrix, row-major, where the dataset has poses."
+    )
+    intrinsics: list[float] | None = Field(
+        default=None, description="Camera intrinsics 3x3 (fx, 0, cx; 0, fy, cy; 0, 0, 1), row-major, where known."
+    )
+    byte_offset: int | None = Field(
+        default=None, description="Start of the encoded image inside `image_path` when it is a container (.sens)."
+    )
+    byte_length: int | None = Field(default=None, description="Length of that encoded image in bytes.")
 
 
 class ProposalRow(_Row):

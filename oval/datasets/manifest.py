@@ -1,0 +1,66 @@
+"""A manifest: a CSV or Parquet file listing image paths (relative to the manifest's folder).
+
+Columns: `image_path` (required), and optionally `scene`, `split`, `frame_index`, `camera`, `width`,
+`height`. A path that is absolute or climbs out of the manifest's folder ('..') is refused, with its row.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections.abc import Iterator
+from typing import Any
+
+import pyarrow.parquet as pq
+
+from oval.datasets.base import DatasetError, frame
+from oval.datasets.storage import DataRoot
+
+OPTIONAL = {"scene": str, "split": str, "frame_index": int, "camera": str, "width": int, "height": int}
+
+
+def _rows(data: DataRoot, name: str) -> list[dict[str, Any]]:
+    raw = data.read_bytes(name)
+    try:
+        if name.endswith(".parquet"):
+            return pq.read_table(io.BytesIO(raw)).to_pylist()
+        return list(csv.DictReader(io.StringIO(raw.decode("utf-8-sig"))))
+    except Exception as exc:  # pyarrow and csv raise many kinds; all mean the same here
+        raise DatasetError(f"{data.uri}/{name}: unreadable manifest ({exc})") from exc
+
+
+class ManifestReader:
+    name = "manifest"
+    layout = "a CSV or Parquet file with an image_path column (paths relative to its folder)"
+    root_env = "OVAL_MANIFEST"
+
+    def image_root(self, root: str) -> str:
+        return root.rstrip("/").rpartition("/")[0] or "."
+
+    def frames(self, root: str) -> Iterator[dict]:
+        folder, _, name = root.rstrip("/").rpartition("/")
+        data = DataRoot.open(folder or ".")
+        if not name.endswith((".csv", ".parquet")) or not data.is_file(name):
+            raise DatasetError(
+                f"dataset 'manifest': {root} is not a .csv or .parquet file; pass --root FILE or set {self.root_env}"
+            )
+        rows = _rows(data, name)
+        if not rows or "image_path" not in rows[0]:
+            raise DatasetError(f"{root}: a manifest needs an image_path column and at least one row")
+        problems = []
+        for line, row in enumerate(rows, start=2 if name.endswith(".csv") else 1):
+            rel = str(row.get("image_path") or "")
+            if not rel or rel.startswith("/") or "\\" in rel or ".." in rel.split("/") or "://" in rel:
+                problems.append(f"row {line}: image_path {rel!r} must be a relative path inside {folder or '.'}")
+                continue
+            fields: dict[str, Any] = {}
+            for key, kind in OPTIONAL.items():
+                value = row.get(key)
+                if value not in (None, ""):
+                    try:
+                        fields[key] = kind(value)
+                    except ValueError:
+                        problems.append(f"row {line}: {key} {value!r} is not {kind.__name__}")
+            yield frame("manifest", rel, **fields)
+        if problems:
+            raise DatasetError(f"{root}: {len(problems)} bad row(s): " + "; ".join(problems[:10]))
