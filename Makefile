@@ -11,7 +11,9 @@ RUN_DIR ?=
 RUN ?= runs/$(DATASET)-$(PROPOSER)
 FAILED_ONLY ?=
 
-LABEL_ARGS := --proposer $(PROPOSER) $(if $(LIMIT),--limit $(LIMIT)) $(if $(DATA_ROOT),--root $(DATA_ROOT)) $(if $(RUN_DIR),--run-dir $(RUN_DIR))
+FRAME_STEP ?=
+LABEL_ARGS := --proposer $(PROPOSER) $(if $(LIMIT),--limit $(LIMIT)) $(if $(DATA_ROOT),--root $(DATA_ROOT)) \
+	$(if $(RUN_DIR),--run-dir $(RUN_DIR)) $(if $(FRAME_STEP),--frame-step $(FRAME_STEP))
 
 .PHONY: install label resume status golden-demo judge-ablation mix test lint format clean
 

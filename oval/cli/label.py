@@ -44,6 +44,11 @@ def label_command(
         str | None, typer.Option(help="Dataset root; default from the reader's environment variable.")
     ] = None,
     limit: Annotated[int | None, typer.Option(help="Label only the first N frames.")] = None,
+    frame_step: Annotated[int | None, typer.Option(help="Keep every N-th frame of each scene.")] = None,
+    min_travel: Annotated[
+        float | None, typer.Option(help="Keep a frame only after the camera moved this far (metres).")
+    ] = None,
+    exclude: Annotated[list[str] | None, typer.Option(help="File listing scenes never to label (repeatable).")] = None,
     shard_size: Annotated[int | None, typer.Option(help="Frames per shard.")] = None,
     config: Annotated[str | None, typer.Option(help="YAML or JSON file with RunConfig values.")] = None,
     ray_address: Annotated[
@@ -60,6 +65,9 @@ def label_command(
                 "root": resolve_root(dataset, root),
                 "run_dir": run_dir or f"runs/{dataset}-{proposer}",
                 "limit": limit,
+                "frame_step": frame_step,
+                "min_travel": min_travel,
+                "exclude": exclude or None,
                 "shard_size": shard_size,
                 "ray_address": ray_address,
             },

@@ -23,10 +23,12 @@ app.add_typer(report_app, name="report")
 def datasets_command() -> None:
     """List the dataset readers, the layout each expects, and where it looks for its root."""
     from oval.datasets import DEFAULT_ROOTS, READERS
+    from oval.datasets.exclusions import shipped
 
     for name, reader in sorted(READERS.items()):
         default = DEFAULT_ROOTS.get(name, "(none)")
-        typer.echo(f"{name:<8} {reader.layout}\n         root: --root, ${reader.root_env}, default {default}")
+        excluded = f"; {len(shipped(name))} evaluation scene patterns excluded" if shipped(name) else ""
+        typer.echo(f"{name:<13}{reader.layout}\n{'':13}root: --root, ${reader.root_env}, default {default}{excluded}")
 
 
 if __name__ == "__main__":

@@ -175,3 +175,36 @@ def report_view(
     except (ReportError, ValueError) as exc:
         fail(exc)
     typer.echo(f"wrote {path} ({os.path.getsize(path) // 1024} KiB); open it in a browser")
+
+
+@report_app.command("leakage")
+def report_leakage(
+    run: Annotated[str, typer.Argument(help="Run directory.")],
+    exclude: Annotated[list[str] | None, typer.Option(help="File listing excluded scenes (repeatable).")] = None,
+    defaults: Annotated[
+        bool, typer.Option(help="Also check the lists OVAL ships or finds in the dataset root.")
+    ] = True,
+    out: Annotated[str | None, typer.Option(help="Folder for leakage.json; default RUN/reports.")] = None,
+) -> None:
+    """Prove that no excluded scene reached any table of a run (exit 1 if one did)."""
+    from oval.reports.leakage import leakage_report
+
+    try:
+        report = leakage_report(run, exclude or [], defaults)
+    except (ReportError, ValueError) as exc:
+        fail(exc)
+    for name, t in report["tables"].items():
+        typer.echo(f"{name:<13} {t['leaked']:>7} of {t['rows']:>9} rows from excluded scenes")
+    sources = ", ".join(f"{k} ({n})" for k, n in report["sources"].items())
+    folder = out or os.path.join(run, "reports")
+    os.makedirs(folder, exist_ok=True)
+    with open(os.path.join(folder, "leakage.json"), "w") as f:
+        import json
+
+        json.dump(report, f, indent=1)
+    if report["leaked_rows"]:
+        for e in report["examples"]:
+            typer.echo(f"leaked: {e['image_path']} (scene {e['scene']})", err=True)
+        typer.echo(f"LEAK: {report['leaked_rows']} rows from excluded scenes; patterns from {sources}", err=True)
+        raise typer.Exit(1)
+    typer.echo(f"no leakage: {report['patterns']} patterns from {sources}")

@@ -20,24 +20,26 @@ def run_meta(run_dir: str) -> dict[str, Any]:
     return RunStore.open(run_dir).read_json("run.json") or {}
 
 
-def table_files(run_dir: str, table: str) -> list[str]:
+def table_files(run_dir: str, table: str, folder: str | None = None) -> list[str]:
     """The Parquet files of `table` that are committed under the run's current fingerprint.
 
     A folder without run.json (written by another tool) is read as it is: every `table/*.parquet`.
+    `folder` picks another file set committed under the same markers (e.g. 'errors/judge').
     """
+    folder = folder or table
     meta = run_meta(run_dir)
     fingerprint = meta.get("fingerprints", {}).get(table)
     if fingerprint is None:
-        files = sorted(glob.glob(os.path.join(glob.escape(run_dir), table, "*.parquet")))
+        files = sorted(glob.glob(os.path.join(glob.escape(run_dir), folder, "*.parquet")))
     else:
         store = RunStore.open(run_dir)
         files = []
         for shard_id in range(meta.get("shards", 0)):
             marker = read_marker(store, table, shard_id)
             if marker and marker.get("fingerprint") == fingerprint:
-                files += [store.path(rel) for rel in marker["files"] if rel.startswith(f"{table}/")]
+                files += [store.path(rel) for rel in marker["files"] if rel.startswith(f"{folder}/")]
     if not files:
-        raise ReportError(f"{os.path.join(run_dir, table)}: no committed shards (has the run finished?)")
+        raise ReportError(f"{os.path.join(run_dir, folder)}: no committed shards (has the run finished?)")
     return files
 
 
