@@ -143,6 +143,64 @@ class RetryConfig(_Config):
     )
 
 
+class OnnxModelConfig(_Config):
+    """An ONNX export run by ONNX Runtime inside the stage's Ray actors."""
+
+    path: str = Field(description="The .onnx file.")
+    providers: list[str] = Field(
+        default_factory=lambda: ["CUDAExecutionProvider", "CPUExecutionProvider"],
+        description="Execution providers in order of preference; a fallback from the first is logged.",
+    )
+    intra_op_threads: int = Field(default=0, ge=0, description="ONNX Runtime intra-op threads (0 = its default).")
+
+
+class DetectorModelConfig(OnnxModelConfig):
+    conf: float = Field(default=0.25, ge=0, le=1, description="Smallest class score kept.")
+    iou: float = Field(default=0.7, gt=0, le=1, description="IoU above which class-aware NMS drops a box.")
+    max_det: int = Field(default=300, ge=1, description="Most detections per image after NMS.")
+
+
+class SegmentorModelConfig(_Config):
+    """SAM as two ONNX graphs: the image encoder and the official prompt decoder export."""
+
+    encoder: str = Field(description="Image encoder .onnx (input [1,3,1024,1024] -> image_embeddings).")
+    decoder: str = Field(description="Prompt decoder .onnx (segment-anything's export_onnx_model.py signature).")
+    providers: list[str] = Field(
+        default_factory=lambda: ["CUDAExecutionProvider", "CPUExecutionProvider"],
+        description="Execution providers in order of preference.",
+    )
+    points_per_call: int = Field(default=16, ge=1, description="Query points decoded per decoder call.")
+
+
+class EndpointConfig(_Config):
+    """An OpenAI-compatible chat server (vLLM, DAM's dam_server.py)."""
+
+    base_url: str = Field(description="Server URL: http://host:8000/v1 for vLLM, http://host:8000 for DAM.")
+    model: str = Field(description="Model name the server expects.")
+    api_key_env: str | None = Field(
+        default=None, description="Environment variable holding the API key (never the key itself)."
+    )
+    timeout_s: float = Field(default=120.0, gt=0, description="Per-request timeout in seconds.")
+    max_concurrency: int = Field(default=32, ge=1, description="Requests in flight per worker (keeps vLLM batching).")
+    max_tokens: int = Field(default=512, ge=1, description="Most tokens the model may generate per answer.")
+    max_response_chars: int = Field(
+        default=20000, ge=1, description="An answer longer than this is an error, not a label."
+    )
+    temperature: float = Field(default=0.0, ge=0, description="Sampling temperature (votes > 1 use at least 0.7).")
+    parse_attempts: int = Field(default=2, ge=1, description="Times an answer that is not valid JSON is asked for.")
+
+
+class ModelsConfig(_Config):
+    """The real models, by role; a role left out cannot be used with `adapters: real`."""
+
+    detector: DetectorModelConfig | None = Field(default=None, description="YOLOE ONNX export (sparse proposals).")
+    segmentor: SegmentorModelConfig | None = Field(default=None, description="SAM encoder + decoder (dense).")
+    captioner: EndpointConfig | None = Field(default=None, description="DescribeAnything server.")
+    condenser: EndpointConfig | None = Field(default=None, description="Qwen3 on vLLM.")
+    judge: EndpointConfig | None = Field(default=None, description="Qwen3-VL on vLLM.")
+    pools: EndpointConfig | None = Field(default=None, description="Synonyms and hard negatives; default: condenser.")
+
+
 class StageResources(_Config):
     propose: Resources = Field(default_factory=Resources, description="Workers of the propose stage.")
     anchor: Resources = Field(default_factory=Resources, description="Workers of the anchor stage.")
@@ -179,6 +237,10 @@ class RunConfig(_Config):
     describe: DescribeConfig = Field(default_factory=DescribeConfig, description="Describe stage.")
     judge: JudgeConfig = Field(default_factory=JudgeConfig, description="Judge stage.")
     pools: PoolsConfig = Field(default_factory=PoolsConfig, description="Pools stage.")
+    adapters: Literal["fake", "real"] = Field(
+        default="fake", description="fake: deterministic CPU fakes; real: the models in `models`."
+    )
+    models: ModelsConfig = Field(default_factory=ModelsConfig, description="Real models (adapters: real).")
     fake: FakeConfig = Field(default_factory=FakeConfig, description="Fake adapters.")
     retry: RetryConfig = Field(default_factory=RetryConfig, description="Retries of transient model failures.")
     resources: StageResources = Field(default_factory=StageResources, description="Ray resources per stage.")
@@ -221,3 +283,20 @@ def overlay_config(base: dict[str, Any], config_file: str | None) -> RunConfig:
     """A stored config (a run's run.json) with a config file's values on top, e.g. for `oval resume`."""
     values = _merge(base, load_config_file(config_file)) if config_file else base
     return RunConfig.model_validate(values)
+
+
+def load_models_config(path: str) -> dict[str, Any]:
+    """A models config file (YAML or JSON, `ModelsConfig` keys); model paths relative to the file's folder."""
+    data = load_config_file(path)
+    base = os.path.dirname(os.path.abspath(path))
+    for role in ("detector", "segmentor"):
+        entry = data.get(role)
+        if isinstance(entry, dict):
+            for key in ("path", "encoder", "decoder"):
+                if isinstance(entry.get(key), str) and not os.path.isabs(entry[key]) and "://" not in entry[key]:
+                    entry[key] = os.path.normpath(os.path.join(base, entry[key]))
+    try:
+        ModelsConfig.model_validate(data)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from exc
+    return data

@@ -8,7 +8,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from oval.config import RunConfig, build_config
+from oval.config import RunConfig, build_config, load_models_config
 from oval.datasets import DatasetError, resolve_root
 from oval.pipeline.run import RunConflict, label, load_run
 from oval.pipeline.summary import RunSummary
@@ -51,6 +51,10 @@ def label_command(
     exclude: Annotated[list[str] | None, typer.Option(help="File listing scenes never to label (repeatable).")] = None,
     shard_size: Annotated[int | None, typer.Option(help="Frames per shard.")] = None,
     config: Annotated[str | None, typer.Option(help="YAML or JSON file with RunConfig values.")] = None,
+    adapters: Annotated[str | None, typer.Option(help="fake (CPU fakes) or real (the models config).")] = None,
+    models_config: Annotated[
+        str | None, typer.Option(help="YAML file naming the model files and endpoints (adapters real).")
+    ] = None,
     ray_address: Annotated[
         str | None, typer.Option(help="Existing Ray cluster (else RAY_ADDRESS, else local).")
     ] = None,
@@ -70,6 +74,8 @@ def label_command(
                 "exclude": exclude or None,
                 "shard_size": shard_size,
                 "ray_address": ray_address,
+                "adapters": adapters,
+                "models": load_models_config(models_config) if models_config else None,
             },
             config,
         )

@@ -31,5 +31,28 @@ def datasets_command() -> None:
         typer.echo(f"{name:<13}{reader.layout}\n{'':13}root: --root, ${reader.root_env}, default {default}{excluded}")
 
 
+@app.command("check-models")
+def check_models_command(
+    config: str = typer.Option("configs/models.example.yaml", help="Models config file (YAML or JSON)."),
+) -> None:
+    """Validate each ONNX model's signature and ping each endpoint with a tiny request."""
+    from oval.adapters.real.check import check_models
+    from oval.config import ModelsConfig, load_models_config
+
+    try:
+        models = ModelsConfig.model_validate(load_models_config(config))
+    except ValueError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from exc
+    results = check_models(models)
+    if not results:
+        typer.echo(f"error: {config}: no models configured", err=True)
+        raise typer.Exit(2)
+    for role, ok, message in results:
+        typer.echo(f"{role:<10} {'ok  ' if ok else 'FAIL'} {message.removeprefix('ok: ')}")
+    if not all(ok for _, ok, _ in results):
+        raise typer.Exit(1)
+
+
 if __name__ == "__main__":
     app()

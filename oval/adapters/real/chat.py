@@ -1,0 +1,169 @@
+"""Calls to OpenAI-compatible chat servers: the official async client, many requests in flight, retries.
+
+vLLM batches concurrent requests (continuous batching), so a worker keeps up to `max_concurrency` requests
+open at once. Each request is retried with the shared policy (`oval/adapters/retry.py`) on timeouts,
+connection errors, 429 and 5xx; other HTTP errors are permanent. An answer longer than
+`max_response_chars`, or cut off at `max_tokens` (a looping generation), is an error, not a label. The API
+key is read from the environment variable the config names and held as a secret; it never enters a
+config dump, a fingerprint, an error row or a log line.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import io
+import json
+import os
+import random
+from collections.abc import Awaitable, Callable
+from typing import Any, TypeVar
+
+import numpy as np
+from PIL import Image
+from pydantic import BaseModel, SecretStr, ValidationError
+
+from oval.adapters.base import ModelError
+from oval.adapters.retry import PermanentModelError, TransientModelError, backoff_seconds, is_transient
+from oval.config import EndpointConfig, RetryConfig
+
+T = TypeVar("T")
+
+
+def png_data_url(image: np.ndarray) -> str:
+    """A PNG data URL of an RGB or RGBA uint8 array (lossless: DAM reads the mask from the alpha channel)."""
+    buf = io.BytesIO()
+    Image.fromarray(image).save(buf, "PNG")
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
+
+
+def jpeg_data_url(image: np.ndarray, quality: int = 92) -> str:
+    buf = io.BytesIO()
+    Image.fromarray(image).save(buf, "JPEG", quality=quality)
+    return "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode()
+
+
+def json_schema_format(model: type[BaseModel], name: str) -> dict[str, Any]:
+    """vLLM's portable structured-output request: the pydantic model's JSON schema."""
+    return {"type": "json_schema", "json_schema": {"name": name, "schema": model.model_json_schema(), "strict": True}}
+
+
+async def _retrying(fn: Callable[[int], Awaitable[T]], policy: RetryConfig, rng: random.Random) -> T | ModelError:
+    for attempt in range(1, policy.max_attempts + 1):
+        try:
+            return await fn(attempt)
+        except PermanentModelError as exc:
+            return ModelError(exc.kind, str(exc), attempt)
+        except Exception as exc:
+            if not is_transient(exc):
+                status = getattr(exc, "status_code", None)
+                if status is not None:  # an HTTP error the server will repeat (400, 404, 413, ...)
+                    return ModelError("model", f"HTTP {status}: {str(exc)[:300]}", attempt)
+                raise
+            if attempt == policy.max_attempts:
+                kind = "timeout" if "timeout" in type(exc).__name__.lower() else "unavailable"
+                return ModelError(kind, f"gave up after {attempt} attempts: {str(exc)[:300]}", attempt)
+            await asyncio.sleep(backoff_seconds(policy, attempt, rng))
+    raise AssertionError("unreachable")
+
+
+class ChatClient:
+    """One endpoint; `run_all` sends a batch of requests concurrently and returns one result per request."""
+
+    def __init__(self, endpoint: EndpointConfig, retry: RetryConfig) -> None:
+        self.endpoint, self.retry = endpoint, retry
+        key = os.environ.get(endpoint.api_key_env, "") if endpoint.api_key_env else ""
+        self._key = SecretStr(key or "EMPTY")  # vLLM and DAM accept any key when they were started without one
+
+    def identity(self) -> dict[str, Any]:
+        return {"base_url": self.endpoint.base_url, "model": self.endpoint.model}
+
+    def _client(self) -> Any:
+        from openai import AsyncOpenAI
+
+        # Retries are ours (shared policy, counted in errors), so the client's own are off.
+        return AsyncOpenAI(
+            base_url=self.endpoint.base_url,
+            api_key=self._key.get_secret_value(),
+            timeout=self.endpoint.timeout_s,
+            max_retries=0,
+        )
+
+    async def _one(
+        self, client: Any, request: dict[str, Any], sem: asyncio.Semaphore, rng: random.Random
+    ) -> str | ModelError:
+        async def attempt(n: int) -> str:
+            async with sem:
+                response = await client.chat.completions.create(model=self.endpoint.model, **request)
+            choice = response.choices[0]
+            text = choice.message.content
+            if isinstance(text, list):  # DAM streams content as a list of text parts
+                text = "".join(part.get("text", "") for part in text if isinstance(part, dict))
+            if not isinstance(text, str) or not text.strip():
+                raise PermanentModelError("empty answer", kind="parse")
+            if len(text) > self.endpoint.max_response_chars:
+                raise PermanentModelError(
+                    f"answer of {len(text)} characters exceeds max_response_chars={self.endpoint.max_response_chars}",
+                    kind="too_long",
+                )
+            if getattr(choice, "finish_reason", None) == "length":
+                raise PermanentModelError(f"answer cut off at max_tokens={self.endpoint.max_tokens}", kind="too_long")
+            return text
+
+        return await _retrying(attempt, self.retry, rng)
+
+    def run_all(self, requests: list[dict[str, Any]]) -> list[str | ModelError]:
+        """Each request's answer text, or why it failed; requests run concurrently up to max_concurrency."""
+        if not requests:
+            return []
+
+        async def main() -> list[str | ModelError]:
+            client = self._client()
+            sem = asyncio.Semaphore(self.endpoint.max_concurrency)
+            rng = random.Random(0)
+            try:
+                return list(await asyncio.gather(*(self._one(client, r, sem, rng) for r in requests)))
+            finally:
+                await client.close()
+
+        return asyncio.run(main())
+
+    def ask_json(
+        self, requests: list[dict[str, Any]], model: type[BaseModel], name: str
+    ) -> list[BaseModel | ModelError]:
+        """Structured answers validated against `model`, re-asked up to `parse_attempts` times when invalid."""
+        fmt = json_schema_format(model, name)
+        results: list[BaseModel | ModelError | None] = [None] * len(requests)
+        pending = list(range(len(requests)))
+        for attempt in range(1, self.endpoint.parse_attempts + 1):
+            answers = self.run_all([{**requests[i], "response_format": fmt} for i in pending])
+            again = []
+            for i, answer in zip(pending, answers, strict=True):
+                if isinstance(answer, ModelError):
+                    results[i] = answer
+                    continue
+                try:
+                    results[i] = model.model_validate(json.loads(answer))
+                except (json.JSONDecodeError, ValidationError) as exc:
+                    if attempt < self.endpoint.parse_attempts:
+                        again.append(i)
+                    else:
+                        results[i] = ModelError(
+                            "parse", f"invalid {name} answer after {attempt} asks: {str(exc)[:200]}", attempt
+                        )
+            pending = again
+            if not pending:
+                break
+        return results  # type: ignore[return-value]
+
+
+def user_message(text: str, image_url: str | None = None) -> list[dict[str, Any]]:
+    """One user turn; the image first, so vLLM's prefix cache shares it across the questions about it."""
+    content: list[dict[str, Any]] = []
+    if image_url is not None:
+        content.append({"type": "image_url", "image_url": {"url": image_url}})
+    content.append({"type": "text", "text": text})
+    return [{"role": "user", "content": content}]
+
+
+__all__ = ["ChatClient", "TransientModelError", "jpeg_data_url", "json_schema_format", "png_data_url", "user_message"]

@@ -1,0 +1,237 @@
+"""The language-model adapters: DescribeAnything (captions), Qwen3 (condense, pools), Qwen3-VL (judge)."""
+
+from __future__ import annotations
+
+from collections import Counter
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, create_model
+
+from oval.adapters.base import Condensed, JudgeRequest, ModelError, Pools, Verdict
+from oval.adapters.real.chat import ChatClient, jpeg_data_url, png_data_url, user_message
+from oval.config import EndpointConfig, JudgeConfig, RetryConfig
+from oval.prompts import prompt_hash, render
+
+NO_THINKING = {"chat_template_kwargs": {"enable_thinking": False}}  # Qwen3 hybrid models: answer directly
+SMALL_CROP = 448  # a zoomed crop smaller than this (long side) is upscaled 2x when super-resolution is on
+
+
+class DamCaptioner:
+    """DAM's dam_server.py: the image with the mask in its alpha channel, one image per request."""
+
+    def __init__(self, endpoint: EndpointConfig, retry: RetryConfig) -> None:
+        self.client = ChatClient(endpoint, retry)
+        self.endpoint = endpoint
+
+    def identity(self) -> dict[str, Any]:
+        return {"kind": "dam", **self.client.identity(), "prompt": prompt_hash("describe")}
+
+    def describe(self, image: np.ndarray, masks: list[np.ndarray]) -> list[str | ModelError]:
+        text = "\n" + render("describe")  # the server inserts the <image> token itself
+        requests = []
+        for mask in masks:
+            rgba = np.dstack([image, np.where(mask, 255, 0).astype(np.uint8)])
+            requests.append(
+                {
+                    "messages": user_message(text, png_data_url(rgba)),
+                    "max_tokens": self.endpoint.max_tokens,
+                    "temperature": self.endpoint.temperature,
+                }
+            )
+        return self.client.run_all(requests)
+
+
+class QwenCondenser:
+    def __init__(self, endpoint: EndpointConfig, retry: RetryConfig, max_words: int) -> None:
+        self.client, self.endpoint, self.max_words = ChatClient(endpoint, retry), endpoint, max_words
+
+    def identity(self) -> dict[str, Any]:
+        return {"kind": "qwen-condense", **self.client.identity(), "prompt": prompt_hash("condense")}
+
+    def condense(self, texts: list[str]) -> list[Condensed | ModelError]:
+        requests = [
+            {
+                "messages": user_message(render("condense", caption=t, max_words=self.max_words)),
+                "max_tokens": self.endpoint.max_tokens,
+                "temperature": self.endpoint.temperature,
+                "extra_body": NO_THINKING,
+            }
+            for t in texts
+        ]
+        return self.client.ask_json(requests, Condensed, "condensed")  # type: ignore[return-value]
+
+
+class QwenPools:
+    """Synonyms and hard negatives per label, asked once per label per worker."""
+
+    def __init__(self, endpoint: EndpointConfig, retry: RetryConfig) -> None:
+        self.client, self.endpoint = ChatClient(endpoint, retry), endpoint
+        self.cache: dict[str, Pools | ModelError] = {}
+
+    def identity(self) -> dict[str, Any]:
+        return {"kind": "qwen-pools", **self.client.identity(), "prompt": prompt_hash("pools")}
+
+    def pools(self, labels: list[str]) -> list[Pools | ModelError]:
+        todo = sorted({label for label in labels if label not in self.cache})
+        requests = [
+            {
+                "messages": user_message(render("pools", label=label)),
+                "max_tokens": self.endpoint.max_tokens,
+                "temperature": self.endpoint.temperature,
+                "extra_body": NO_THINKING,
+            }
+            for label in todo
+        ]
+        for label, answer in zip(todo, self.client.ask_json(requests, Pools, "pools"), strict=True):
+            self.cache[label] = answer  # type: ignore[assignment]
+        return [self.cache[label] for label in labels]
+
+
+def verdict_model(cfg: JudgeConfig) -> type[BaseModel]:
+    """The judge's answer schema: the field order is the generation order (reason first, after, or none)."""
+    choices = ("accept", "reject", "skip") if cfg.allow_abstain else ("accept", "reject")
+    verdict = (Literal[choices], Field(description="Is the annotation correct at the point?"))  # type: ignore[valid-type]
+    reason = (str, Field(min_length=1, description="Why, from what is visible at the point."))
+    fields = {
+        "none": {"verdict": verdict},
+        "after": {"verdict": verdict, "reason": reason},
+        "first": {"reason": reason, "verdict": verdict},
+    }[cfg.reasoning]
+    return create_model("JudgeAnswer", __config__=ConfigDict(extra="forbid"), **fields)  # type: ignore[call-overload]
+
+
+class QwenJudge:
+    """Qwen3-VL as the quality gate; every JudgeConfig switch changes the request, as in the paper's ablation."""
+
+    def __init__(self, endpoint: EndpointConfig, retry: RetryConfig, config: JudgeConfig) -> None:
+        self.client, self.endpoint, self.config = ChatClient(endpoint, retry), endpoint, config
+        self.answer = verdict_model(config)
+
+    def identity(self) -> dict[str, Any]:
+        name = "judge_batch" if self.config.query_mode == "per_image" else "judge"
+        return {
+            "kind": "qwen-judge",
+            **self.client.identity(),
+            "prompt": prompt_hash(name),
+            "config": self.config.model_dump(),
+        }
+
+    def _view(self, image: np.ndarray, req: JudgeRequest | None) -> tuple[np.ndarray, tuple[int, int] | None]:
+        """The picture the judge sees and the point's 0-1000 coordinates in it."""
+        cfg = self.config
+        h, w = image.shape[:2]
+        view, point = image, None
+        if req is not None:
+            x, y = req.anchor_px
+            x0 = y0 = 0
+            if cfg.zoom is not None:  # crop a zoom-sized window around the point
+                cw, ch = max(16, int(w * cfg.zoom)), max(16, int(h * cfg.zoom))
+                x0, y0 = int(np.clip(x - cw // 2, 0, w - cw)), int(np.clip(y - ch // 2, 0, h - ch))
+                view = image[y0 : y0 + ch, x0 : x0 + cw]
+            vh, vw = view.shape[:2]
+            point = (int(round((x - x0 + 0.5) * 1000 / vw)), int(round((y - y0 + 0.5) * 1000 / vh)))
+            if cfg.super_resolution and max(vh, vw) < SMALL_CROP:
+                view = cv2.resize(view, (vw * 2, vh * 2), interpolation=cv2.INTER_CUBIC)
+            if cfg.image == "annotated":
+                view = view.copy()
+                vh, vw = view.shape[:2]
+                centre = (int(point[0] * vw / 1000), int(point[1] * vh / 1000))
+                cv2.circle(view, centre, max(4, vw // 120), (255, 0, 0), -1)
+                cv2.circle(view, centre, max(6, vw // 90), (255, 255, 255), 2)
+        return np.ascontiguousarray(view), point
+
+    def _question(self) -> str:
+        cfg = self.config
+        options = "accept, reject or skip (if you cannot tell)" if cfg.allow_abstain else "accept or reject"
+        if cfg.reasoning == "first":
+            return f"First explain what is visible at the point, then answer {options}."
+        if cfg.reasoning == "after":
+            return f"Answer {options}, then explain why."
+        return f"Answer {options}."
+
+    def _grounding(self, point: tuple[int, int] | None) -> str:
+        cfg = self.config
+        marked = " It is marked with a red dot." if cfg.image == "annotated" else ""
+        if cfg.pixel_grounding and point is not None:
+            return f"Look at the point ({point[0]}, {point[1]}) in 0-1000 image coordinates.{marked}\n"
+        return f"Look at the marked point.{marked}\n" if marked else "Look at the object described below.\n"
+
+    def _request(self, image: np.ndarray, text: str, temperature: float) -> dict[str, Any]:
+        return {
+            "messages": user_message(text, jpeg_data_url(image)),
+            "max_tokens": self.endpoint.max_tokens,
+            "temperature": temperature,
+        }
+
+    def _to_verdict(self, answers: list[BaseModel | ModelError]) -> Verdict | ModelError:
+        good = [a for a in answers if not isinstance(a, ModelError)]
+        if not good:
+            return answers[0]  # type: ignore[return-value]
+        votes = Counter(a.verdict for a in good)  # type: ignore[attr-defined]
+        winner = sorted(votes, key=lambda v: (-votes[v], v != "reject"))[0]  # ties go to reject: the safe side
+        first = next(a for a in good if a.verdict == winner)  # type: ignore[attr-defined]
+        reason = getattr(first, "reason", None) or ("accepted" if winner == "accept" else "rejected")
+        return Verdict(verdict=winner, reason=reason)
+
+    def judge(self, image: np.ndarray, requests: list[JudgeRequest]) -> list[Verdict | ModelError]:
+        cfg = self.config
+        temperature = max(self.endpoint.temperature, 0.7) if cfg.votes > 1 else self.endpoint.temperature
+        if cfg.query_mode == "per_image":
+            return self._judge_image(image, requests, temperature)
+        calls, owners = [], []
+        for i, req in enumerate(requests):
+            view, point = self._view(image, req)
+            text = render(
+                "judge",
+                grounding=self._grounding(point),
+                label=req.label,
+                description=req.description,
+                question=self._question(),
+            )
+            for _ in range(cfg.votes):
+                calls.append(self._request(view, text, temperature))
+                owners.append(i)
+        answers = self.client.ask_json(calls, self.answer, "verdict")
+        grouped: list[list[BaseModel | ModelError]] = [[] for _ in requests]
+        for i, a in zip(owners, answers, strict=True):
+            grouped[i].append(a)
+        return [self._to_verdict(g) for g in grouped]
+
+    def _judge_image(
+        self, image: np.ndarray, requests: list[JudgeRequest], temperature: float
+    ) -> list[Verdict | ModelError]:
+        if not requests:
+            return []
+        item = create_model(
+            "Item",
+            __config__=ConfigDict(extra="forbid"),
+            index=(int, ...),
+            **{k: (v.annotation, v) for k, v in self.answer.model_fields.items()},
+        )
+        batch = create_model(
+            "Batch",
+            __config__=ConfigDict(extra="forbid"),
+            verdicts=(list[item], Field(min_length=len(requests), max_length=len(requests))),
+        )
+        lines = "\n".join(
+            f'{i}. point ({r.anchor[0]}, {r.anchor[1]}): "{r.label}" ({r.description})'
+            for i, r in enumerate(requests, 1)
+        )
+        text = render("judge_batch", annotations=lines, question=self._question())
+        view = self._view(image, None)[0]
+        votes = self.client.ask_json([self._request(view, text, temperature)] * self.config.votes, batch, "verdicts")
+        per_object: list[list[BaseModel | ModelError]] = [[] for _ in requests]
+        for answer in votes:
+            if isinstance(answer, ModelError):
+                for g in per_object:
+                    g.append(answer)
+                continue
+            by_index = {v.index: v for v in answer.verdicts}  # type: ignore[attr-defined]
+            for i, g in enumerate(per_object, 1):
+                g.append(by_index.get(i, ModelError("parse", f"no verdict for annotation {i}")))
+        return [self._to_verdict(g) for g in per_object]
+
+
+__all__ = ["DamCaptioner", "QwenCondenser", "QwenJudge", "QwenPools", "verdict_model"]
