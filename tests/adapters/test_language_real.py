@@ -1,0 +1,183 @@
+"""The DAM, Qwen3 and Qwen3-VL adapters against a loopback OpenAI-compatible server (real HTTP)."""
+
+import json
+from collections import Counter
+
+import numpy as np
+
+from oval.adapters.base import Condensed, JudgeRequest, ModelError, Verdict
+from oval.adapters.real.language import DamCaptioner, QwenCondenser, QwenJudge, QwenPools
+from oval.config import EndpointConfig, JudgeConfig, RetryConfig, RunConfig
+
+from .loopback import Loopback, chat_answer, image_of, text_of
+
+FAST = RetryConfig(max_attempts=4, initial_backoff_s=0.0)
+
+
+def _endpoint(server: Loopback, prefix: str = "/v1", **kw) -> EndpointConfig:
+    return EndpointConfig(base_url=server.url + prefix, model="m", **kw)
+
+
+def _scene():
+    image = np.full((60, 80, 3), 200, np.uint8)
+    mask = np.zeros((60, 80), bool)
+    mask[10:30, 20:50] = True
+    return image, mask
+
+
+def test_dam_gets_an_rgba_png_with_the_mask_in_alpha_on_chat_completions_without_v1():
+    def answer(path, req, headers):
+        assert path == "/chat/completions"
+        fmt, pixels = image_of(req)
+        assert fmt == "data:image/png;base64" and pixels.shape[2] == 4  # the server asserts RGBA
+        assert text_of(req).strip() == "Describe the masked region in detail."
+        return chat_answer(f"A region of {(pixels[..., 3] > 0).sum()} pixels.")
+
+    image, mask = _scene()
+    with Loopback(answer) as server:
+        (caption,) = DamCaptioner(_endpoint(server, prefix=""), FAST).describe(image, [mask])
+    assert caption == f"A region of {mask.sum()} pixels."
+
+
+def test_transient_http_errors_are_retried_and_permanent_ones_are_not():
+    seen = Counter()
+
+    def answer(path, req, headers):
+        key = text_of(req)
+        seen[key] += 1
+        if "flaky" in key and seen[key] <= 2:
+            return (429, {"error": "slow down"}) if seen[key] == 1 else (503, {"error": "busy"})
+        if "bad" in key:
+            return 400, {"error": "bad request"}
+        return chat_answer(json.dumps({"label": "red chair", "description": "A red chair."}))
+
+    with Loopback(answer) as server:
+        results = QwenCondenser(_endpoint(server), FAST, 6).condense(["flaky text", "bad text", "fine text"])
+    assert results[0] == Condensed(label="red chair", description="A red chair.") and results[2] == results[0]
+    assert isinstance(results[1], ModelError) and results[1].kind == "model" and results[1].attempts == 1
+    assert seen[next(k for k in seen if "flaky" in k)] == 3  # 429, 503, then the answer
+
+
+def test_condenser_asks_for_json_schema_without_thinking_and_re_asks_invalid_json():
+    calls = Counter()
+
+    def answer(path, req, headers):
+        assert req["response_format"]["type"] == "json_schema"
+        assert set(req["response_format"]["json_schema"]["schema"]["properties"]) == {"label", "description"}
+        assert req["chat_template_kwargs"] == {"enable_thinking": False}
+        key = text_of(req)
+        calls[key] += 1
+        if "never" in key:
+            return chat_answer("this is not json")
+        if calls[key] == 1:
+            return chat_answer('{"label": "red chair"')  # truncated JSON the first time
+        return chat_answer(json.dumps({"label": "red chair", "description": "A red chair."}))
+
+    with Loopback(answer) as server:
+        good, bad = QwenCondenser(_endpoint(server, parse_attempts=2), FAST, 6).condense(["a chair", "never valid"])
+    assert isinstance(good, Condensed) and good.label == "red chair"
+    assert isinstance(bad, ModelError) and bad.kind == "parse" and bad.attempts == 2
+
+
+def test_long_or_cut_off_answers_are_errors_not_labels():
+    def answer(path, req, headers):
+        if "long" in text_of(req):
+            return chat_answer("x" * 500)
+        return chat_answer("A red chair", finish_reason="length")
+
+    image, mask = _scene()
+    with Loopback(answer) as server:
+        cap = DamCaptioner(_endpoint(server, prefix="", max_response_chars=100), FAST)
+        (cut,) = cap.describe(image, [mask])
+        (long,) = QwenCondenser(_endpoint(server, max_response_chars=100), FAST, 6).condense(["long"])
+    assert isinstance(cut, ModelError) and cut.kind == "too_long"
+    assert isinstance(long, ModelError) and long.kind == "too_long"
+
+
+def _requests(n: int) -> list[JudgeRequest]:
+    return [
+        JudgeRequest(
+            object_id=f"o{i}",
+            anchor_px=(20 + 10 * i, 30),
+            anchor=(250 + 125 * i, 500),
+            label="red chair",
+            description="A red chair.",
+        )
+        for i in range(n)
+    ]
+
+
+def test_judge_switches_change_the_request():
+    sent = []
+
+    def answer(path, req, headers):
+        sent.append(req)
+        schema = req["response_format"]["json_schema"]["schema"]
+        if "verdicts" in schema["properties"]:
+            n = schema["properties"]["verdicts"]["minItems"]
+            return chat_answer(
+                json.dumps({"verdicts": [{"index": i, "reason": "r", "verdict": "accept"} for i in range(1, n + 1)]})
+            )
+        body = (
+            {"verdict": "reject"}
+            if "reason" not in schema["properties"]
+            else {"reason": "it is a chair", "verdict": "accept"}
+        )
+        return chat_answer(json.dumps(body))
+
+    image = np.full((60, 80, 3), 200, np.uint8)
+    with Loopback(answer) as server:
+        endpoint = _endpoint(server)
+        first = QwenJudge(endpoint, FAST, JudgeConfig(reasoning="first", image="annotated", pixel_grounding=True))
+        verdicts = first.judge(image, _requests(2))
+        assert verdicts == [Verdict(verdict="accept", reason="it is a chair")] * 2
+        req = sent[-1]
+        assert list(req["response_format"]["json_schema"]["schema"]["properties"]) == ["reason", "verdict"]
+        fmt, pixels = image_of(req)
+        assert fmt == "data:image/jpeg;base64" and pixels[30, 30, 0] > 180 and pixels[30, 30, 1] < 120  # red dot drawn
+        assert "(381, 508) in 0-1000 image coordinates" in text_of(req)  # pixel (30, 30) of 80x60
+        sent.clear()
+        none = QwenJudge(endpoint, FAST, JudgeConfig(reasoning="none", votes=3, pixel_grounding=False))
+        assert none.judge(image, _requests(1)) == [Verdict(verdict="reject", reason="rejected")]
+        assert len(sent) == 3 and all("coordinates" not in text_of(r) for r in sent)
+        assert all(r["temperature"] >= 0.7 for r in sent)  # votes need sampling
+        sent.clear()
+        batch = QwenJudge(endpoint, FAST, JudgeConfig(query_mode="per_image"))
+        assert [v.verdict for v in batch.judge(image, _requests(3))] == ["accept"] * 3 and len(sent) == 1
+        sent.clear()
+        zoom = QwenJudge(endpoint, FAST, JudgeConfig(zoom=0.5, super_resolution=True))
+        zoom.judge(image, _requests(1))
+        assert image_of(sent[-1])[1].shape[:2] == (60, 80)  # a 40x30 crop, upscaled 2x
+
+
+def test_pools_are_asked_once_per_label():
+    calls = []
+
+    def answer(path, req, headers):
+        calls.append(text_of(req))
+        return chat_answer(json.dumps({"synonyms": ["seat"], "hard_negatives": ["stool"]}))
+
+    with Loopback(answer) as server:
+        pools = QwenPools(_endpoint(server), FAST)
+        out = pools.pools(["red chair", "red chair", "lamp"])
+        pools.pools(["lamp"])
+    assert [p.synonyms for p in out] == [["seat"]] * 3 and len(calls) == 2
+
+
+def test_the_api_key_is_sent_but_never_stored(monkeypatch):
+    monkeypatch.setenv("OVAL_TEST_KEY", "sk-test-secret-4711")
+
+    def answer(path, req, headers):
+        assert headers["authorization"] == "Bearer sk-test-secret-4711"
+        return chat_answer(json.dumps({"label": "red chair", "description": "A red chair."}))
+
+    with Loopback(answer) as server:
+        endpoint = _endpoint(server, api_key_env="OVAL_TEST_KEY")
+        condenser = QwenCondenser(endpoint, FAST, 6)
+        assert isinstance(condenser.condense(["x"])[0], Condensed)
+        run = RunConfig(
+            dataset="demo", root="/x", run_dir="/y", adapters="real", models={"condenser": endpoint.model_dump()}
+        )
+    assert "sk-test-secret" not in run.model_dump_json() + json.dumps(condenser.identity()) + repr(
+        condenser.client._key
+    )

@@ -1,0 +1,50 @@
+"""YOLOE and SAM adapters on tiny ONNX graphs whose right decoding is known."""
+
+import numpy as np
+import pytest
+
+from oval.adapters.base import Mask, ModelError
+from oval.adapters.real.vision import SamSegmentor, YoloeDetector, letterbox
+from oval.config import DetectorModelConfig, SegmentorModelConfig
+from oval.masks import bbox
+
+from .tiny_onnx import sam_decoder, sam_encoder, yoloe_end2end_layout, yoloe_nms_layout
+
+
+def test_letterbox_matches_ultralytics_geometry():
+    padded, r, (left, top) = letterbox(np.zeros((96, 128, 3), np.uint8), 64)
+    assert padded.shape == (64, 64, 3) and r == 0.5 and (left, top) == (0, 8)
+    assert (padded[:8] == 114).all() and (padded[8:56] == 0).all()
+
+
+@pytest.mark.parametrize("model", [yoloe_nms_layout, yoloe_end2end_layout])
+def test_yoloe_box_comes_back_at_its_place_in_the_original_image(tmp_path, model):
+    path = tmp_path / "yoloe.onnx"
+    path.write_bytes(model())
+    detector = YoloeDetector(DetectorModelConfig(path=str(path), providers=["CPUExecutionProvider"]))
+    (detections,) = detector.detect([np.zeros((96, 128, 3), np.uint8)])
+    # The duplicate is suppressed, the lamp is under conf; the chair at (24..40, 16..32) of the 64 px
+    # letterboxed frame (scale 0.5, 8 px padding on top) is x 48..80, y 16..48 of the 128x96 image.
+    assert len(detections) == 1
+    d = detections[0]
+    assert d.label == "chair" and d.score == pytest.approx(0.9)
+    x, y, w, h = bbox(d.mask)
+    assert abs(x - 48) <= 2 and abs(y - 16) <= 2 and abs(w - 32) <= 3 and abs(h - 32) <= 3
+    assert detector.identity()["sha256"]
+
+
+def test_sam_decodes_points_with_the_cached_embedding(tmp_path):
+    (tmp_path / "enc.onnx").write_bytes(sam_encoder())
+    (tmp_path / "dec.onnx").write_bytes(sam_decoder(48, 64))
+    sam = SamSegmentor(
+        SegmentorModelConfig(
+            encoder=str(tmp_path / "enc.onnx"), decoder=str(tmp_path / "dec.onnx"), providers=["CPUExecutionProvider"]
+        )
+    )
+    prepared = sam.prepare(np.zeros((48, 64, 3), np.uint8))
+    assert prepared["embedding"].shape == (1, 256, 64, 64) and prepared["scale"] == (16.0, 1024 * 48 / 64 / 48)
+    masks = sam.segment(prepared, [(5, 5), (40, 20)])
+    assert all(isinstance(m, Mask) and m.score == pytest.approx(0.9) for m in masks)
+    assert masks[0].mask[:, :32].all() and not masks[0].mask[:, 32:].any()
+    wrong = sam.segment(sam.prepare(np.zeros((30, 40, 3), np.uint8)), [(1, 1)])
+    assert isinstance(wrong[0], ModelError) and wrong[0].kind == "parse"
