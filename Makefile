@@ -12,10 +12,12 @@ RUN ?= runs/$(DATASET)-$(PROPOSER)
 FAILED_ONLY ?=
 
 FRAME_STEP ?=
+MODELS ?=
 LABEL_ARGS := --proposer $(PROPOSER) $(if $(LIMIT),--limit $(LIMIT)) $(if $(DATA_ROOT),--root $(DATA_ROOT)) \
-	$(if $(RUN_DIR),--run-dir $(RUN_DIR)) $(if $(FRAME_STEP),--frame-step $(FRAME_STEP))
+	$(if $(RUN_DIR),--run-dir $(RUN_DIR)) $(if $(FRAME_STEP),--frame-step $(FRAME_STEP)) \
+	$(if $(MODELS),--adapters real --models-config $(MODELS))
 
-.PHONY: install label resume status golden-demo judge-ablation mix test lint format clean
+.PHONY: install label resume status golden-demo judge-ablation mix check-models test lint format clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -56,6 +58,9 @@ WEIGHTING ?= default
 
 mix: install
 	$(BIN)/oval mix $(RUNS) --out $(OUT) --weighting $(WEIGHTING)
+
+check-models: install
+	$(BIN)/oval check-models --config $(or $(MODELS),configs/models.example.yaml)
 
 test: install
 	$(BIN)/pytest

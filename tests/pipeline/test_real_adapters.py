@@ -1,0 +1,76 @@
+"""The label run end to end with the real adapters: a tiny YOLOE export and a loopback model server."""
+
+import json
+import subprocess
+
+import duckdb
+import yaml
+from typer.testing import CliRunner
+
+from oval.cli.main import app
+from tests.adapters.loopback import Loopback, chat_answer, image_of, text_of
+from tests.adapters.tiny_onnx import yoloe_nms_layout
+
+runner = CliRunner()
+
+
+def _answer(path, req, headers):
+    if path == "/chat/completions":  # DAM
+        assert image_of(req)[1].shape[2] == 4
+        return chat_answer("A large red chair stands in the middle of the room.")
+    schema = req.get("response_format", {}).get("json_schema", {}).get("schema", {})
+    props = schema.get("properties", {})
+    if "label" in props:
+        return chat_answer(json.dumps({"label": "red chair", "description": "A red chair in the middle."}))
+    if "synonyms" in props:
+        return chat_answer(json.dumps({"synonyms": ["red seat"], "hard_negatives": ["red stool"]}))
+    if "verdict" in props:
+        return chat_answer(json.dumps({"reason": "a red chair is at the point", "verdict": "accept"}))
+    if "Reply with OK" in text_of(req):
+        return chat_answer("OK")
+    return 400, {"error": f"unexpected request {list(props)}"}
+
+
+def test_label_with_real_adapters_through_ray(ray_session, demo_root, tmp_path, monkeypatch):
+    monkeypatch.setenv("OVAL_E2E_KEY", "sk-e2e-recognisable-0042")
+    (tmp_path / "yoloe.onnx").write_bytes(yoloe_nms_layout())
+    with Loopback(_answer) as server:
+        models = {
+            "detector": {"path": "yoloe.onnx", "providers": ["CPUExecutionProvider"]},
+            "captioner": {"base_url": server.url, "model": "describe_anything_model"},
+            "condenser": {"base_url": server.url + "/v1", "model": "qwen3", "api_key_env": "OVAL_E2E_KEY"},
+            "judge": {"base_url": server.url + "/v1", "model": "qwen3-vl", "api_key_env": "OVAL_E2E_KEY"},
+        }
+        (tmp_path / "models.yaml").write_text(yaml.safe_dump(models))
+        check = runner.invoke(app, ["check-models", "--config", str(tmp_path / "models.yaml")])
+        assert check.exit_code == 0, check.output
+        assert check.output.count("ok") == 4 and "CPUExecutionProvider" in check.output
+        run_dir = tmp_path / "run"
+        args = [
+            "label",
+            "demo",
+            "--root",
+            demo_root,
+            "--run-dir",
+            str(run_dir),
+            "--limit",
+            "4",
+            "--adapters",
+            "real",
+            "--models-config",
+            str(tmp_path / "models.yaml"),
+        ]
+        result = runner.invoke(app, args)
+        assert result.exit_code == 0, result.output
+        paths = {p for p, _, _ in server.requests}
+    rows = duckdb.sql(
+        f"select label, verdict, synonyms, anchor_x, anchor_y from '{run_dir}/annotations/*.parquet'"
+    ).fetchall()
+    # One chair per image, where the tiny detector put it (x 240..400, y 80..240 of 640x480), labeled by Qwen.
+    assert len(rows) == 4 and all(r[:3] == ("red chair", "accept", ["red seat"]) for r in rows)
+    assert all(375 <= x <= 625 and 166 <= y <= 500 for *_, x, y in rows)
+    assert paths == {"/chat/completions", "/v1/chat/completions"}
+    leaked = subprocess.run(["grep", "-rl", "sk-e2e-recognisable", str(run_dir)], capture_output=True, text=True)
+    assert leaked.stdout == ""  # the key is in no file the run wrote
+    identities = json.loads((run_dir / "run.json").read_text())
+    assert identities["config"]["models"]["judge"]["api_key_env"] == "OVAL_E2E_KEY"
