@@ -170,6 +170,12 @@ class SegmentorModelConfig(_Config):
         description="Execution providers in order of preference.",
     )
     points_per_call: int = Field(default=16, ge=1, description="Query points decoded per decoder call.")
+    stability_thresh: float = Field(
+        default=0.95,
+        ge=0,
+        le=1,
+        description="Masks whose stability (IoU of logits > +1 and > -1, as SAM's generator) is lower score 0.",
+    )
 
 
 class EndpointConfig(_Config):

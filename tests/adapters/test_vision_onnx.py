@@ -48,3 +48,29 @@ def test_sam_decodes_points_with_the_cached_embedding(tmp_path):
     assert masks[0].mask[:, :32].all() and not masks[0].mask[:, 32:].any()
     wrong = sam.segment(sam.prepare(np.zeros((30, 40, 3), np.uint8)), [(1, 1)])
     assert isinstance(wrong[0], ModelError) and wrong[0].kind == "parse"
+
+
+def test_the_dense_loop_runs_on_sam_and_stops_when_prompts_give_nothing_new(tmp_path):
+    from oval.stages import ProposeStage
+    from tests.stages.helpers import batch, run_config
+
+    (tmp_path / "enc.onnx").write_bytes(sam_encoder())
+    (tmp_path / "dec.onnx").write_bytes(sam_decoder(48, 64))
+    run = run_config(
+        proposer="dense",
+        adapters="real",
+        models={
+            "segmentor": {
+                "encoder": str(tmp_path / "enc.onnx"),
+                "decoder": str(tmp_path / "dec.onnx"),
+                "providers": ["CPUExecutionProvider"],
+            }
+        },
+    )
+    stage = ProposeStage(run)
+    from oval.adapters import build_adapters
+
+    stage.setup(build_adapters(stage.adapter_kinds, run))
+    result = stage.process(batch([np.zeros((48, 64, 3), np.uint8)]))
+    # The decoder always answers the left half: accepted once, then every later prompt overlaps it.
+    assert len(result.rows) == 1 and result.rows[0]["bbox_w"] == 32 and result.errors == []

@@ -227,7 +227,13 @@ class SamSegmentor:
                 out.append(ModelError("parse", f"decoder returned {masks.shape[-2:]} masks for a {h}x{w} image"))
                 continue
             best = int(np.argmax(ious[0]))
-            out.append(Mask(mask=masks[0, best] > 0.0, score=float(np.clip(ious[0, best], 0, 1))))
+            logits = masks[0, best]
+            # Stability as SAM's automatic generator measures it: a mask that changes a lot when the logit
+            # threshold moves by one is unreliable, so its score drops to 0 and the dense loop skips it.
+            loose = int((logits > -1.0).sum())
+            stability = int((logits > 1.0).sum()) / loose if loose else 0.0
+            score = float(np.clip(ious[0, best], 0, 1)) if stability >= self.cfg.stability_thresh else 0.0
+            out.append(Mask(mask=logits > 0.0, score=score))
         return out
 
 
