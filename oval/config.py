@@ -229,6 +229,10 @@ class RunConfig(_Config):
     exclude: list[str] = Field(
         default_factory=list, description="Files listing scenes (ids or fnmatch patterns) never to label."
     )
+    allow_outside_root: bool = Field(
+        default=False,
+        description="Follow symlinks in the dataset that lead outside its root (refused by default).",
+    )
     exclude_defaults: bool = Field(
         default=True, description="Also exclude the evaluation scenes OVAL ships or finds in the dataset root."
     )

@@ -140,12 +140,13 @@ def report_judge_ablation(
 def report_stats(
     runs: Annotated[list[str], typer.Argument(help="Run directories.")],
     out: Annotated[str | None, typer.Option(help="Folder for stats.md / stats.json; default RUN/reports.")] = None,
+    dataset: Annotated[str | None, typer.Option(help="Only this dataset.")] = None,
 ) -> None:
     """Per dataset and proposer: frames, accepted / rejected objects, objects per image, top rejection reasons."""
     from oval.reports.stats import COLUMNS, stats_markdown, stats_report
 
     try:
-        report = stats_report(runs)
+        report = stats_report(runs, dataset)
     except (ReportError, ValueError) as exc:
         fail(exc)
     table = Table(title="Objects per dataset and proposer")

@@ -20,6 +20,13 @@ from oval.pipeline.worker import ShardWorker
 log = logging.getLogger(__name__)
 
 
+def cluster_warning(address: str, env: os._Environ[str] | dict[str, str]) -> str | None:
+    """Why connecting to `address` is unsafe, if it is: Ray lets any client that reaches it run code."""
+    if env.get("RAY_AUTH_MODE") != "token":
+        return f"connecting to Ray at {address} without RAY_AUTH_MODE=token: anyone reaching it can run code"
+    return None
+
+
 def init_ray(address: str | None) -> None:
     import ray
 
@@ -30,10 +37,9 @@ def init_ray(address: str | None) -> None:
     address = address or os.environ.get("RAY_ADDRESS")
     quiet = {"log_to_driver": False, "logging_level": logging.ERROR, "configure_logging": True}
     if address:
-        if os.environ.get("RAY_AUTH_MODE") != "token":
-            log.warning(
-                "connecting to Ray at %s without RAY_AUTH_MODE=token: anyone reaching it can run code", address
-            )
+        warning = cluster_warning(address, os.environ)
+        if warning:
+            log.warning(warning)
         ray.init(address=address, **quiet)
     else:
         # Local instance: loopback only, no dashboard (Ray lets any client run arbitrary code).

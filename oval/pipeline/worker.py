@@ -22,6 +22,7 @@ from oval.adapters import build_adapters
 from oval.config import RunConfig
 from oval.datasets import image_root
 from oval.imaging import ImageDecodeError, read_image
+from oval.paths import UnsafePath, resolve_inside
 from oval.pipeline.state import MAX_LINEAGE, ShardState, shard_state
 from oval.schemas import ErrorRow, to_table
 from oval.sharding import (
@@ -84,6 +85,7 @@ class ShardWorker:
         self.retry_failed = retry_failed
         self.store = RunStore.open(run.run_dir)
         self.image_root = image_root(run.dataset, run.root)
+        self.check_paths = "://" not in self.image_root and not run.allow_outside_root
         self.stage: Stage = STAGES_BY_NAME[stage_name](run)
         self.stage.setup(build_adapters(self.stage.adapter_kinds, run))
 
@@ -95,6 +97,11 @@ class ShardWorker:
             if wanted is not None and frame["image_id"] not in wanted:
                 continue
             try:
+                if self.check_paths:  # a symlink in the dataset must not lead the run to files outside it
+                    try:
+                        resolve_inside(self.image_root, frame["image_path"], "image_path")
+                    except UnsafePath as exc:
+                        raise ImageDecodeError("unsafe_path", f"{frame['image_path']}: {exc}") from exc
                 images[frame["image_id"]] = read_image(
                     self.image_root, frame["image_path"], frame.get("byte_offset"), frame.get("byte_length")
                 )

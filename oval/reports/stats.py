@@ -26,7 +26,8 @@ COLUMNS = (
 )
 
 
-def stats_report(run_dirs: list[str]) -> dict[str, Any]:
+def stats_report(run_dirs: list[str], dataset: str | None = None) -> dict[str, Any]:
+    """Per dataset and proposer; `dataset` (a user value) narrows it and is bound as a parameter, never pasted."""
     con = report_connection(*run_dirs)
     annotations = [f for r in run_dirs for f in table_files(r, "annotations")]
     proposers = {}
@@ -48,8 +49,11 @@ def stats_report(run_dirs: list[str]) -> dict[str, Any]:
                    count(*) FILTER (WHERE verdict = 'reject') AS rejected,
                    count(*) FILTER (WHERE verdict = 'skip') AS skipped,
                    count(*) AS total
-            FROM read_parquet(?, union_by_name = true) GROUP BY ALL
-        ), frames AS (SELECT dataset, proposer, sum(frames) AS frames FROM frame_counts GROUP BY ALL)
+            FROM read_parquet($files, union_by_name = true) GROUP BY ALL
+        ), frames AS (
+            SELECT dataset, proposer, sum(frames) AS frames FROM frame_counts
+            WHERE $dataset IS NULL OR dataset = $dataset GROUP BY ALL
+        )
         SELECT f.dataset, f.proposer, f.frames::BIGINT AS frames,
                coalesce(accepted, 0) AS accepted, coalesce(rejected, 0) AS rejected,
                coalesce(skipped, 0) AS skipped, coalesce(total, 0) AS total,
@@ -58,7 +62,7 @@ def stats_report(run_dirs: list[str]) -> dict[str, Any]:
         FROM frames f LEFT JOIN objects o USING (dataset, proposer)
         ORDER BY f.dataset, f.proposer
         """,
-        [annotations],
+        {"files": annotations, "dataset": dataset},
     ).fetchall()
     out = [dict(zip(COLUMNS, r, strict=True)) for r in rows]
     reasons = con.execute(

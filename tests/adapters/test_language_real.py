@@ -181,3 +181,14 @@ def test_the_api_key_is_sent_but_never_stored(monkeypatch):
     assert "sk-test-secret" not in run.model_dump_json() + json.dumps(condenser.identity()) + repr(
         condenser.client._key
     )
+
+
+def test_a_50_mb_response_is_refused_before_it_is_read():
+    huge = "x" * (50 * 1024 * 1024)
+
+    def answer(path, req, headers):
+        return chat_answer(huge)
+
+    with Loopback(answer) as server:
+        (result,) = QwenCondenser(_endpoint(server), FAST, 6).condense(["anything"])
+    assert isinstance(result, ModelError) and result.kind == "too_large" and "byte cap" in result.message

@@ -79,7 +79,18 @@ class ChatClient:
         return {"base_url": self.endpoint.base_url, "model": self.endpoint.model}
 
     def _client(self) -> Any:
-        from openai import AsyncOpenAI
+        from openai import AsyncOpenAI, DefaultAsyncHttpxClient
+
+        limit = self.max_response_bytes
+
+        async def refuse_huge(response: Any) -> None:
+            # Checked on the headers, before the body is read: a 50 MB answer is an error, not a memory spike.
+            length = response.headers.get("content-length")
+            if length is not None and length.isdigit() and int(length) > limit:
+                await response.aclose()
+                raise PermanentModelError(
+                    f"response of {int(length)} bytes exceeds the {limit}-byte cap", kind="too_large"
+                )
 
         # Retries are ours (shared policy, counted in errors), so the client's own are off.
         return AsyncOpenAI(
@@ -87,7 +98,13 @@ class ChatClient:
             api_key=self._key.get_secret_value(),
             timeout=self.endpoint.timeout_s,
             max_retries=0,
+            http_client=DefaultAsyncHttpxClient(event_hooks={"response": [refuse_huge]}),
         )
+
+    @property
+    def max_response_bytes(self) -> int:
+        """The HTTP body cap: the answer cap in UTF-8 worst case, plus the JSON envelope."""
+        return self.endpoint.max_response_chars * 4 + 64 * 1024
 
     async def _one(
         self, client: Any, request: dict[str, Any], sem: asyncio.Semaphore, rng: random.Random
