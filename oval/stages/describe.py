@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from collections import defaultdict
 
+import numpy as np
+
 from oval.adapters.base import Captioner, Condensed, Condenser, ModelError
 from oval.config import DescribeConfig
 from oval.imaging import ImageDecodeError
@@ -41,6 +43,31 @@ def check_condensed(c: Condensed, cfg: DescribeConfig) -> tuple[str, str] | Mode
     return label, description
 
 
+def caption_items(captioner: Captioner, items: list[tuple[dict, np.ndarray, np.ndarray]]) -> list:
+    """Captions for (proposal, image, mask) items, grouped per image for `describe`, or all at once."""
+    if hasattr(captioner, "describe_many"):
+        groups: dict[int, list[int]] = defaultdict(list)
+        for k, (_, image, _) in enumerate(items):
+            groups[id(image)].append(k)
+        order = list(groups.values())
+        answers = captioner.describe_many([(items[ks[0]][1], [items[k][2] for k in ks]) for ks in order])
+        flat: list = [None] * len(items)
+        for ks, group in zip(order, answers, strict=True):
+            for k, a in zip(ks, group, strict=True):
+                flat[k] = a
+        return flat
+    out: list = []
+    k = 0
+    while k < len(items):
+        image = items[k][1]
+        j = k
+        while j < len(items) and items[j][1] is image:
+            j += 1
+        out += captioner.describe(image, [m for _, _, m in items[k:j]])
+        k = j
+    return out
+
+
 class DescribeStage(Stage):
     name = "describe"
     output_table = "descriptions"
@@ -61,31 +88,32 @@ class DescribeStage(Stage):
         captioner: Captioner = self.adapters["captioner"]  # type: ignore[assignment]
         condenser: Condenser = self.adapters["condenser"]  # type: ignore[assignment]
         cfg = self.run.describe
+        # Every object of the shard in one list, so an adapter with `describe_many` (the real servers) keeps
+        # the whole shard's requests in flight at once instead of one image's.
+        items: list[tuple[dict, np.ndarray, np.ndarray]] = []
         for iid, props in by_image.items():
             image = batch.images.get(iid)
             if image is None or isinstance(image, ImageDecodeError):
                 for p in props:
                     out.fail(p["object_id"], "decode", f"image {iid} could not be decoded for describe")
                 continue
-            masks = [decode_rle(p["mask_rle"], p["height"], p["width"]) for p in props]
-            captions = ask_until_valid(
-                masks, lambda ms, image=image: captioner.describe(image, ms), check_caption, cfg.max_asks
+            items += [(p, image, decode_rle(p["mask_rle"], p["height"], p["width"])) for p in props]
+        captions = ask_until_valid(items, lambda sub: caption_items(captioner, sub), check_caption, cfg.max_asks)
+        ok = []
+        for (p, _, _), caption in zip(items, captions, strict=True):
+            if isinstance(caption, ModelError):
+                out.fail_model(p["object_id"], caption)
+            else:
+                ok.append((p, caption))
+        texts = [text for _, text in ok]
+        condensed = ask_until_valid(texts, condenser.condense, lambda c: check_condensed(c, cfg), cfg.max_asks)
+        for (p, text), checked in zip(ok, condensed, strict=True):
+            if isinstance(checked, ModelError):
+                out.fail_model(p["object_id"], checked)
+                continue
+            label, description = checked
+            out.rows.append(
+                {"object_id": p["object_id"], "long_description": text, "label": label, "description": description}
             )
-            ok = []
-            for p, caption in zip(props, captions, strict=True):
-                if isinstance(caption, ModelError):
-                    out.fail_model(p["object_id"], caption)
-                else:
-                    ok.append((p, caption))
-            texts = [text for _, text in ok]
-            condensed = ask_until_valid(texts, condenser.condense, lambda c: check_condensed(c, cfg), cfg.max_asks)
-            for (p, text), checked in zip(ok, condensed, strict=True):
-                if isinstance(checked, ModelError):
-                    out.fail_model(p["object_id"], checked)
-                    continue
-                label, description = checked
-                out.rows.append(
-                    {"object_id": p["object_id"], "long_description": text, "label": label, "description": description}
-                )
         out.count("objects", len(out.rows))
         return out

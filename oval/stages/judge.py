@@ -6,6 +6,8 @@ import math
 from collections import defaultdict
 from typing import Any
 
+import numpy as np
+
 from oval.adapters.base import Judge, JudgeRequest, ModelError
 from oval.config import JudgeConfig
 from oval.imaging import ImageDecodeError
@@ -68,6 +70,7 @@ class JudgeStage(Stage):
             if obj["object_id"] in described:  # objects whose description failed are already in errors
                 by_image[obj["image_id"]].append(obj)
         judge: Judge = self.adapters["judge"]  # type: ignore[assignment]
+        work: list[tuple[np.ndarray, list[JudgeRequest]]] = []
         for iid, objects in by_image.items():
             image = batch.images.get(iid)
             if image is None or isinstance(image, ImageDecodeError):
@@ -85,6 +88,8 @@ class JudgeStage(Stage):
                         "suppressed": True,
                     }
                 )
+            out.count("suppressed", len(duplicates))
+            out.count("reject", len(duplicates))  # suppressed duplicates are rejections too
             todo = [o for o in objects if o["object_id"] not in duplicates]
             requests = [
                 JudgeRequest(
@@ -96,7 +101,14 @@ class JudgeStage(Stage):
                 )
                 for o in todo
             ]
-            for req, verdict in zip(requests, judge.judge(image, requests), strict=True):
+            work.append((image, requests))
+        # One batch for the whole shard when the adapter can (the real judge keeps many requests in flight).
+        if hasattr(judge, "judge_many"):
+            answers = judge.judge_many(work)
+        else:
+            answers = [judge.judge(image, requests) for image, requests in work]
+        for (_, requests), verdicts in zip(work, answers, strict=True):
+            for req, verdict in zip(requests, verdicts, strict=True):
                 if isinstance(verdict, ModelError):
                     out.fail_model(req.object_id, verdict)
                     continue
@@ -105,7 +117,5 @@ class JudgeStage(Stage):
                     {"object_id": req.object_id, "verdict": verdict.verdict, "reason": reason, "suppressed": False}
                 )
                 out.count(verdict.verdict)
-            out.count("suppressed", len(duplicates))
-            out.count("reject", len(duplicates))  # suppressed duplicates are rejections too
         out.count("objects", len(out.rows))
         return out

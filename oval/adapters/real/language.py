@@ -29,9 +29,13 @@ class DamCaptioner:
         return {"kind": "dam", **self.client.identity(), "prompt": prompt_hash("describe")}
 
     def describe(self, image: np.ndarray, masks: list[np.ndarray]) -> list[str | ModelError]:
+        return self.describe_many([(image, masks)])[0]
+
+    def describe_many(self, items: list[tuple[np.ndarray, list[np.ndarray]]]) -> list[list[str | ModelError]]:
+        """All masks of many images in one concurrent batch (a shard's worth keeps the server busy)."""
         text = "\n" + render("describe")  # the server inserts the <image> token itself
         requests = []
-        for mask in masks:
+        for image, mask in ((im, m) for im, ms in items for m in ms):
             rgba = np.dstack([image, np.where(mask, 255, 0).astype(np.uint8)])
             requests.append(
                 {
@@ -40,7 +44,12 @@ class DamCaptioner:
                     "temperature": self.endpoint.temperature,
                 }
             )
-        return self.client.run_all(requests)
+        flat = self.client.run_all(requests)
+        out, k = [], 0
+        for _, masks in items:
+            out.append(flat[k : k + len(masks)])
+            k += len(masks)
+        return out
 
 
 class QwenCondenser:
@@ -176,28 +185,33 @@ class QwenJudge:
         return Verdict(verdict=winner, reason=reason)
 
     def judge(self, image: np.ndarray, requests: list[JudgeRequest]) -> list[Verdict | ModelError]:
+        return self.judge_many([(image, requests)])[0]
+
+    def judge_many(self, work: list[tuple[np.ndarray, list[JudgeRequest]]]) -> list[list[Verdict | ModelError]]:
+        """Verdicts for many images' objects, all their calls in one concurrent batch."""
         cfg = self.config
         temperature = max(self.endpoint.temperature, 0.7) if cfg.votes > 1 else self.endpoint.temperature
         if cfg.query_mode == "per_image":
-            return self._judge_image(image, requests, temperature)
+            return [self._judge_image(image, requests, temperature) for image, requests in work]
         calls, owners = [], []
-        for i, req in enumerate(requests):
-            view, point = self._view(image, req)
-            text = render(
-                "judge",
-                grounding=self._grounding(point),
-                label=req.label,
-                description=req.description,
-                question=self._question(),
-            )
-            for _ in range(cfg.votes):
-                calls.append(self._request(view, text, temperature))
-                owners.append(i)
+        for w, (image, requests) in enumerate(work):
+            for i, req in enumerate(requests):
+                view, point = self._view(image, req)
+                text = render(
+                    "judge",
+                    grounding=self._grounding(point),
+                    label=req.label,
+                    description=req.description,
+                    question=self._question(),
+                )
+                for _ in range(cfg.votes):
+                    calls.append(self._request(view, text, temperature))
+                    owners.append((w, i))
         answers = self.client.ask_json(calls, self.answer, "verdict")
-        grouped: list[list[BaseModel | ModelError]] = [[] for _ in requests]
-        for i, a in zip(owners, answers, strict=True):
-            grouped[i].append(a)
-        return [self._to_verdict(g) for g in grouped]
+        grouped: list[list[list[BaseModel | ModelError]]] = [[[] for _ in requests] for _, requests in work]
+        for (w, i), a in zip(owners, answers, strict=True):
+            grouped[w][i].append(a)
+        return [[self._to_verdict(g) for g in image_groups] for image_groups in grouped]
 
     def _judge_image(
         self, image: np.ndarray, requests: list[JudgeRequest], temperature: float
