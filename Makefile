@@ -17,7 +17,7 @@ LABEL_ARGS := --proposer $(PROPOSER) $(if $(LIMIT),--limit $(LIMIT)) $(if $(DATA
 	$(if $(RUN_DIR),--run-dir $(RUN_DIR)) $(if $(FRAME_STEP),--frame-step $(FRAME_STEP)) \
 	$(if $(MODELS),--adapters real --models-config $(MODELS))
 
-.PHONY: install label resume status golden-demo judge-ablation mix check-models test lint format clean
+.PHONY: install label resume status golden-demo judge-ablation mix check-models bench test lint format clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -61,6 +61,11 @@ mix: install
 
 check-models: install
 	$(BIN)/oval check-models --config $(or $(MODELS),configs/models.example.yaml)
+
+# OVAL's own costs against references measured in the same run; writes bench/results.{json,md}.
+bench: install
+	$(BIN)/oval label demo --proposer dense
+	$(BIN)/python bench/run.py
 
 test: install
 	$(BIN)/pytest

@@ -103,6 +103,9 @@ class FakeConfig(_Config):
         default=0.06, ge=0, le=1, description="Share of captions with a wrong colour."
     )
     judge_noise: float = Field(default=0.06, ge=0, le=1, description="Share of judge verdicts flipped on purpose.")
+    instant: bool = Field(
+        default=False, description="Benchmark: fixed answers at zero model cost (the overhead measurement)."
+    )
     # Fault injection emulates a flaky server or a dying worker; it is not part of any adapter's identity, so
     # turning it off for a `resume --failed-only` keeps every committed shard valid.
     fault_kinds: list[AdapterKind] = Field(

@@ -13,6 +13,10 @@ from oval.config import RunConfig
 
 
 def build_fake(kind: str, run: RunConfig) -> Adapter:
+    if run.fake.instant:
+        from oval.adapters.fake.instant import INSTANT
+
+        return INSTANT[kind]()
     if kind == "detector":
         return FakeDetector(min_area=run.propose.sparse_min_area, max_detections=run.propose.sparse_max_detections)
     if kind == "segmentor":

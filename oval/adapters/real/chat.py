@@ -33,7 +33,8 @@ T = TypeVar("T")
 def png_data_url(image: np.ndarray) -> str:
     """A PNG data URL of an RGB or RGBA uint8 array (lossless: DAM reads the mask from the alpha channel)."""
     buf = io.BytesIO()
-    Image.fromarray(image).save(buf, "PNG")
+    # Level 1: still lossless, several times faster than the default 6; the bytes go over a local network.
+    Image.fromarray(image).save(buf, "PNG", compress_level=1)
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
 
 

@@ -1,0 +1,368 @@
+"""`make bench`: OVAL's own costs, each measured against a reference taken in the same run.
+
+Writes bench/results.json and bench/results.md. Every figure is a ratio or a rate against a reference
+measured minutes apart on the same machine, so it holds on a noisy one.
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import multiprocessing as mp
+import os
+import platform
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+from typing import Any
+
+import duckdb
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from rich.console import Console
+
+HERE = Path(__file__).parent
+TMP = HERE / "tmp"
+ROOT = Path("data/demo")
+RESULTS: list[dict[str, Any]] = []
+
+
+def record(name: str, measured: float, goal: str, ok: bool, detail: str) -> None:
+    RESULTS.append({"target": name, "measured": round(measured, 3), "goal": goal, "met": ok, "detail": detail})
+    print(f"{'ok ' if ok else 'MISS'} {name}: {measured:.3f} (goal {goal}) {detail}", flush=True)
+
+
+# --- 1. pipeline overhead -----------------------------------------------------------------------------
+
+
+def _loop_chunk(paths: list[str]) -> list[dict[str, Any]]:
+    """The unavoidable work, serially: decode, masks, anchors, the encodings real adapters send."""
+    from oval.adapters.base import JudgeRequest
+    from oval.adapters.fake.instant import InstantCaptioner, InstantDetector, InstantJudge
+    from oval.imaging import read_image
+    from oval.masks import encode_rle
+    from oval.stages.anchor import interior_point
+
+    rows = []
+    detector, captioner, judge = InstantDetector(), InstantCaptioner(), InstantJudge()
+    for rel in paths:
+        image = read_image(str(ROOT), rel)
+        (dets,) = detector.detect([image])
+        masks = [d.mask for d in dets]
+        captioner.describe(image, masks)
+        requests = []
+        for k, m in enumerate(masks):
+            x, y = interior_point(m)
+            requests.append(
+                JudgeRequest(object_id=f"{rel}{k}", anchor_px=(x, y), anchor=(x, y), label="box", description="d")
+            )
+            rows.append({"image": rel, "k": k, "x": x, "y": y, "rle": encode_rle(m)})
+        judge.judge(image, requests)
+    return rows
+
+
+def bench_overhead() -> float:
+    from oval.config import build_config
+    from oval.datasets.demo import ensure_demo_dataset
+    from oval.pipeline.run import label
+
+    ensure_demo_dataset(str(ROOT))
+    paths = sorted(os.path.relpath(p, ROOT) for p in glob.glob(str(ROOT / "images/*/*.png")))
+    started = time.perf_counter()
+    with mp.get_context("spawn").Pool(2) as pool:  # one process per core
+        parts = pool.map(_loop_chunk, [paths[0::2], paths[1::2]])
+    pq.write_table(pa.Table.from_pylist([r for p in parts for r in p]), TMP / "loop.parquet")
+    loop = time.perf_counter() - started
+    run_dir = TMP / "overhead"
+    shutil.rmtree(run_dir, ignore_errors=True)
+    values = {
+        "dataset": "demo",
+        "root": str(ROOT),
+        "run_dir": str(run_dir),
+        "fake": {"instant": True},
+        "resources": {s: {"concurrency": 2, "num_cpus": 0.5} for s in ("propose", "anchor", "describe", "judge")},
+    }
+    run = build_config(values)
+    quiet = Console(file=open(os.devnull, "w"))
+    started = time.perf_counter()
+    label(run, quiet)
+    oval = time.perf_counter() - started
+    ratio = oval / loop
+    record(
+        "pipeline overhead (OVAL time / serial loop time, 300 images, 2 cores)",
+        ratio,
+        "<= 1.5",
+        ratio <= 1.5,
+        f"OVAL {oval:.1f} s incl. Ray start, loop {loop:.1f} s ({len(paths)} images, 7 objects each)",
+    )
+    started = time.perf_counter()
+    label(run, quiet)
+    rerun = time.perf_counter() - started
+    record(
+        "resume: rerun of a finished run / original",
+        rerun / oval,
+        "<= 0.05",
+        rerun / oval <= 0.05,
+        f"rerun {rerun:.2f} s (plan with sha256 verification of every file)",
+    )
+    # Killed half-way, then resumed: the total against one uninterrupted run.
+    killed = TMP / "killed"
+    shutil.rmtree(killed, ignore_errors=True)
+    cfg = TMP / "instant.json"
+    cfg.write_text(json.dumps({k: v for k, v in values.items() if k in ("fake", "resources")}))
+    cmd = [
+        sys.executable,
+        "-m",
+        "oval.cli.main",
+        "label",
+        "demo",
+        "--root",
+        str(ROOT),
+        "--run-dir",
+        str(killed),
+        "--config",
+        str(cfg),
+    ]
+    started = time.perf_counter()
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    while len(glob.glob(f"{killed}/annotations/_shard-*.done.json")) < 5 and proc.poll() is None:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    time.sleep(2)  # let the killed Ray's orphaned workers exit
+    run_killed = build_config({**values, "run_dir": str(killed)})
+    label(run_killed, quiet)
+    total = time.perf_counter() - started - 2
+    record(
+        "resume: killed half-way + resumed / uninterrupted",
+        total / oval,
+        "<= 1.15",
+        total / oval <= 1.15,
+        f"total {total:.1f} s (the killed process starts its own Ray; the resume reuses this one)",
+    )
+    return oval
+
+
+# --- 2. server saturation -----------------------------------------------------------------------------
+
+
+def _serve(port_queue: Any, latency: float, limit: int) -> None:
+    """The loopback server, in its own process so its Python overhead is not charged to the client."""
+    gate = threading.BoundedSemaphore(limit)
+    body = json.dumps(
+        {
+            "id": "x",
+            "object": "chat.completion",
+            "created": 0,
+            "model": "m",
+            "choices": [{"index": 0, "message": {"role": "assistant", "content": "ok"}, "finish_reason": "stop"}],
+        }
+    ).encode()
+
+    class Handler(BaseHTTPRequestHandler):
+        protocol_version = "HTTP/1.1"
+        disable_nagle_algorithm = True  # as uvicorn does; else delayed ACKs add ~40 ms to every answer
+
+        def do_POST(self) -> None:  # noqa: N802
+            self.rfile.read(int(self.headers["Content-Length"]))
+            with gate:  # the server's own concurrency limit, like vLLM's --max-num-seqs
+                time.sleep(latency)
+            self.send_response(200)
+            self.send_header("Content-Type", "application/json")
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *a: Any) -> None:
+            pass
+
+    server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    server.daemon_threads = True
+    port_queue.put(server.server_address[1])
+    server.serve_forever()
+
+
+def bench_saturation(latency: float = 0.2, limit: int = 32, n: int = 960) -> None:
+    from oval.adapters.real.chat import ChatClient, user_message
+    from oval.config import EndpointConfig, RetryConfig
+
+    ctx = mp.get_context("spawn")
+    ports = ctx.Queue()
+    server = ctx.Process(target=_serve, args=(ports, latency, limit), daemon=True)
+    server.start()
+    url = f"http://127.0.0.1:{ports.get(timeout=60)}/v1"
+    client = ChatClient(EndpointConfig(base_url=url, model="m", max_concurrency=limit), RetryConfig())
+    requests = [{"messages": user_message(f"q{i}"), "max_tokens": 4} for i in range(n)]
+    client.run_all(requests[:limit])  # warm up
+    started = time.perf_counter()
+    answers = client.run_all(requests)
+    wall = time.perf_counter() - started
+    server.terminate()
+    ideal = limit / latency
+    achieved = sum(a == "ok" for a in answers) / wall
+    record(
+        "server saturation (achieved / ideal requests per second)",
+        achieved / ideal,
+        ">= 0.9",
+        achieved / ideal >= 0.9,
+        f"{achieved:.0f} req/s of {ideal:.0f} (latency {latency * 1000:.0f} ms, server limit {limit}, {n} requests)",
+    )
+
+
+# --- 3. reports at scale ------------------------------------------------------------------------------
+
+
+def bench_reports(objects: int = 10_700_000) -> None:
+    from oval.reports.agreement import golden_report
+    from oval.reports.stats import stats_report
+
+    scale = TMP / "scale"
+    shutil.rmtree(scale, ignore_errors=True)
+    (scale / "annotations").mkdir(parents=True)
+    (scale / "frames").mkdir()
+    started = time.perf_counter()
+    con = duckdb.connect()
+    datasets = "['scannet','hm3d','coco','nuscenes','nuimages','navila','sunrgbd','matterport3d']"
+    for part in range(4):
+        lo, hi = part * objects // 4, (part + 1) * objects // 4
+        con.execute(f"""COPY (SELECT md5(i::VARCHAR)[:16] AS object_id, md5((i // 8)::VARCHAR)[:16] AS image_id,
+            {datasets}[1 + (i // 8) % 8] AS dataset, CASE WHEN i % 3 = 0 THEN 'dense' ELSE 'sparse' END AS proposer,
+            CASE WHEN (hash(i) % 100)::BIGINT < 70 THEN 'accept' ELSE 'reject' END AS verdict,
+            'the point lies on a ' || ['wall','floor','table','chair','sofa'][1 + (hash(i) % 5)::BIGINT] AS reason
+            FROM range({lo}, {hi}) t(i)) TO '{scale}/annotations/part-{part}.parquet' (FORMAT parquet)""")
+    con.execute(f"""COPY (SELECT DISTINCT image_id, dataset, 'img/' || image_id || '.jpg' AS image_path, NULL AS scene
+        FROM read_parquet('{scale}/annotations/*.parquet')) TO '{scale}/frames/part-0.parquet' (FORMAT parquet)""")
+    golden = TMP / "scale-golden"
+    shutil.rmtree(golden, ignore_errors=True)
+    golden.mkdir()
+    con.execute(f"""COPY (SELECT object_id, image_id, 'images/' || image_id || '.png' AS image_path, 640 AS width,
+        480 AS height, 1 AS marker, 500 AS anchor_x, 500 AS anchor_y, 'chair' AS label, 'a chair' AS description,
+        proposer, dataset, NULL AS anchor_method, (hash(object_id) % 10)::BIGINT < 7 AS human_correct
+        FROM read_parquet('{scale}/annotations/*.parquet') USING SAMPLE 4000 ROWS (reservoir, 7))
+        TO '{golden}/golden.parquet' (FORMAT parquet)""")
+    made = time.perf_counter() - started
+    started = time.perf_counter()
+    stats = stats_report([str(scale)])
+    t_stats = time.perf_counter() - started
+    started = time.perf_counter()
+    report = golden_report([str(scale)], str(golden))
+    t_golden = time.perf_counter() - started
+    import pandas as pd
+
+    started = time.perf_counter()
+    df = pd.read_parquet(scale / "annotations", columns=["dataset", "proposer", "verdict", "reason"])
+    frames = pd.read_parquet(scale / "frames", columns=["dataset"])
+    counts = df.groupby(["dataset", "proposer", "verdict"]).size().unstack(fill_value=0)
+    frames.groupby("dataset").size()
+    df[df.verdict == "reject"].groupby(["dataset", "proposer", "reason"]).size().groupby(level=[0, 1]).nlargest(3)
+    t_pandas_stats = time.perf_counter() - started
+    started = time.perf_counter()
+    ann = pd.read_parquet(scale / "annotations", columns=["object_id", "verdict"])
+    g = pd.read_parquet(golden / "golden.parquet", columns=["object_id", "human_correct"])
+    j = g.merge(ann, on="object_id")
+    t, p = j.human_correct.astype(int).to_numpy(), (j.verdict == "accept").astype(int).to_numpy()
+    float(np.mean(t == p))
+    t_pandas_golden = time.perf_counter() - started
+    del counts
+    record(
+        f"report stats on {objects / 1e6:.1f} M objects (seconds)",
+        t_stats,
+        "< 5",
+        t_stats < 5,
+        f"pandas for the same numbers: {t_pandas_stats:.1f} s ({t_pandas_stats / t_stats:.1f}x slower); "
+        f"data made in {made:.0f} s",
+    )
+    record(
+        f"report golden on {objects / 1e6:.1f} M objects + {report.golden_objects} golden (seconds)",
+        t_golden,
+        "< 5",
+        t_golden < 5,
+        f"pandas join + agreement only: {t_pandas_golden:.1f} s ({t_pandas_golden / t_golden:.1f}x slower)",
+    )
+    assert stats["rows"], "stats report empty"
+
+
+# --- 5. mixtures ----------------------------------------------------------------------------------------
+
+
+def _mix_chunk(args: tuple[list[dict[str, Any]], int]) -> int:
+    from oval.mixtures.build import build_example
+    from oval.mixtures.config import MixConfig
+
+    images, repeats = args
+    cfg = MixConfig()
+    n = 0
+    for k in range(repeats):
+        for image, objects in images:
+            n += build_example(image, objects, cfg, k) is not None
+    return n
+
+
+def bench_mix() -> None:
+    from collections import defaultdict
+
+    rel = duckdb.sql("select * from read_parquet('runs/demo-dense/annotations/*.parquet')")
+    cols = [d[0] for d in rel.description]
+    by: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for row in rel.fetchall():
+        d = dict(zip(cols, row, strict=True))
+        by[d["image_id"]].append(d)
+    images = [({"image_id": i, "dataset": "demo", "run": "r", "image_path": "x"}, objs) for i, objs in by.items()]
+    started = time.perf_counter()
+    with mp.get_context("spawn").Pool(2) as pool:
+        n = sum(pool.map(_mix_chunk, [(images[0::2], 200), (images[1::2], 200)]))
+    wall = time.perf_counter() - started
+    rate = n / wall
+    record(
+        "mixtures: examples per second (2 cores, dense demo images, 25 objects each)",
+        rate,
+        ">= 10000",
+        rate >= 10000,
+        f"{n} examples in {wall:.1f} s (building only; Parquet/JSONL writing is per shard)",
+    )
+
+
+PARTS = {"saturation": bench_saturation, "mix": bench_mix, "overhead": bench_overhead, "reports": bench_reports}
+
+
+def main(parts: list[str]) -> None:
+    """Run the named parts (default: all); their rows replace the same targets in results.json."""
+    TMP.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    for name in parts or list(PARTS):
+        PARTS[name]()
+    path = HERE / "results.json"
+    previous = json.loads(path.read_text()).get("results", []) if path.exists() and parts else []
+    fresh = {r["target"] for r in RESULTS}
+    merged = [r for r in previous if r["target"] not in fresh] + RESULTS
+    order = {n: i for i, n in enumerate(PARTS)}
+    merged.sort(key=lambda r: order.get(r.get("part", ""), 0))
+    info = {
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()} {platform.release()}",
+        "python": platform.python_version(),
+        "seconds": round(time.perf_counter() - started, 1),
+        "date": time.strftime("%Y-%m-%d"),
+    }
+    path.write_text(json.dumps({**info, "results": merged}, indent=1))
+    lines = [
+        f"# OVAL benchmark ({info['date']}, {info['machine']}, Python {info['python']})",
+        "",
+        "| target | measured | goal | met | detail |",
+        "|---|---:|---|---|---|",
+    ]
+    lines += [
+        f"| {r['target']} | {r['measured']} | {r['goal']} | {'yes' if r['met'] else 'no'} | {r['detail']} |"
+        for r in merged
+    ]
+    (HERE / "results.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

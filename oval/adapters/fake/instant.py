@@ -1,0 +1,102 @@
+"""Zero-cost fakes for the overhead benchmark: fixed answers at once, but the same encoding work as the real
+adapters (an RGBA PNG per mask for the captioner, a JPEG per object for the judge), so what the benchmark
+measures is OVAL's own cost, not the fakes' pixel analysis."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from oval.adapters.base import Condensed, Detection, JudgeRequest, Mask, Pools, Verdict
+from oval.adapters.real.chat import jpeg_data_url, png_data_url
+
+BOXES = [
+    (0.1, 0.1, 0.3, 0.3),
+    (0.4, 0.1, 0.6, 0.35),
+    (0.7, 0.1, 0.9, 0.3),
+    (0.1, 0.5, 0.3, 0.8),
+    (0.4, 0.5, 0.6, 0.85),
+    (0.7, 0.5, 0.95, 0.8),
+    (0.3, 0.85, 0.7, 0.98),
+]
+
+
+class InstantDetector:
+    def identity(self) -> dict[str, Any]:
+        return {"kind": "instant-detector", "version": 1}
+
+    def detect(self, images: list[np.ndarray]) -> list[list[Detection]]:
+        out = []
+        for image in images:
+            h, w = image.shape[:2]
+            dets = []
+            for k, (x0, y0, x1, y1) in enumerate(BOXES):
+                mask = np.zeros((h, w), bool)
+                mask[int(y0 * h) : int(y1 * h), int(x0 * w) : int(x1 * w)] = True
+                dets.append(Detection(mask=mask, score=0.9 - 0.01 * k, label="box"))
+            out.append(dets)
+        return out
+
+
+class InstantSegmentor:
+    def identity(self) -> dict[str, Any]:
+        return {"kind": "instant-segmentor", "version": 1}
+
+    def prepare(self, image: np.ndarray) -> np.ndarray:
+        return image
+
+    def segment(self, prepared: np.ndarray, points: list[tuple[int, int]]) -> list[Mask]:
+        h, w = prepared.shape[:2]
+        out = []
+        for x, y in points:
+            mask = np.zeros((h, w), bool)
+            mask[max(0, y - 20) : y + 20, max(0, x - 20) : x + 20] = True
+            out.append(Mask(mask=mask, score=0.9))
+        return out
+
+
+class InstantCaptioner:
+    def identity(self) -> dict[str, Any]:
+        return {"kind": "instant-captioner", "version": 1}
+
+    def describe(self, image: np.ndarray, masks: list[np.ndarray]) -> list[str]:
+        for mask in masks:  # what DAM's request costs to build
+            png_data_url(np.dstack([image, np.where(mask, 255, 0).astype(np.uint8)]))
+        return ["A medium-sized gray box in the middle of the image."] * len(masks)
+
+
+class InstantCondenser:
+    def identity(self) -> dict[str, Any]:
+        return {"kind": "instant-condenser", "version": 1}
+
+    def condense(self, texts: list[str]) -> list[Condensed]:
+        return [Condensed(label="gray box", description="A gray box.") for _ in texts]
+
+
+class InstantJudge:
+    def identity(self) -> dict[str, Any]:
+        return {"kind": "instant-judge", "version": 1}
+
+    def judge(self, image: np.ndarray, requests: list[JudgeRequest]) -> list[Verdict]:
+        for _ in requests:  # what Qwen3-VL's request costs to build
+            jpeg_data_url(image)
+        return [Verdict(verdict="accept", reason="fixed answer") for _ in requests]
+
+
+class InstantPools:
+    def identity(self) -> dict[str, Any]:
+        return {"kind": "instant-pools", "version": 1}
+
+    def pools(self, labels: list[str]) -> list[Pools]:
+        return [Pools(hard_negatives=["crate"], synonyms=["container"]) for _ in labels]
+
+
+INSTANT = {
+    "detector": InstantDetector,
+    "segmentor": InstantSegmentor,
+    "captioner": InstantCaptioner,
+    "condenser": InstantCondenser,
+    "judge": InstantJudge,
+    "pools": InstantPools,
+}
