@@ -71,8 +71,8 @@ test: install
 	$(BIN)/pytest
 
 lint: install
-	$(BIN)/ruff check oval tests
-	$(BIN)/ruff format --check oval tests
+	$(BIN)/ruff check oval tests bench
+	$(BIN)/ruff format --check oval tests bench
 
 format: install
 	$(BIN)/ruff format oval tests

@@ -86,7 +86,11 @@ def bench_overhead() -> float:
         "root": str(ROOT),
         "run_dir": str(run_dir),
         "fake": {"instant": True},
-        "resources": {s: {"concurrency": 2, "num_cpus": 0.5} for s in ("propose", "anchor", "describe", "judge")},
+        # Two describe actors (the encoding-heavy stage), one of each other stage: 2.0 CPUs reserved in all.
+        "resources": {
+            **{s: {"concurrency": 1, "num_cpus": 0.2} for s in ("propose", "anchor", "judge", "pools", "annotate")},
+            "describe": {"concurrency": 2, "num_cpus": 0.5},
+        },
     }
     run = build_config(values)
     quiet = Console(file=open(os.devnull, "w"))
