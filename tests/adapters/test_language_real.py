@@ -131,11 +131,11 @@ def test_judge_switches_change_the_request():
         first = QwenJudge(endpoint, FAST, JudgeConfig(reasoning="first", image="annotated", pixel_grounding=True))
         verdicts = first.judge(image, _requests(2))
         assert verdicts == [Verdict(verdict="accept", reason="it is a chair")] * 2
-        req = sent[-1]
+        # Requests run concurrently, so find the one about object 0 (pixel (30, 30) of 80x60) by its text.
+        (req,) = [r for r in sent if "(381, 508) in 0-1000 image coordinates" in text_of(r)]
         assert list(req["response_format"]["json_schema"]["schema"]["properties"]) == ["reason", "verdict"]
         fmt, pixels = image_of(req)
         assert fmt == "data:image/jpeg;base64" and pixels[30, 30, 0] > 180 and pixels[30, 30, 1] < 120  # red dot drawn
-        assert "(381, 508) in 0-1000 image coordinates" in text_of(req)  # pixel (30, 30) of 80x60
         sent.clear()
         none = QwenJudge(endpoint, FAST, JudgeConfig(reasoning="none", votes=3, pixel_grounding=False))
         assert none.judge(image, _requests(1)) == [Verdict(verdict="reject", reason="rejected")]
