@@ -1,0 +1,180 @@
+"""The recipe, checked on thousands of examples built directly (no Ray, no run directory)."""
+
+import json
+import math
+import re
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from oval.ids import stable_hash
+from oval.mixtures.build import build_example
+from oval.mixtures.config import MixConfig
+from oval.mixtures.weighting import dataset_factors, repeats
+
+N_IMAGES = 3000
+
+
+def _image(i: int, rng: np.random.Generator) -> tuple[dict, list[dict]]:
+    iid = stable_hash("img", i)
+    objects = []
+    for k in range(int(rng.integers(1, 16))):
+        x, y = int(rng.integers(20, 980)), int(rng.integers(20, 980))
+        objects.append(
+            {
+                "object_id": f"{iid}-{k}",
+                "proposer": "sparse",
+                "label": f"thing{k % 5}",
+                "description": f"a thing {k}",
+                "anchor_x": x,
+                "anchor_y": y,
+                "box_x0": x - 15,
+                "box_y0": y - 15,
+                "box_x1": x + 15,
+                "box_y1": y + 15,
+                "verdict": "accept" if rng.random() < 0.7 else "reject",
+                "synonyms": [f"object{k % 5}"],
+                "hard_negatives": [f"other{k % 3}"],
+                "distractors": ["lamp", "door"],
+            }
+        )
+    return {"image_id": iid, "dataset": "synthetic", "run": "r", "image_path": f"/data/{i}.png"}, objects
+
+
+@pytest.fixture(scope="module")
+def examples():
+    rng = np.random.default_rng(7)
+    images = [_image(i, rng) for i in range(N_IMAGES)]
+    built = [build_example(image, objects, MixConfig(), 0) for image, objects in images]
+    return [e for e in built if e is not None], images
+
+
+def _within(k: int, n: int, p: float) -> bool:
+    return abs(k / n - p) <= 3 * math.sqrt(p * (1 - p) / n)
+
+
+def test_task_and_subtask_proportions_match_the_recipe(examples):
+    exs, _ = examples
+    add = [e for e in exs if e["task"] == "add"]
+    fix = [e for e in exs if e["task"] == "edit_remove"]
+    assert _within(len(add), len(exs), 0.7)
+    eligible = [e for e in add if len(e["truth"]) >= 2]  # a partial map needs two objects
+    partial = [e for e in eligible if e["subtask"] != "empty"]
+    assert _within(len(partial), len(eligible), 0.5)
+    assert all(e["subtask"] == "empty" for e in add if len(e["truth"]) < 2)
+    noop = [e for e in fix if e["subtask"] == "noop"]
+    assert _within(len(noop), len(fix), 0.4)
+    corrupted = [e for e in fix if e["subtask"] != "noop"]
+    for sub in ("edit", "remove", "mixed"):
+        assert _within(sum(e["subtask"] == sub for e in corrupted), len(corrupted), 1 / 3), sub
+
+
+def test_each_object_is_corrupted_independently_with_a_per_example_q(examples):
+    exs, _ = examples
+    fix = [e for e in exs if e["task"] == "edit_remove" and e["subtask"] != "noop"]
+    qs = [e["q"] for e in fix]
+    assert stats.kstest(qs, stats.uniform(loc=0.05, scale=0.15).cdf).pvalue > 0.01
+    objects = [sum(c["corruption"] not in ("duplicate", "hallucination") for c in e["context"]) for e in fix]
+    drawn = sum(e["drawn"] for e in fix)
+    expected = sum(q * n for q, n in zip(qs, objects, strict=True))
+    sd = math.sqrt(sum(q * (1 - q) * n for q, n in zip(qs, objects, strict=True)))
+    assert abs(drawn - expected) <= 3 * sd
+    # Not one decision per image: examples with several objects mostly have some corrupted and some kept.
+    big = [e for e in fix if len(e["context"]) >= 10]
+    partial = [e for e in big if 0 < sum(c["action"] != "keep" for c in e["context"]) < len(e["context"])]
+    assert len(partial) / len(big) > 0.9
+
+
+def test_displacement_ranges_are_disjoint(examples):
+    exs, _ = examples
+    entries = [c for e in exs if e["task"] == "edit_remove" for c in e["context"]]
+    jitter = [c["displacement"] for c in entries if c["corruption"] == "none"]
+    edit = [c["displacement"] for c in entries if c["corruption"] == "position"]
+    far = [c["displacement"] for c in entries if c["corruption"] == "far"]
+    assert jitter and edit and far
+    assert max(jitter) <= 10 < 15 <= min(edit) and max(edit) <= 100 < 300 <= min(far)
+
+
+def test_add_targets_never_repeat_the_context_and_no_ops_are_empty(examples):
+    exs, _ = examples
+    for e in exs:
+        if e["task"] == "add":
+            shown = {(c["label"], c["x"], c["y"]) for c in e["context"]}
+            assert not any((t["label"], t["x"], t["y"]) in shown for t in e["target"])
+            assert len(e["target"]) + len(e["context"]) == len(e["truth"])
+        elif e["subtask"] == "noop":
+            assert e["target"] == [] and e["answer"] == "[]"
+            assert all(c["corruption"] == "none" for c in e["context"])
+
+
+def test_the_map_is_sorted_after_corruption_and_ids_follow_the_order(examples):
+    exs, _ = examples
+    for e in exs:
+        keys = [(c["y"], c["x"], c["label"]) for c in e["context"]]
+        assert keys == sorted(keys) and [c["id"] for c in e["context"]] == list(range(1, len(keys) + 1))
+        shown = json.loads(re.search(r"Scene map: (\[.*\])\n", e["prompt"]).group(1))
+        assert [(s["id"], s["label"], s["point"]) for s in shown] == [
+            (c["id"], c["label"], [c["x"], c["y"]]) for c in e["context"]
+        ]
+
+
+def test_the_target_restores_the_clean_map(examples):
+    exs, images = examples
+    accepted = {image["image_id"]: sorted(o["label"] for o in objs if o["verdict"] == "accept") for image, objs in images}
+    for e in exs:
+        if e["task"] != "edit_remove":
+            continue
+        ops = {op["id"]: op for op in e["target"]}
+        kept = []
+        for c in e["context"]:
+            op = ops.get(c["id"])
+            if op and op["op"] == "remove":
+                continue
+            label = op["label"] if op and op["label"] else c["label"]
+            kept.append(label)
+            if op and op["x"] is not None:
+                assert (op["x"], op["y"]) == (c["clean_x"], c["clean_y"])
+        # An entry moved 30% of the frame or more points at nothing there: it is removed, not moved back.
+        lost = [c["clean_label"] for c in e["context"] if c["corruption"] == "far"]
+        expected = list(accepted[e["image_id"]])
+        for label in lost:
+            expected.remove(label)
+        assert sorted(kept) == expected
+
+
+def test_examples_are_deterministic_and_seeded():
+    rng = np.random.default_rng(1)
+    image, objects = _image(5, rng)
+    objects[0]["verdict"] = "accept"
+    a = build_example(image, objects, MixConfig(), 0)
+    assert a == build_example(image, objects, MixConfig(), 0)
+    others = [build_example(image, objects, MixConfig(seed=s), 0)["prompt"] for s in range(1, 12)]
+    assert any(p != a["prompt"] for p in others)
+
+
+def test_ablation_switches_change_the_serialization():
+    rng = np.random.default_rng(2)
+    image, objects = _image(9, rng)
+    for o in objects:
+        o["verdict"] = "accept"
+    plain = build_example(image, objects, MixConfig(descriptions=False, add_only=True, quantize=40), 0)
+    assert plain["task"] == "add" and '"desc"' not in plain["prompt"] + plain["answer"]
+    points = [p for op in json.loads(plain["answer"]) for p in op["point"]]
+    assert points and all(0 <= p <= 39 for p in points)
+    orders = set()
+    for k in range(20):
+        e = build_example(image, objects, MixConfig(order="random", add_share=0.0, noop_share=1.0), k)
+        orders.add(tuple(c["label"] + str(c["clean_x"]) for c in e["context"]))
+    assert len(orders) > 1
+
+
+def test_dataset_weighting_with_capped_upsampling():
+    counts = {"big": 9000, "small": 100}
+    assert dataset_factors(counts, MixConfig()) == {"big": 1.0, "small": 1.0}
+    sqrt = dataset_factors(counts, MixConfig(weighting="sqrt"))
+    assert sqrt["small"] == 3.0 and sqrt["big"] < 1.0  # sqrt wants 9.1x for small: capped at 3
+    uniform = dataset_factors(counts, MixConfig(weighting="uniform", upsample_cap=100))
+    assert uniform["small"] * 100 == pytest.approx(uniform["big"] * 9000)
+    uses = [repeats(stable_hash("i", k), 2.25, 0) for k in range(4000)]
+    assert set(uses) == {2, 3} and abs(np.mean(uses) - 2.25) < 0.05

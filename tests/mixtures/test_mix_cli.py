@@ -1,0 +1,121 @@
+"""`oval mix`, `oval mix stats` and `oval score` through the CLI, on a labeled demo run."""
+
+import json
+
+import duckdb
+import pytest
+from typer.testing import CliRunner
+
+from oval.cli.main import app
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def mixture(demo_run, tmp_path_factory):
+    out = tmp_path_factory.mktemp("mix") / "m"
+    result = runner.invoke(app, ["mix", str(demo_run), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def _examples(out) -> list[dict]:
+    rel = duckdb.sql(f"select example_id, task, subtask, target, context from '{out}/examples/*.parquet'")
+    cols = [d[0] for d in rel.description]
+    return [dict(zip(cols, row, strict=True)) for row in rel.fetchall()]
+
+
+def test_mix_writes_conversations_a_structured_copy_and_a_manifest(mixture, demo_run):
+    manifest = json.loads((mixture / "manifest.json").read_text())
+    examples = _examples(mixture)
+    lines = [json.loads(line) for p in sorted((mixture / "conversations").glob("*.jsonl")) for line in p.open()]
+    assert len(lines) == len(examples) == manifest["stats"]["examples"] > 0
+    first = lines[0]
+    assert first["image"].endswith(".png") and [t["from"] for t in first["conversations"]] == ["human", "gpt"]
+    assert first["conversations"][0]["value"].startswith("<image>\nScene map: ")
+    assert manifest["recipe"]["add_share"] == 0.7 and manifest["seed"] == 0
+    (inputs,) = manifest["inputs"].values()
+    assert inputs["fingerprints"]["annotations"] and inputs["shards_used"] == 3
+    assert len({e["example_id"] for e in examples}) == len(examples)
+
+
+def test_rerun_is_a_no_op_and_a_new_seed_rebuilds(mixture, demo_run):
+    before = {e["example_id"] for e in _examples(mixture)}
+    result = runner.invoke(app, ["mix", str(demo_run), "--out", str(mixture)])
+    assert result.exit_code == 0 and "(0 computed" in result.output
+    result = runner.invoke(app, ["mix", str(demo_run), "--out", str(mixture), "--seed", "1"])
+    assert result.exit_code == 0 and "(3 computed" in result.output
+    assert {e["example_id"] for e in _examples(mixture)}.isdisjoint(before)
+    runner.invoke(app, ["mix", str(demo_run), "--out", str(mixture)])  # back to seed 0 for the other tests
+
+
+def test_mix_stats_shows_the_recipe_beside_the_realised_values(mixture):
+    result = runner.invoke(app, ["mix", "stats", str(mixture)])
+    assert result.exit_code == 0, result.output
+    for text in ("ADD share of examples", "no-op share of EDIT-REMOVE", "disjoint", "invariant violations"):
+        assert text in result.output
+
+
+def _score(mixture, tmp_path, answers: dict[str, list]) -> dict:
+    path = tmp_path / "pred.jsonl"
+    path.write_text("".join(json.dumps({"id": k, "output": json.dumps(v)}) + "\n" for k, v in answers.items()))
+    result = runner.invoke(app, ["score", str(mixture), str(path), "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    return json.loads((tmp_path / "score.json").read_text())
+
+
+def _ops(target: list[dict]) -> list[dict]:
+    out = []
+    for t in target:
+        op = {"op": t["op"]}
+        if t["id"] is not None:
+            op["id"] = t["id"]
+        if t["label"] is not None:
+            op["label"] = t["label"]
+        if t["x"] is not None:
+            op["point"] = [t["x"], t["y"]]
+        out.append(op)
+    return out
+
+
+def test_a_perfect_model_scores_perfectly(mixture, tmp_path):
+    examples = _examples(mixture)
+    result = _score(mixture, tmp_path, {e["example_id"]: _ops(e["target"]) for e in examples})
+    assert result["coverage"] == 1.0
+    add, fix = result["add"], result["edit_remove"]
+    assert add["r_pos"] == 1.0 and add["r_obj"] == 1.0 and add["loop_rate"] == 0.0
+    if any(e["target"] for e in examples if e["task"] == "edit_remove"):
+        assert fix["dec_p"] == fix["dec_r"] == fix["dec_f1"] == 1.0
+    assert fix["false_touch"] == 0.0
+
+
+def test_a_model_that_touches_everything_and_one_that_never_removes(mixture, tmp_path):
+    examples = _examples(mixture)
+    fix = [e for e in examples if e["task"] == "edit_remove"]
+    keep = sum(c["action"] == "keep" for e in fix for c in e["context"])
+    removes = sum(c["action"] == "remove" for e in fix for c in e["context"])
+    edits = sum(c["action"] == "edit" for e in fix for c in e["context"])
+    everything = {e["example_id"]: [{"op": "remove", "id": c["id"]} for c in e["context"]] for e in fix}
+    result = _score(mixture, tmp_path, everything)["edit_remove"]
+    assert result["false_touch"] == (1.0 if keep else None) and result["dec_r"] == (1.0 if removes + edits else None)
+    assert result["rem_r"] == (1.0 if removes else None) and result["edit_r"] == (0.0 if edits else None)
+    assert result["dec_p"] == pytest.approx((removes + edits) / (removes + edits + keep))
+
+    never_remove = {e["example_id"]: [op for op in _ops(e["target"]) if op["op"] != "remove"] for e in fix}
+    result = _score(mixture, tmp_path, never_remove)["edit_remove"]
+    assert result["rem_r"] == (0.0 if removes else None) and result["edit_r"] == (1.0 if edits else None)
+    assert result["false_touch"] == 0.0 and result["dec_p"] == (1.0 if edits else None)
+
+
+def test_a_looping_model_is_caught(mixture, tmp_path):
+    add = [e for e in _examples(mixture) if e["task"] == "add" and e["target"]]
+    looping = {e["example_id"]: _ops(e["target"])[:1] * 3 for e in add}
+    result = _score(mixture, tmp_path, looping)["add"]
+    assert result["loop_rate"] == 1.0 and result["objects_per_example"] == 3.0
+
+
+def test_scoring_names_bad_prediction_files(mixture, tmp_path):
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text('{"id": "x", "output": "[]"}\nnot json\n')
+    result = runner.invoke(app, ["score", str(mixture), str(bad)])
+    assert result.exit_code == 2 and "bad.jsonl: line 2 is not JSON" in result.output
