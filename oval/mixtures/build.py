@@ -225,7 +225,9 @@ def _edit_remove(
             if hallucinations:  # an object the judge rejected on this image: a realistic hallucination
                 h = hallucinations.pop(int(rng.integers(len(hallucinations))))
                 ghost = {**h, "synonyms": []}
-                entries.append(_entry(ghost, h["anchor_x"], h["anchor_y"], 0.0, action="remove", corruption="hallucination"))
+                entries.append(
+                    _entry(ghost, h["anchor_x"], h["anchor_y"], 0.0, action="remove", corruption="hallucination")
+                )
             else:
                 label = _wrong_label(o, rng) or "object"
                 gx, gy = int(rng.integers(0, 1001)), int(rng.integers(0, 1001))
@@ -284,8 +286,14 @@ def build_example(
         "drawn": drawn,
         "context": ordered,
         "target": [
-            {"op": o["op"], "id": o.get("id"), "label": o.get("label"), "description": o.get("description"),
-             "x": o.get("x"), "y": o.get("y")}
+            {
+                "op": o["op"],
+                "id": o.get("id"),
+                "label": o.get("label"),
+                "description": o.get("description"),
+                "x": o.get("x"),
+                "y": o.get("y"),
+            }
             for o in ops
         ],
         "truth": _truth(accepted, known),

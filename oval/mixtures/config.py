@@ -16,12 +16,17 @@ class MixConfig(BaseModel):
         default=0.5, ge=0, le=1, description="Share of ADD examples with a partial map as context (else empty)."
     )
     partial_crop_share: float = Field(
-        default=0.5, ge=0, le=1, description="Share of partial contexts made by a spatial crop (else a random subsample)."
+        default=0.5,
+        ge=0,
+        le=1,
+        description="Share of partial contexts made by a spatial crop (else a random subsample).",
     )
     noop_share: float = Field(
         default=0.4, ge=0, le=1, description="Share of EDIT-REMOVE examples that are no-ops with an empty target."
     )
-    q_min: float = Field(default=0.05, ge=0, le=1, description="Per-object corruption probability q ~ U[q_min, q_max].")
+    q_min: float = Field(
+        default=0.05, ge=0, le=1, description="Per-object corruption probability q ~ U[q_min, q_max]."
+    )
     q_max: float = Field(default=0.20, ge=0, le=1, description="Upper end of the per-example corruption probability.")
     jitter: float = Field(
         default=0.01, ge=0, le=1, description="No-op jitter of kept objects, at most this share of the frame."
@@ -44,7 +49,9 @@ class MixConfig(BaseModel):
         default="default", description="Dataset weighting: proportional, square-root, or uniform."
     )
     upsample_cap: float = Field(
-        default=3.0, ge=1, description="Most times an image of a small dataset is repeated by sqrt or uniform weighting."
+        default=3.0,
+        ge=1,
+        description="Most times an image of a small dataset is repeated by sqrt or uniform weighting.",
     )
 
     @model_validator(mode="after")

@@ -176,7 +176,9 @@ def score_mixture(out: str, manifest: dict[str, Any], predictions: str) -> dict[
             "entries": acc["tp"] + acc["fp"] + acc["fn"] + acc["tn"],
             "dec_p": dec_p,
             "dec_r": dec_r,
-            "dec_f1": None if dec_p is None or dec_r is None or dec_p + dec_r == 0 else 2 * dec_p * dec_r / (dec_p + dec_r),
+            "dec_f1": None
+            if dec_p is None or dec_r is None or dec_p + dec_r == 0
+            else 2 * dec_p * dec_r / (dec_p + dec_r),
             "false_touch": _div(acc["fp"], acc["fp"] + acc["tn"]),
             "edit_r": _div(acc["edit_tp"], acc["edit_total"]),
             "rem_r": _div(acc["remove_tp"], acc["remove_total"]),

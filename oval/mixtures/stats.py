@@ -97,12 +97,17 @@ def mixture_stats(out: str, manifest: dict[str, Any]) -> dict[str, Any]:
     ]
     non_noop = n_er - subtasks[("edit_remove", "noop")]
     for sub in ("edit", "remove", "mixed"):
-        rows.append((f"{sub} share of corrupted EDIT-REMOVE", 1 / 3, _share(subtasks[("edit_remove", sub)], non_noop), non_noop))
+        rows.append(
+            (
+                f"{sub} share of corrupted EDIT-REMOVE",
+                1 / 3,
+                _share(subtasks[("edit_remove", sub)], non_noop),
+                non_noop,
+            )
+        )
     if cfg["add_only"]:
         rows[0] = ("ADD share of examples", 1.0, _share(n_add, n), n)
-    checks = [
-        {"quantity": q, "configured": c, "realised": r, "n": k, "check": _check(r, c, k)} for q, c, r, k in rows
-    ]
+    checks = [{"quantity": q, "configured": c, "realised": r, "n": k, "check": _check(r, c, k)} for q, c, r, k in rows]
     q_mean = sum(qs) / len(qs) if qs else None
     expected_q = (cfg["q_min"] + cfg["q_max"]) / 2
     ranges = {k: [min(v), max(v)] if v else None for k, v in displacement.items()}

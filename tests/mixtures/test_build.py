@@ -121,7 +121,9 @@ def test_the_map_is_sorted_after_corruption_and_ids_follow_the_order(examples):
 
 def test_the_target_restores_the_clean_map(examples):
     exs, images = examples
-    accepted = {image["image_id"]: sorted(o["label"] for o in objs if o["verdict"] == "accept") for image, objs in images}
+    accepted = {
+        image["image_id"]: sorted(o["label"] for o in objs if o["verdict"] == "accept") for image, objs in images
+    }
     for e in exs:
         if e["task"] != "edit_remove":
             continue

@@ -17,14 +17,6 @@ from oval.reports.metrics import METRICS
 runner = CliRunner()
 
 
-@pytest.fixture(scope="module")
-def golden(demo_run, tmp_path_factory):
-    out = tmp_path_factory.mktemp("golden") / "demo"
-    result = runner.invoke(app, ["golden", "demo", "--run", str(demo_run), "--out", str(out), "--images", "12"])
-    assert result.exit_code == 0, result.output
-    return out
-
-
 def test_demo_truth_reads_the_instance_under_the_point(demo_root):
     rel_path, _, instances = generate_image(0)
     truth = DemoTruth(demo_root)

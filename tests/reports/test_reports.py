@@ -13,14 +13,6 @@ from oval.cli.main import app
 runner = CliRunner()
 
 
-@pytest.fixture(scope="module")
-def golden(demo_run, tmp_path_factory):
-    out = tmp_path_factory.mktemp("ablation") / "demo"
-    result = runner.invoke(app, ["golden", "demo", "--run", str(demo_run), "--out", str(out), "--images", "12"])
-    assert result.exit_code == 0, result.output
-    return out
-
-
 def _ablation(golden, variants):
     result = runner.invoke(app, ["report", "judge-ablation", "--golden", str(golden), "--variants", variants])
     assert result.exit_code == 0, result.output
