@@ -262,7 +262,7 @@ def bench_reports(objects: int = 10_700_000) -> None:
     started = time.perf_counter()
     df = pd.read_parquet(scale / "annotations", columns=["dataset", "proposer", "verdict", "reason"])
     frames = pd.read_parquet(scale / "frames", columns=["dataset"])
-    counts = df.groupby(["dataset", "proposer", "verdict"]).size().unstack(fill_value=0)
+    df.groupby(["dataset", "proposer", "verdict"]).size().unstack(fill_value=0)
     frames.groupby("dataset").size()
     df[df.verdict == "reject"].groupby(["dataset", "proposer", "reason"]).size().groupby(level=[0, 1]).nlargest(3)
     t_pandas_stats = time.perf_counter() - started
@@ -273,7 +273,6 @@ def bench_reports(objects: int = 10_700_000) -> None:
     t, p = j.human_correct.astype(int).to_numpy(), (j.verdict == "accept").astype(int).to_numpy()
     float(np.mean(t == p))
     t_pandas_golden = time.perf_counter() - started
-    del counts
     record(
         f"report stats on {objects / 1e6:.1f} M objects (seconds)",
         t_stats,

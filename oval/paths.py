@@ -3,6 +3,16 @@
 from __future__ import annotations
 
 import os
+from typing import Any
+
+
+def filesystem_for(uri: str) -> tuple[Any, str]:
+    """The pyarrow filesystem and path for a local path or a URI (s3://, gs://, file://, ...)."""
+    import pyarrow.fs as pafs
+
+    if "://" in uri:
+        return pafs.FileSystem.from_uri(uri)
+    return pafs.LocalFileSystem(), os.path.abspath(uri)
 
 
 class UnsafePath(ValueError):
@@ -22,4 +32,4 @@ def resolve_inside(root: str, rel: str, what: str = "path") -> str:
     return full
 
 
-__all__ = ["UnsafePath", "resolve_inside"]
+__all__ = ["UnsafePath", "filesystem_for", "resolve_inside"]

@@ -7,12 +7,11 @@ the root (no '..', no absolute paths).
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 
 import pyarrow.fs as pafs
 
-from oval.paths import UnsafePath
+from oval.paths import UnsafePath, filesystem_for
 
 
 @dataclass(frozen=True)
@@ -23,10 +22,7 @@ class DataRoot:
 
     @classmethod
     def open(cls, root: str) -> DataRoot:
-        if "://" in root:
-            fs, base = pafs.FileSystem.from_uri(root)
-        else:
-            fs, base = pafs.LocalFileSystem(), os.path.abspath(root)
+        fs, base = filesystem_for(root)
         return cls(fs, base.rstrip("/") or "/", root)
 
     @property

@@ -132,7 +132,6 @@ def export_golden(run_dirs: list[str], out: str, images: int = 100, seed: int = 
     if images < 1:
         raise GoldenError("--images must be at least 1")
     objects: list[dict[str, Any]] = []
-    roots: dict[str, str] = {}
     for run_dir in run_dirs:
         files = table_files(run_dir, "annotations")
         root = run_meta(run_dir).get("config", {}).get("root")
@@ -149,7 +148,6 @@ def export_golden(run_dirs: list[str], out: str, images: int = 100, seed: int = 
         for values in cursor.fetchall():
             row = dict(zip(names, values, strict=True))
             row["anchor_method"], row["root"] = method, root
-            roots[row["image_id"]] = root
             objects.append(row)
     # Strata are datasets; a chosen image brings the objects of every run (every proposer) on it, so the
     # proposers are compared on the same images and `images` counts what a person has to look at.
@@ -204,14 +202,14 @@ def demo_golden(run_dirs: list[str], out: str, images: int = 100, seed: int = 0)
     """A golden set of demo images whose "human" verdicts come from the demo's ground truth."""
     from oval.datasets.demo.truth import DemoTruth
 
-    rows = export_golden(run_dirs, out, images, seed)
     roots = {run_meta(r).get("config", {}).get("root") for r in run_dirs}
     datasets = {run_meta(r).get("config", {}).get("dataset") for r in run_dirs}
     if datasets != {"demo"} or len(roots) != 1:
         raise GoldenError(
             f"golden demo needs runs of the demo dataset with one root, got {sorted(map(str, datasets))}"
         )
-    truth = DemoTruth(roots.pop())
+    truth = DemoTruth(roots.pop())  # checked before any image is copied
+    rows = export_golden(run_dirs, out, images, seed)
     source_paths = _source_paths(run_dirs)
     judged = []
     for row in rows:

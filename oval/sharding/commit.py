@@ -19,6 +19,8 @@ import pyarrow as pa
 import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 
+from oval.paths import filesystem_for
+
 MARKER_VERSION = 1
 
 
@@ -43,10 +45,7 @@ class RunStore:
 
     @classmethod
     def open(cls, uri: str) -> RunStore:
-        if "://" in uri:
-            fs, path = pafs.FileSystem.from_uri(uri)
-        else:
-            fs, path = pafs.LocalFileSystem(), os.path.abspath(uri)
+        fs, path = filesystem_for(uri)
         fs.create_dir(path, recursive=True)
         return cls(fs, path.rstrip("/"))
 
