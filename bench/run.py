@@ -186,8 +186,13 @@ def _serve(port_queue: Any, latency: float, limit: int) -> None:
         def log_message(self, *a: Any) -> None:
             pass
 
-    server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-    server.daemon_threads = True
+    class Server(ThreadingHTTPServer):
+        # uvicorn (vLLM's server) listens with a backlog of 2048; socketserver's default of 5 drops the SYNs
+        # of a client that opens 32 connections at once, and each dropped one waits a second to retry.
+        request_queue_size = 2048
+        daemon_threads = True
+
+    server = Server(("127.0.0.1", 0), Handler)
     port_queue.put(server.server_address[1])
     server.serve_forever()
 
@@ -201,21 +206,28 @@ def bench_saturation(latency: float = 0.2, limit: int = 32, n: int = 960) -> Non
     server = ctx.Process(target=_serve, args=(ports, latency, limit), daemon=True)
     server.start()
     url = f"http://127.0.0.1:{ports.get(timeout=60)}/v1"
-    client = ChatClient(EndpointConfig(base_url=url, model="m", max_concurrency=limit), RetryConfig())
     requests = [{"messages": user_message(f"q{i}"), "max_tokens": 4} for i in range(n)]
-    client.run_all(requests[:limit])  # warm up
-    started = time.perf_counter()
-    answers = client.run_all(requests)
-    wall = time.perf_counter() - started
+    rates = {}
+    # In flight per client: exactly the server's limit, and twice it (the README's advice), where the
+    # server's own queue hides the time the client takes to turn an answer into the next request.
+    for in_flight in (limit, 2 * limit):
+        client = ChatClient(EndpointConfig(base_url=url, model="m", max_concurrency=in_flight), RetryConfig())
+        client.run_all(requests[:limit])  # warm up
+        started = time.perf_counter()
+        answers = client.run_all(requests)
+        wall = time.perf_counter() - started
+        rates[in_flight] = sum(a == "ok" for a in answers) / wall
     server.terminate()
     ideal = limit / latency
-    achieved = sum(a == "ok" for a in answers) / wall
+    achieved = rates[2 * limit]
     record(
         "server saturation (achieved / ideal requests per second)",
         achieved / ideal,
         ">= 0.9",
         achieved / ideal >= 0.9,
-        f"{achieved:.0f} req/s of {ideal:.0f} (latency {latency * 1000:.0f} ms, server limit {limit}, {n} requests)",
+        f"{achieved:.0f} req/s of {ideal:.0f} with max_concurrency {2 * limit} (latency {latency * 1000:.0f} ms, "
+        f"server limit {limit}, {n} requests); {rates[limit]:.0f} req/s "
+        f"({rates[limit] / ideal:.2f}) with max_concurrency {limit}",
     )
 
 

@@ -190,7 +190,14 @@ class EndpointConfig(_Config):
         default=None, description="Environment variable holding the API key (never the key itself)."
     )
     timeout_s: float = Field(default=120.0, gt=0, description="Per-request timeout in seconds.")
-    max_concurrency: int = Field(default=32, ge=1, description="Requests in flight per worker (keeps vLLM batching).")
+    max_concurrency: int = Field(
+        default=32,
+        ge=1,
+        description=(
+            "Requests in flight per worker. Set the workers' total to about twice the server's batch limit "
+            "(vLLM's --max-num-seqs), so its queue stays full while a client turns answers into new requests."
+        ),
+    )
     max_tokens: int = Field(default=512, ge=1, description="Most tokens the model may generate per answer.")
     max_response_chars: int = Field(
         default=20000, ge=1, description="An answer longer than this is an error, not a label."

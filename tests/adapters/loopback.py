@@ -16,6 +16,13 @@ from PIL import Image
 Answer = tuple[int, dict[str, Any]]
 
 
+class _Server(ThreadingHTTPServer):
+    # A backlog like uvicorn's: with socketserver's default of 5, a client opening 32 connections at once
+    # has SYNs dropped, and each waits a second before it tries again.
+    request_queue_size = 2048
+    daemon_threads = True
+
+
 def chat_answer(content: str, finish_reason: str = "stop") -> Answer:
     return 200, {
         "id": "x",
@@ -71,7 +78,7 @@ class Loopback:
             def log_message(self, *args: Any) -> None:
                 pass
 
-        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.server = _Server(("127.0.0.1", 0), Handler)
         self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
 
     @property
