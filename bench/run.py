@@ -31,6 +31,18 @@ HERE = Path(__file__).parent
 TMP = HERE / "tmp"
 ROOT = Path("data/demo")
 RESULTS: list[dict[str, Any]] = []
+PROJECTION: list[dict[str, Any]] = []
+# The paper's scale (appendix "Training mixture, per dataset"): 1.3 M images, 10.7 M sparse objects.
+PAPER_IMAGES, PAPER_OBJECTS = 1_300_000, 10_700_000
+# Model calls per unit of each stage, as the real adapters make them (README "Real models").
+CALLS = {
+    "propose": ("image", "1 detector call per image (sparse)"),
+    "anchor": ("object", "none"),
+    "describe": ("object", "1 captioner + 1 condenser call per object, plus re-asks"),
+    "judge": ("object", "1 VLM call per object (judge.per_image packs an image's objects into one)"),
+    "pools": ("object", "at most 1 LLM call per object (one per distinct label per worker)"),
+    "annotate": ("object", "none"),
+}
 
 
 def record(name: str, measured: float, goal: str, ok: bool, detail: str) -> None:
@@ -97,6 +109,7 @@ def bench_overhead() -> float:
     started = time.perf_counter()
     label(run, quiet)
     oval = time.perf_counter() - started
+    project(run_dir)
     ratio = oval / loop
     record(
         "pipeline overhead (OVAL time / serial loop time, 300 images, 2 cores)",
@@ -115,42 +128,155 @@ def bench_overhead() -> float:
         rerun / oval <= 0.05,
         f"rerun {rerun:.2f} s (plan with sha256 verification of every file)",
     )
-    # Killed half-way, then resumed: the total against one uninterrupted run.
-    killed = TMP / "killed"
-    shutil.rmtree(killed, ignore_errors=True)
-    cfg = TMP / "instant.json"
-    cfg.write_text(json.dumps({k: v for k, v in values.items() if k in ("fake", "resources")}))
-    cmd = [
-        sys.executable,
-        "-m",
-        "oval.cli.main",
-        "label",
-        "demo",
-        "--root",
-        str(ROOT),
-        "--run-dir",
-        str(killed),
-        "--config",
-        str(cfg),
-    ]
+    return oval
+
+
+# --- 4. memory ----------------------------------------------------------------------------------------
+
+
+def _pss(pid: int) -> int:
+    """Proportional set size in bytes, from the kernel's own rollup (far cheaper than walking smaps)."""
+    with open(f"/proc/{pid}/smaps_rollup") as f:
+        for line in f:
+            if line.startswith("Pss:"):
+                return int(line.split()[1]) * 1024
+    return 0
+
+
+def _peak_memory(cmd: list[str], kill_when: Any = None) -> tuple[float, float, float, str]:
+    """(peak MiB of the process tree, peak MiB of the command's own process, seconds, largest at the peak).
+
+    The tree is the command plus every descendant: the Ray head it starts (GCS, raylet, dashboard) and the
+    workers and actors under the raylet. Proportional set size (PSS) is summed, so pages that processes
+    share (libraries, the object store's shared memory) count once, not once per process. With
+    `kill_when`, the whole process group is killed (SIGKILL) as soon as it returns true.
+    """
+    import psutil
+
     started = time.perf_counter()
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    while len(glob.glob(f"{killed}/annotations/_shard-*.done.json")) < 5 and proc.poll() is None:
-        time.sleep(0.05)
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
-    time.sleep(2)  # let the killed Ray's orphaned workers exit
-    run_killed = build_config({**values, "run_dir": str(killed)})
-    label(run_killed, quiet)
-    total = time.perf_counter() - started - 2
+    root = psutil.Process(proc.pid)
+    peak = driver = 0
+    largest = ""
+    while proc.poll() is None:
+        try:
+            tree = [root, *root.children(recursive=True)]
+        except psutil.NoSuchProcess:
+            break
+        sizes: dict[str, int] = {}
+        total = 0
+        for p in tree:
+            try:
+                pss, name = _pss(p.pid), " ".join(p.cmdline()[:1])
+            except (OSError, psutil.Error):
+                continue
+            total += pss
+            name = os.path.basename(name.split()[0]) if name else "?"
+            sizes[name] = sizes.get(name, 0) + pss
+            if p.pid == proc.pid:
+                driver = max(driver, pss)
+        if total > peak:
+            peak = total
+            top = sorted(sizes.items(), key=lambda kv: -kv[1])[:3]
+            largest = ", ".join(f"{n} {b / 2**20:.0f}" for n, b in top)
+        if kill_when is not None and kill_when():
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+            return peak / 2**20, driver / 2**20, time.perf_counter() - started, largest
+        time.sleep(0.5)
+    if proc.wait() != 0:
+        raise RuntimeError(f"{' '.join(cmd)} exited {proc.returncode}")
+    return peak / 2**20, driver / 2**20, time.perf_counter() - started, largest
+
+
+def bench_memory(small: int = 60, factor: int = 10) -> None:
+    """Peak memory of label and mix runs at two sizes, and a big run killed half-way and resumed.
+
+    Every run is an `oval` subprocess, as a user runs it, so each pays its own imports and Ray start. The
+    small label run uses shards of 4 images, so that its mixture has about as many shards (Ray tasks) as the
+    big one's: the mixture's memory then compares 10x the examples at the same parallel width.
+    """
+    from oval.datasets.demo import ensure_demo_dataset
+
+    big = small * factor
+    root = TMP / "demo-memory"
+    ensure_demo_dataset(str(root), big)
+    oval = [sys.executable, "-m", "oval.cli.main"]
+    label, mix = {}, {}
+    for n, shard_size in ((small, 4), (big, 32)):
+        cfg = TMP / f"instant-{n}.json"
+        cfg.write_text(json.dumps({"fake": {"instant": True}, "shard_size": shard_size}))
+        run_dir = TMP / f"memory-{n}"
+        shutil.rmtree(run_dir, ignore_errors=True)
+        label[n] = _peak_memory(
+            [*oval, "label", "demo", "--root", str(root), "--run-dir", str(run_dir), "--limit", str(n)]
+            + ["--config", str(cfg)]
+        )
+        out = TMP / f"mixture-{n}"
+        shutil.rmtree(out, ignore_errors=True)
+        mix[n] = _peak_memory([*oval, "mix", str(run_dir), "--out", str(out)])
+        mix[n] = (*mix[n], json.loads((out / "manifest.json").read_text())["stats"]["examples"])
+    ratio = label[big][0] / label[small][0]
+    record(
+        f"memory: peak of a label run on {factor}x more images / smaller run (driver + Ray workers)",
+        ratio,
+        "<= 1.25",
+        ratio <= 1.25,
+        f"{label[small][0]:.0f} MiB for {small} images, {label[big][0]:.0f} MiB for {big} (largest at the peak, "
+        f"MiB: {label[big][3]}); the driver process alone {label[small][1]:.0f} and {label[big][1]:.0f} MiB",
+    )
+    ratio = mix[big][0] / mix[small][0]
+    record(
+        f"memory: peak of `oval mix` on {factor}x more examples / smaller mixture",
+        ratio,
+        "<= 1.25",
+        ratio <= 1.25,
+        f"{mix[small][0]:.0f} MiB for {mix[small][4]} examples, {mix[big][0]:.0f} MiB for {mix[big][4]} "
+        f"(largest at the peak, MiB: {mix[big][3]})",
+    )
+    # Killed half-way (SIGKILL to the whole process group), then `oval label` again, against one clean run.
+    killed = TMP / "killed"
+    shutil.rmtree(killed, ignore_errors=True)
+    cmd = [*oval, "label", "demo", "--root", str(root), "--run-dir", str(killed), "--limit", str(big)]
+    cmd += ["--config", str(TMP / f"instant-{big}.json")]
+    shards = -(-big // 32)
+    first = _peak_memory(cmd, lambda: len(glob.glob(f"{killed}/annotations/_shard-*.done.json")) >= shards // 2)
+    time.sleep(2)  # let the killed Ray's orphaned workers exit (not counted)
+    second = _peak_memory(cmd)
+    total, clean = first[2] + second[2], label[big][2]
     record(
         "resume: killed half-way + resumed / uninterrupted",
-        total / oval,
+        total / clean,
         "<= 1.15",
-        total / oval <= 1.15,
-        f"total {total:.1f} s (the killed process starts its own Ray; the resume reuses this one)",
+        total / clean <= 1.15,
+        f"{big} images: killed after {first[2]:.0f} s, resumed in {second[2]:.0f} s, against {clean:.0f} s "
+        f"uninterrupted; each `oval label` process starts its own Ray",
     )
-    return oval
+
+
+def project(run_dir: Path) -> None:
+    """OVAL's own CPU-hours per stage at the paper's scale, from the CPU time the zero-cost run's workers used."""
+    from oval.stages import STAGES
+
+    for stage in STAGES:
+        markers = [
+            json.loads(Path(p).read_text()) for p in glob.glob(f"{run_dir}/{stage.output_table}/_shard-*.done.json")
+        ]
+        cpu = sum(m["stats"].get("cpu_seconds", 0.0) for m in markers)
+        unit, calls = CALLS[stage.name]
+        key = "images" if unit == "image" else "objects"
+        n = sum(m["stats"].get(key, 0) for m in markers)
+        scale = PAPER_IMAGES if unit == "image" else PAPER_OBJECTS
+        PROJECTION.append(
+            {
+                "stage": stage.name,
+                "cpu_ms_per_unit": round(1000 * cpu / n, 3),
+                "unit": unit,
+                "cpu_hours_at_paper_scale": round(cpu / n * scale / 3600, 1),
+                "units_at_paper_scale": scale,
+                "model_calls": calls,
+            }
+        )
 
 
 # --- 2. server saturation -----------------------------------------------------------------------------
@@ -343,7 +469,13 @@ def bench_mix() -> None:
     )
 
 
-PARTS = {"saturation": bench_saturation, "mix": bench_mix, "overhead": bench_overhead, "reports": bench_reports}
+PARTS = {
+    "memory": bench_memory,
+    "saturation": bench_saturation,
+    "mix": bench_mix,
+    "overhead": bench_overhead,
+    "reports": bench_reports,
+}
 
 
 def main(parts: list[str]) -> None:
@@ -364,7 +496,8 @@ def main(parts: list[str]) -> None:
         "seconds": round(time.perf_counter() - started, 1),
         "date": time.strftime("%Y-%m-%d"),
     }
-    path.write_text(json.dumps({**info, "results": merged}, indent=1))
+    projection = PROJECTION or (json.loads(path.read_text()).get("projection", []) if path.exists() else [])
+    path.write_text(json.dumps({**info, "results": merged, "projection": projection}, indent=1))
     lines = [
         f"# OVAL benchmark ({info['date']}, {info['machine']}, Python {info['python']})",
         "",
@@ -375,6 +508,22 @@ def main(parts: list[str]) -> None:
         f"| {r['target']} | {r['measured']} | {r['goal']} | {'yes' if r['met'] else 'no'} | {r['detail']} |"
         for r in merged
     ]
+    if projection:
+        total = sum(p["cpu_hours_at_paper_scale"] for p in projection)
+        lines += [
+            "",
+            f"Projection to the paper's {PAPER_IMAGES / 1e6:.1f} M images and {PAPER_OBJECTS / 1e6:.1f} M sparse "
+            f"objects: OVAL's own CPU time per stage (worker CPU of the zero-cost overhead run), {total:.0f} "
+            "CPU-hours in all; multiply the model calls by your servers' per-call latency to size them.",
+            "",
+            "| stage | CPU ms per unit | unit | CPU-hours at paper scale | model calls |",
+            "|---|---:|---|---:|---|",
+        ]
+        lines += [
+            f"| {p['stage']} | {p['cpu_ms_per_unit']} | {p['unit']} | {p['cpu_hours_at_paper_scale']} | "
+            f"{p['model_calls']} |"
+            for p in projection
+        ]
     (HERE / "results.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -1,12 +1,11 @@
 """Evaluation scenes that must never enter the labels: lists shipped per dataset, lists in the data, user lists.
 
-A list has one scene id or fnmatch pattern per line ('#' comments). Shipped: ScanNet's official test scans
-(scene0707_00 ... scene0806_00) and HM3D's val and test scenes (00800-00999). Read from the dataset root
-when present: ScanNet's `scannetv2_val.txt` / `scannetv2_test.txt` (also under Tasks/Benchmark/). Not
-shipped, because their lists are not part of any public package OVAL can read: ReferIt3D's 30 largest
-scenes and the retrieval benchmark's scenes, and Matterport3D's val/test houses; pass them with
-`exclude: [FILE, ...]` in the config or `--exclude FILE`.
-"""
+A list has one scene id or fnmatch pattern per line ('#' comments). Shipped (`exclusions/*.txt`):
+ScanNet's official val (312) and test (100) scans, which include the retrieval benchmark's 30 largest
+ReferIt3D scenes (ReferIt3D tests on ScanNet val); HM3D's val and test scenes (00800-00999); and
+Matterport3D's 11 val and 18 test houses. Read from the dataset root when present: ScanNet's
+`scannetv2_val.txt` / `scannetv2_test.txt` (also under Tasks/Benchmark/). Users add their own lists with
+`exclude: [FILE, ...]` in the config or `--exclude FILE`."""
 
 from __future__ import annotations
 

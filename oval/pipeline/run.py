@@ -22,8 +22,9 @@ from typing import Any
 from rich.console import Console
 
 from oval.config import RunConfig, overlay_config
-from oval.datasets import DatasetError, get_reader
+from oval.datasets import DatasetError, get_reader, image_root
 from oval.datasets.exclusions import exclusion_patterns, is_excluded
+from oval.datasets.sizes import fill_sizes
 from oval.datasets.subsample import subsample
 from oval.ids import stable_hash
 from oval.pipeline.fingerprint import fingerprint_inputs, stage_fingerprints
@@ -172,6 +173,8 @@ def commit_frames(store: RunStore, run: RunConfig, frames: list[dict[str, Any]],
             continue
         for table in TABLES:
             _drop_shard(store, table, shard_id)
+        # Only for shards being committed, so a resume reads no headers.
+        fill_sizes(image_root(run.dataset, run.root), rows, run.allow_outside_root)
         table = to_table(FrameRow, rows)
         commit_shard(
             store,

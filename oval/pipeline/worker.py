@@ -161,7 +161,7 @@ class ShardWorker:
         table, key = stage.output_table, stage.record_key
         name = shard_name(shard_id)
         data_rel, errors_rel = f"{table}/{name}.parquet", f"errors/{stage.name}/{name}.parquet"
-        started = time.perf_counter()
+        started, cpu_started = time.perf_counter(), time.process_time()
         frames = load_table(store, "frames", shard_id, fps["frames"]).to_pylist()
         tables = {t: load_table(store, t, shard_id, fps[t]) for t in stage.reads}
         batch = ShardBatch(shard_id=shard_id, frames=frames, tables=tables)
@@ -199,7 +199,11 @@ class ShardWorker:
         errors.sort(key=lambda e: (order.get(e["record_id"], len(order)), e["record_id"]))
         old = state.marker if state.action == "delta" else None
         stats = self._stats(rows, errors, result.stats, old["stats"] if old else {})
-        stats["seconds"] = round((old["stats"].get("seconds", 0.0) if old else 0.0) + time.perf_counter() - started, 4)
+        before = old["stats"] if old else {}
+        stats["seconds"] = round(before.get("seconds", 0.0) + time.perf_counter() - started, 4)
+        # CPU time of this worker process (its Ray threads included, so an upper bound): what the benchmark's
+        # projection to 1.3M images charges each stage, independent of how many actors shared the cores.
+        stats["cpu_seconds"] = round(before.get("cpu_seconds", 0.0) + time.process_time() - cpu_started, 4)
         lineage = [*old.get("lineage", []), data_sha(old)][-MAX_LINEAGE:] if old else []
         commit_shard(
             store,

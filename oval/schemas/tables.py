@@ -23,8 +23,14 @@ class FrameRow(_Row):
     scene: str | None = Field(default=None, description="Scene or sequence id, where the dataset has one.")
     frame_index: int | None = Field(default=None, description="Frame number inside the scene, where known.")
     camera: str | None = Field(default=None, description="Camera or channel, where the dataset has several.")
-    width: int | None = Field(default=None, description="Image width in pixels, where the index records it.")
-    height: int | None = Field(default=None, description="Image height in pixels, where the index records it.")
+    width: int | None = Field(
+        default=None,
+        description="Upright image width in pixels: from the index, else the header (null if unreadable).",
+    )
+    height: int | None = Field(
+        default=None,
+        description="Upright image height in pixels: from the index, else the header (null if unreadable).",
+    )
     pose: list[float] | None = Field(
         default=None, description="Camera-to-world 4x4 matrix, row-major, where the dataset has poses."
     )

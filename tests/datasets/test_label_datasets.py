@@ -55,3 +55,5 @@ def test_label_a_manifest_whose_paths_are_relative_to_its_folder(ray_session, tm
     result = runner.invoke(app, ["label", "manifest", "--root", str(manifest), "--run-dir", str(run_dir)])
     assert result.exit_code == 0, result.output
     assert "3 (3 with objects, 0 failed)" in result.output
+    sizes = duckdb.sql(f"select width, height from '{run_dir}/frames/*.parquet' order by image_path").fetchall()
+    assert sizes == [(im.shape[1], im.shape[0]) for im in demo_images[:3]]  # read from the PNG headers

@@ -199,6 +199,21 @@ def test_rendered_frames_skip_depth_and_exclude_hm3d_evaluation_scenes(tmp_path,
     assert {f["scene"] for f in list_frames(_run("hm3d", tmp_path))} == {"00001-abcDEF"}
 
 
+def test_shipped_lists_hold_the_official_evaluation_splits(tmp_path, demo_images):
+    # Matterport3D: val house 2azQ1b91cZZ and test house 2t7WUuJeko7 are out, train house 17DRP5sb8fy stays.
+    for house in ("17DRP5sb8fy", "2azQ1b91cZZ", "2t7WUuJeko7"):
+        (tmp_path / "mp" / house / "color").mkdir(parents=True)
+        cv2.imwrite(str(tmp_path / "mp" / house / "color" / "0.jpg"), demo_images[0])
+    assert {f["scene"] for f in list_frames(_run("matterport3d", tmp_path / "mp"))} == {"17DRP5sb8fy"}
+    # ScanNet: scene0011_00 and scene0685_02 are in the official val split, scene0000_00 is a train scan.
+    for scene in ("scene0000_00", "scene0011_00", "scene0685_02"):
+        write_sens(tmp_path / "sn" / "scans" / scene / f"{scene}.sens", [demo_images[0]], [pose_at(0)])
+    assert {f["scene"] for f in list_frames(_run("scannet", tmp_path / "sn"))} == {"scene0000_00"}
+    from oval.datasets.exclusions import shipped
+
+    assert len(shipped("scannet")) == 100 + 312 and len(shipped("matterport3d")) == 11 + 18
+
+
 def test_folder_glob_and_object_storage_uris(tmp_path, demo_images):
     for rel in ("a/x.png", "a/y.jpg", "b/z.png"):
         (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
