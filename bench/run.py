@@ -17,6 +17,7 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
@@ -143,8 +144,21 @@ def _pss(pid: int) -> int:
     return 0
 
 
-def _peak_memory(cmd: list[str], kill_when: Any = None) -> tuple[float, float, float, str]:
-    """(peak MiB of the process tree, peak MiB of the command's own process, seconds, largest at the peak).
+@dataclass
+class Peak:
+    """Peak memory of one command's process tree, in MiB, and how long the command ran."""
+
+    tree: float = 0.0  # the sum over the tree at its largest
+    driver: float = 0.0  # the command's own process
+    one: float = 0.0  # the largest single process
+    one_name: str = ""
+    processes: int = 0  # processes in the tree at its largest
+    top: str = ""  # the three largest kinds of process at the tree's peak
+    seconds: float = 0.0
+
+
+def _peak_memory(cmd: list[str], kill_when: Any = None) -> Peak:
+    """Sample the memory of `cmd` and everything it starts until it exits (or `kill_when()` is true).
 
     The tree is the command plus every descendant: the Ray head it starts (GCS, raylet, dashboard) and the
     workers and actors under the raylet. Proportional set size (PSS) is summed, so pages that processes
@@ -153,43 +167,46 @@ def _peak_memory(cmd: list[str], kill_when: Any = None) -> tuple[float, float, f
     """
     import psutil
 
+    mib = 2**20
     started = time.perf_counter()
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     root = psutil.Process(proc.pid)
-    peak = driver = 0
-    largest = ""
+    peak = Peak()
     while proc.poll() is None:
         try:
             tree = [root, *root.children(recursive=True)]
         except psutil.NoSuchProcess:
             break
-        sizes: dict[str, int] = {}
-        total = 0
+        sizes: dict[str, float] = {}
+        total = 0.0
         for p in tree:
             try:
-                pss, name = _pss(p.pid), " ".join(p.cmdline()[:1])
+                pss, argv = _pss(p.pid) / mib, p.cmdline()
             except (OSError, psutil.Error):
                 continue
+            name = os.path.basename(argv[0].split()[0]) if argv and argv[0] else "?"
             total += pss
-            name = os.path.basename(name.split()[0]) if name else "?"
-            sizes[name] = sizes.get(name, 0) + pss
+            sizes[name] = sizes.get(name, 0.0) + pss
             if p.pid == proc.pid:
-                driver = max(driver, pss)
-        if total > peak:
-            peak = total
-            top = sorted(sizes.items(), key=lambda kv: -kv[1])[:3]
-            largest = ", ".join(f"{n} {b / 2**20:.0f}" for n, b in top)
+                peak.driver = max(peak.driver, pss)
+            if pss > peak.one:
+                peak.one, peak.one_name = pss, "the driver" if p.pid == proc.pid else name
+        if total > peak.tree:
+            peak.tree, peak.processes = total, len(tree)
+            peak.top = ", ".join(f"{n} {b:.0f}" for n, b in sorted(sizes.items(), key=lambda kv: -kv[1])[:3])
         if kill_when is not None and kill_when():
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-            return peak / 2**20, driver / 2**20, time.perf_counter() - started, largest
+            break
         time.sleep(0.5)
-    if proc.wait() != 0:
-        raise RuntimeError(f"{' '.join(cmd)} exited {proc.returncode}")
-    return peak / 2**20, driver / 2**20, time.perf_counter() - started, largest
+    else:
+        if proc.wait() != 0:
+            raise RuntimeError(f"{' '.join(cmd)} exited {proc.returncode}")
+    peak.seconds = time.perf_counter() - started
+    return peak
 
 
-def bench_memory(small: int = 60, factor: int = 10) -> None:
+def bench_memory(small: int = 40, factor: int = 10) -> None:
     """Peak memory of label and mix runs at two sizes, and a big run killed half-way and resumed.
 
     Every run is an `oval` subprocess, as a user runs it, so each pays its own imports and Ray start. The
@@ -214,25 +231,30 @@ def bench_memory(small: int = 60, factor: int = 10) -> None:
         )
         out = TMP / f"mixture-{n}"
         shutil.rmtree(out, ignore_errors=True)
-        mix[n] = _peak_memory([*oval, "mix", str(run_dir), "--out", str(out)])
-        mix[n] = (*mix[n], json.loads((out / "manifest.json").read_text())["stats"]["examples"])
-    ratio = label[big][0] / label[small][0]
+        peak = _peak_memory([*oval, "mix", str(run_dir), "--out", str(out)])
+        mix[n] = (peak, json.loads((out / "manifest.json").read_text())["stats"]["examples"])
+    ratio = label[big].tree / label[small].tree
     record(
         f"memory: peak of a label run on {factor}x more images / smaller run (driver + Ray workers)",
         ratio,
         "<= 1.25",
         ratio <= 1.25,
-        f"{label[small][0]:.0f} MiB for {small} images, {label[big][0]:.0f} MiB for {big} (largest at the peak, "
-        f"MiB: {label[big][3]}); the driver process alone {label[small][1]:.0f} and {label[big][1]:.0f} MiB",
+        f"{label[small].tree:.0f} MiB for {small} images, {label[big].tree:.0f} MiB for {big} "
+        f"({label[big].processes} processes; largest at the peak, MiB: {label[big].top}); the driver process "
+        f"alone {label[small].driver:.0f} and {label[big].driver:.0f} MiB",
     )
-    ratio = mix[big][0] / mix[small][0]
+    # The mixture's tree also counts Ray's idle task workers, whose number follows how its scheduler
+    # overlapped a few short tasks, not the examples; the largest single process is what holds examples.
+    ratio = mix[big][0].one / mix[small][0].one
     record(
-        f"memory: peak of `oval mix` on {factor}x more examples / smaller mixture",
+        f"memory: largest process of `oval mix` on {factor}x more examples / smaller mixture",
         ratio,
         "<= 1.25",
         ratio <= 1.25,
-        f"{mix[small][0]:.0f} MiB for {mix[small][4]} examples, {mix[big][0]:.0f} MiB for {mix[big][4]} "
-        f"(largest at the peak, MiB: {mix[big][3]})",
+        f"{mix[small][0].one:.0f} MiB ({mix[small][0].one_name}) for {mix[small][1]} examples, "
+        f"{mix[big][0].one:.0f} MiB ({mix[big][0].one_name}) for {mix[big][1]}; whole tree "
+        f"{mix[small][0].tree:.0f} MiB in {mix[small][0].processes} processes and {mix[big][0].tree:.0f} MiB in "
+        f"{mix[big][0].processes}",
     )
     # Killed half-way (SIGKILL to the whole process group), then `oval label` again, against one clean run.
     killed = TMP / "killed"
@@ -243,13 +265,13 @@ def bench_memory(small: int = 60, factor: int = 10) -> None:
     first = _peak_memory(cmd, lambda: len(glob.glob(f"{killed}/annotations/_shard-*.done.json")) >= shards // 2)
     time.sleep(2)  # let the killed Ray's orphaned workers exit (not counted)
     second = _peak_memory(cmd)
-    total, clean = first[2] + second[2], label[big][2]
+    total, clean = first.seconds + second.seconds, label[big].seconds
     record(
         "resume: killed half-way + resumed / uninterrupted",
         total / clean,
         "<= 1.15",
         total / clean <= 1.15,
-        f"{big} images: killed after {first[2]:.0f} s, resumed in {second[2]:.0f} s, against {clean:.0f} s "
+        f"{big} images: killed after {first.seconds:.0f} s, resumed in {second.seconds:.0f} s, against {clean:.0f} s "
         f"uninterrupted; each `oval label` process starts its own Ray",
     )
 

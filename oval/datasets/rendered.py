@@ -60,7 +60,9 @@ def rendered(name: str, env: str, description: str) -> type[RenderedReader]:
 
 
 HM3D = rendered("hm3d", "OVAL_HM3D_ROOT", "scenes named NNNNN-<id>; val 00800-00899 and test 00900-00999 excluded")
-MATTERPORT3D = rendered("matterport3d", "OVAL_MATTERPORT3D_ROOT", "scenes named by house id")
+MATTERPORT3D = rendered(
+    "matterport3d", "OVAL_MATTERPORT3D_ROOT", "scenes named by house id; the 11 val and 18 test houses excluded"
+)
 NAVILA = rendered("navila", "OVAL_NAVILA_ROOT", "one folder per trajectory")
 SUNRGBD = rendered("sunrgbd", "OVAL_SUNRGBD_ROOT", "e.g. SUNRGBD/kv1/NYUdata/NYU0001/image/NYU0001.jpg")
 ODIN = rendered("odin", "OVAL_ODIN_ROOT", "one folder per scene")
