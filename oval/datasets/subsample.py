@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Iterator
 from typing import Any
 
 
-def subsample(frames: list[dict[str, Any]], step: int = 1, min_travel: float | None = None) -> list[dict[str, Any]]:
+def subsample(
+    frames: Iterable[dict[str, Any]], step: int = 1, min_travel: float | None = None
+) -> Iterator[dict[str, Any]]:
     """Keep every `step`-th frame of each scene (in listing order), then drop frames whose camera moved less
-    than `min_travel` (pose units, metres for ScanNet) since the last kept one. Frames without a pose are kept."""
-    out: list[dict[str, Any]] = []
+    than `min_travel` (pose units, metres for ScanNet) since the last kept one. Frames without a pose are kept.
+
+    A stream: it holds one counter and one position per scene, never the frames, so a listing of millions
+    of frames passes through it without being held in memory."""
     seen: dict[Any, int] = {}
     last: dict[Any, tuple[float, float, float]] = {}
     for f in frames:
@@ -25,8 +30,7 @@ def subsample(frames: list[dict[str, Any]], step: int = 1, min_travel: float | N
             if previous is not None and math.dist(previous, position) < min_travel:
                 continue
             last[scene] = position
-        out.append(f)
-    return out
+        yield f
 
 
 __all__ = ["subsample"]

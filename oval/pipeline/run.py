@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import itertools
 import json
 import os
 import re
@@ -19,6 +20,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
+import pyarrow as pa
 from rich.console import Console
 
 from oval.config import RunConfig, overlay_config
@@ -92,20 +94,42 @@ def check_identity(store: RunStore, run: RunConfig) -> None:
         )
 
 
-def list_frames(run: RunConfig) -> list[dict[str, Any]]:
-    """The frames to label: the reader's listing minus excluded scenes, subsampled, then limited."""
-    frames = list(get_reader(run.dataset).frames(run.root))
+FRAME_BATCH = 65_536  # frames converted to Arrow at a time while listing
+
+
+def frame_table(run: RunConfig) -> pa.Table:
+    """The frames to label, as one Arrow table: the reader's listing minus excluded scenes, subsampled,
+    then limited.
+
+    The listing streams through the filters into Arrow batches, so the driver holds the frames in columnar
+    form (a few hundred bytes each, against 1-2 KB as Python dicts): about 0.5 GB for 1.3 M ScanNet frames
+    with poses and intrinsics."""
     patterns = [
         p for ps in exclusion_patterns(run.dataset, run.root, run.exclude, run.exclude_defaults).values() for p in ps
     ]
+    frames = iter(get_reader(run.dataset).frames(run.root))
     if patterns:
-        frames = [f for f in frames if not is_excluded(f.get("scene"), patterns)]
+        frames = (f for f in frames if not is_excluded(f.get("scene"), patterns))
     frames = subsample(frames, run.frame_step, run.min_travel)
     if run.limit is not None:
-        frames = frames[: run.limit]
-    if not frames:
+        frames = itertools.islice(frames, run.limit)
+    batches, chunk = [], []
+    for f in frames:
+        chunk.append(f)
+        if len(chunk) == FRAME_BATCH:
+            batches.append(to_table(FrameRow, chunk))
+            chunk = []
+    if chunk or not batches:
+        batches.append(to_table(FrameRow, chunk))
+    table = pa.concat_tables(batches)
+    if not table.num_rows:
         raise DatasetError(f"dataset {run.dataset!r}: no frames under {run.root} (after exclusions and subsampling)")
-    return frames
+    return table
+
+
+def list_frames(run: RunConfig) -> list[dict[str, Any]]:
+    """`frame_table` as rows, for callers that want a few frames as dicts."""
+    return frame_table(run).to_pylist()
 
 
 def _drop_shard(store: RunStore, table: str, shard_id: int) -> None:
@@ -136,34 +160,34 @@ def _existing_frames(store: RunStore, fingerprint: str) -> dict[int, list[str]]:
     return out
 
 
-def assign_shards(
-    frames: list[dict[str, Any]], existing: dict[int, list[str]], shard_size: int
-) -> list[list[dict[str, Any]]]:
-    """Frames per shard, stable under growth: a frame already in a shard stays there, new frames fill new
-    shards after the last one, so adding frames (or a scene that sorts first) never reshuffles done work."""
-    where = {iid: s for s, ids in existing.items() for iid in ids}
+def assign_shards(ids: list[str], existing: dict[int, list[str]], shard_size: int) -> list[list[int]]:
+    """Positions in `ids` per shard, stable under growth: a frame already in a shard stays there, new frames
+    fill new shards after the last one, so adding frames (or a scene that sorts first) never reshuffles done
+    work."""
+    where = {iid: s for s, shard_ids in existing.items() for iid in shard_ids}
     count = max(existing, default=-1) + 1
-    shards: list[list[dict[str, Any]]] = [[] for _ in range(count)]
+    shards: list[list[int]] = [[] for _ in range(count)]
     new = []
-    for f in frames:
-        s = where.get(f["image_id"])
+    for position, iid in enumerate(ids):
+        s = where.get(iid)
         if s is None:
-            new.append(f)
+            new.append(position)
         else:
-            shards[s].append(f)
+            shards[s].append(position)
     if count and not any(shards):  # nothing of the old listing is left: start over
         shards, count = [], 0
     shards += split_frames(new, shard_size)
     return shards
 
 
-def commit_frames(store: RunStore, run: RunConfig, frames: list[dict[str, Any]], fingerprint: str) -> list[int]:
+def commit_frames(store: RunStore, run: RunConfig, frames: pa.Table, fingerprint: str) -> list[int]:
     """Commit each frame shard whose content changed, and invalidate everything computed from it."""
-    shards = assign_shards(frames, _existing_frames(store, fingerprint), run.shard_size)
+    ids = frames.column("image_id").to_pylist()
+    shards = assign_shards(ids, _existing_frames(store, fingerprint), run.shard_size)
     while shards and not shards[-1]:
         shards.pop()
-    for shard_id, rows in enumerate(shards):
-        ids_hash = stable_hash(*(r["image_id"] for r in rows), length=32)
+    for shard_id, positions in enumerate(shards):
+        ids_hash = stable_hash(*(ids[i] for i in positions), length=32)
         marker = read_marker(store, "frames", shard_id)
         if (
             marker
@@ -173,6 +197,7 @@ def commit_frames(store: RunStore, run: RunConfig, frames: list[dict[str, Any]],
             continue
         for table in TABLES:
             _drop_shard(store, table, shard_id)
+        rows = frames.take(positions).to_pylist()  # only a shard being committed becomes dicts
         # Only for shards being committed, so a resume reads no headers.
         fill_sizes(image_root(run.dataset, run.root), rows, run.allow_outside_root)
         table = to_table(FrameRow, rows)
@@ -285,7 +310,7 @@ def _frame_shards(store: RunStore, run: RunConfig, fingerprints: dict[str, str],
         ids = list(range(previous.get("shards", 0)))
         if ids and all(is_committed(store, "frames", s, fingerprints["frames"]) for s in ids):
             return ids
-    return commit_frames(store, run, list_frames(run), fingerprints["frames"])
+    return commit_frames(store, run, frame_table(run), fingerprints["frames"])
 
 
 def label(

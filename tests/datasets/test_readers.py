@@ -241,10 +241,14 @@ def test_manifest_paths_are_relative_and_checked(tmp_path, demo_images):
 
 
 def test_shards_are_stable_when_frames_are_added():
-    def frames(ids):
-        return [{"image_id": i} for i in ids]
-
-    first = assign_shards(frames(["c1", "c2", "c3", "d1"]), {}, 2)
-    existing = {s: [f["image_id"] for f in rows] for s, rows in enumerate(first)}
-    grown = assign_shards(frames(["a1", "a2", "c1", "c2", "c3", "d1", "d2"]), existing, 2)
-    assert [[f["image_id"] for f in s] for s in grown] == [["c1", "c2"], ["c3", "d1"], ["a1", "a2"], ["d2"]]
+    ids = ["c1", "c2", "c3", "d1"]
+    first = assign_shards(ids, {}, 2)
+    assert first == [[0, 1], [2, 3]]
+    existing = {s: [ids[i] for i in shard] for s, shard in enumerate(first)}
+    grown = ["a1", "a2", "c1", "c2", "c3", "d1", "d2"]
+    assert [[grown[i] for i in s] for s in assign_shards(grown, existing, 2)] == [
+        ["c1", "c2"],
+        ["c3", "d1"],
+        ["a1", "a2"],
+        ["d2"],
+    ]

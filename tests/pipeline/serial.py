@@ -7,7 +7,7 @@ from pathlib import Path
 
 from oval.config import RunConfig
 from oval.pipeline.fingerprint import stage_fingerprints
-from oval.pipeline.run import commit_frames, list_frames
+from oval.pipeline.run import commit_frames, frame_table
 from oval.pipeline.worker import ShardWorker
 from oval.sharding import RunStore
 from oval.stages import STAGES
@@ -22,7 +22,7 @@ def make_run(run_dir: Path, root: str, **overrides) -> RunConfig:
 def run_serial(run: RunConfig, retry_failed: bool = False) -> list[dict]:
     store = RunStore.open(run.run_dir)
     fps = stage_fingerprints(run)
-    shards = commit_frames(store, run, list_frames(run), fps["frames"])
+    shards = commit_frames(store, run, frame_table(run), fps["frames"])
     outcomes = []
     for stage in STAGES:
         worker = ShardWorker(stage.name, run, fps, retry_failed)
