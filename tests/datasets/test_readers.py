@@ -225,6 +225,22 @@ def test_folder_glob_and_object_storage_uris(tmp_path, demo_images):
     assert read_image(image_root("folder", uri), frames[0]["image_path"]).shape == (480, 640, 3)
 
 
+def test_the_frame_listing_streams_in_batches_without_losing_order(tmp_path, demo_images, monkeypatch):
+    import oval.pipeline.run as run_module
+
+    for k in range(7):
+        (tmp_path / f"s{k % 2}").mkdir(exist_ok=True)
+        cv2.imwrite(str(tmp_path / f"s{k % 2}" / f"{k}.png"), demo_images[0])
+    listed = [f["image_path"] for f in _frames("folder", tmp_path)]
+    monkeypatch.setattr(run_module, "FRAME_BATCH", 2)  # 7 frames: three full batches and a partial one
+    table = run_module.frame_table(_run("folder", tmp_path))
+    assert table.column("image_path").to_pylist() == listed
+    assert table.schema == run_module.to_table(run_module.FrameRow, []).schema
+    # Filters stream too: every 2nd frame of each scene, then the first 3 of those.
+    stepped = run_module.frame_table(_run("folder", tmp_path, frame_step=2, limit=3))
+    assert stepped.column("image_path").to_pylist() == ["s0/0.png", "s0/4.png", "s1/1.png"]
+
+
 def test_manifest_paths_are_relative_and_checked(tmp_path, demo_images):
     (tmp_path / "imgs").mkdir()
     cv2.imwrite(str(tmp_path / "imgs" / "one.png"), demo_images[0])
