@@ -206,7 +206,7 @@ def _peak_memory(cmd: list[str], kill_when: Any = None) -> Peak:
     return peak
 
 
-def bench_memory(small: int = 40, factor: int = 10) -> None:
+def bench_memory(small: int = 50, factor: int = 10) -> None:
     """Peak memory of label and mix runs at two sizes, and a big run killed half-way and resumed.
 
     Every run is an `oval` subprocess, as a user runs it, so each pays its own imports and Ray start. The
