@@ -32,6 +32,7 @@ HERE = Path(__file__).parent
 TMP = HERE / "tmp"
 ROOT = Path("data/demo")
 RESULTS: list[dict[str, Any]] = []
+PART = {"name": ""}  # the part now running, recorded with each result so merged tables keep the part order
 PROJECTION: list[dict[str, Any]] = []
 # The paper's scale (appendix "Training mixture, per dataset"): 1.3 M images, 10.7 M sparse objects.
 PAPER_IMAGES, PAPER_OBJECTS = 1_300_000, 10_700_000
@@ -47,7 +48,16 @@ CALLS = {
 
 
 def record(name: str, measured: float, goal: str, ok: bool, detail: str) -> None:
-    RESULTS.append({"target": name, "measured": round(measured, 3), "goal": goal, "met": ok, "detail": detail})
+    RESULTS.append(
+        {
+            "part": PART["name"],
+            "target": name,
+            "measured": round(measured, 3),
+            "goal": goal,
+            "met": ok,
+            "detail": detail,
+        }
+    )
     print(f"{'ok ' if ok else 'MISS'} {name}: {measured:.3f} (goal {goal}) {detail}", flush=True)
 
 
@@ -80,7 +90,7 @@ def _loop_chunk(paths: list[str]) -> list[dict[str, Any]]:
     return rows
 
 
-def bench_overhead() -> float:
+def bench_overhead() -> None:
     from oval.config import build_config
     from oval.datasets.demo import ensure_demo_dataset
     from oval.pipeline.run import label
@@ -129,7 +139,6 @@ def bench_overhead() -> float:
         rerun / oval <= 0.05,
         f"rerun {rerun:.2f} s (plan with sha256 verification of every file)",
     )
-    return oval
 
 
 # --- 4. memory ----------------------------------------------------------------------------------------
@@ -213,14 +222,16 @@ def bench_memory(small: int = 50, factor: int = 10) -> None:
     small label run uses shards of 4 images, so that its mixture has about as many shards (Ray tasks) as the
     big one's: the mixture's memory then compares 10x the examples at the same parallel width.
     """
+    from oval.config import RunConfig
     from oval.datasets.demo import ensure_demo_dataset
 
     big = small * factor
+    default_shard = RunConfig.model_fields["shard_size"].default  # the big runs use it, as users do
     root = TMP / "demo-memory"
     ensure_demo_dataset(str(root), big)
     oval = [sys.executable, "-m", "oval.cli.main"]
     label, mix = {}, {}
-    for n, shard_size in ((small, 4), (big, 32)):
+    for n, shard_size in ((small, 4), (big, default_shard)):
         cfg = TMP / f"instant-{n}.json"
         cfg.write_text(json.dumps({"fake": {"instant": True}, "shard_size": shard_size}))
         run_dir = TMP / f"memory-{n}"
@@ -261,7 +272,7 @@ def bench_memory(small: int = 50, factor: int = 10) -> None:
     shutil.rmtree(killed, ignore_errors=True)
     cmd = [*oval, "label", "demo", "--root", str(root), "--run-dir", str(killed), "--limit", str(big)]
     cmd += ["--config", str(TMP / f"instant-{big}.json")]
-    shards = -(-big // 32)
+    shards = -(-big // default_shard)
     first = _peak_memory(cmd, lambda: len(glob.glob(f"{killed}/annotations/_shard-*.done.json")) >= shards // 2)
     time.sleep(2)  # let the killed Ray's orphaned workers exit (not counted)
     second = _peak_memory(cmd)
@@ -505,6 +516,7 @@ def main(parts: list[str]) -> None:
     TMP.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     for name in parts or list(PARTS):
+        PART["name"] = name
         PARTS[name]()
     path = HERE / "results.json"
     previous = json.loads(path.read_text()).get("results", []) if path.exists() and parts else []

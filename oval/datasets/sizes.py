@@ -43,27 +43,43 @@ def header_size(head: bytes) -> tuple[int, int] | None:
     return (height, width) if orientation in ROTATED else (width, height)
 
 
-def fill_sizes(root: str, frames: list[dict[str, Any]], allow_outside_root: bool = False) -> None:
-    """Set width and height in place on frames of whole files that lack them.
+class SizeReader:
+    """Fills in sizes for many frame batches with one filesystem and one thread pool (a context manager).
 
     `root` is where the image paths are relative to. Local paths that leave it (through '..' or a symlink)
-    are not read unless `allow_outside_root`, the same rule the workers apply before decoding.
+    are not read unless `allow_outside_root`, the same rule the workers apply before decoding. The
+    filesystem is opened on first use, so a plan that commits nothing opens nothing.
     """
-    todo = [f for f in frames if f.get("width") is None and f.get("byte_offset") is None]
-    if not todo:
-        return
-    data = DataRoot.open(root)
-    check = "://" not in root and not allow_outside_root
 
-    def one(frame: dict[str, Any]) -> None:
-        if check:
+    def __init__(self, root: str, allow_outside_root: bool = False) -> None:
+        self.root = root
+        self.check = "://" not in root and not allow_outside_root
+        self._data: DataRoot | None = None
+        self._pool = ThreadPoolExecutor(THREADS)
+
+    def __enter__(self) -> SizeReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._pool.shutdown()
+
+    def fill(self, frames: list[dict[str, Any]]) -> None:
+        """Set width and height in place on frames of whole files that lack them."""
+        todo = [f for f in frames if f.get("width") is None and f.get("byte_offset") is None]
+        if todo:
+            self._data = self._data or DataRoot.open(self.root)
+            list(self._pool.map(self._one, todo))
+
+    def _one(self, frame: dict[str, Any]) -> None:
+        if self.check:
             try:
-                resolve_inside(root, frame["image_path"], "image_path")
+                resolve_inside(self.root, frame["image_path"], "image_path")
             except UnsafePath:
                 return  # its decode is refused later, as a per-record unsafe_path error
+        assert self._data is not None
         for length in HEADER_READS:
             try:
-                head = data.read_bytes(frame["image_path"], 0, length)
+                head = self._data.read_bytes(frame["image_path"], 0, length)
             except OSError:
                 return
             size = header_size(head)
@@ -73,8 +89,11 @@ def fill_sizes(root: str, frames: list[dict[str, Any]], allow_outside_root: bool
             if len(head) < length:  # the whole file was read: no larger read can help
                 return
 
-    with ThreadPoolExecutor(THREADS) as pool:
-        list(pool.map(one, todo))
+
+def fill_sizes(root: str, frames: list[dict[str, Any]], allow_outside_root: bool = False) -> None:
+    """Set width and height in place on frames of whole files that lack them (one batch; see SizeReader)."""
+    with SizeReader(root, allow_outside_root) as reader:
+        reader.fill(frames)
 
 
-__all__ = ["fill_sizes", "header_size"]
+__all__ = ["SizeReader", "fill_sizes", "header_size"]

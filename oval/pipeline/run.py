@@ -26,7 +26,7 @@ from rich.console import Console
 from oval.config import RunConfig, overlay_config
 from oval.datasets import DatasetError, get_reader, image_root
 from oval.datasets.exclusions import exclusion_patterns, is_excluded
-from oval.datasets.sizes import fill_sizes
+from oval.datasets.sizes import SizeReader
 from oval.datasets.subsample import subsample
 from oval.ids import stable_hash
 from oval.pipeline.fingerprint import fingerprint_inputs, stage_fingerprints
@@ -186,29 +186,30 @@ def commit_frames(store: RunStore, run: RunConfig, frames: pa.Table, fingerprint
     shards = assign_shards(ids, _existing_frames(store, fingerprint), run.shard_size)
     while shards and not shards[-1]:
         shards.pop()
-    for shard_id, positions in enumerate(shards):
-        ids_hash = stable_hash(*(ids[i] for i in positions), length=32)
-        marker = read_marker(store, "frames", shard_id)
-        if (
-            marker
-            and marker["stats"].get("ids_hash") == ids_hash
-            and is_committed(store, "frames", shard_id, fingerprint)
-        ):
-            continue
-        for table in TABLES:
-            _drop_shard(store, table, shard_id)
-        rows = frames.take(positions).to_pylist()  # only a shard being committed becomes dicts
-        # Only for shards being committed, so a resume reads no headers.
-        fill_sizes(image_root(run.dataset, run.root), rows, run.allow_outside_root)
-        table = to_table(FrameRow, rows)
-        commit_shard(
-            store,
-            "frames",
-            shard_id,
-            fingerprint,
-            {f"frames/{shard_name(shard_id)}.parquet": table},
-            {"rows": len(rows), "ids_hash": ids_hash},
-        )
+    # One header reader for the whole plan; it reads only for shards being committed, so a resume reads none.
+    with SizeReader(image_root(run.dataset, run.root), run.allow_outside_root) as sizes:
+        for shard_id, positions in enumerate(shards):
+            ids_hash = stable_hash(*(ids[i] for i in positions), length=32)
+            marker = read_marker(store, "frames", shard_id)
+            if (
+                marker
+                and marker["stats"].get("ids_hash") == ids_hash
+                and is_committed(store, "frames", shard_id, fingerprint)
+            ):
+                continue
+            for table in TABLES:
+                _drop_shard(store, table, shard_id)
+            rows = frames.take(positions).to_pylist()  # only a shard being committed becomes dicts
+            sizes.fill(rows)
+            table = to_table(FrameRow, rows)
+            commit_shard(
+                store,
+                "frames",
+                shard_id,
+                fingerprint,
+                {f"frames/{shard_name(shard_id)}.parquet": table},
+                {"rows": len(rows), "ids_hash": ids_hash},
+            )
     # Shards past the end (the frame list shrank) must not linger in any table.
     for table in ["frames", *TABLES]:
         for entry in store.list_dir(table):

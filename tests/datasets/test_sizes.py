@@ -71,3 +71,25 @@ def test_fill_sizes_does_not_read_through_a_symlink_out_of_the_root(tmp_path):
     assert frames[0]["width"] is None
     fill_sizes(str(tmp_path / "root"), frames, allow_outside_root=True)
     assert (frames[0]["width"], frames[0]["height"]) == (64, 48)
+
+
+def test_committing_unchanged_frame_shards_reads_no_headers(tmp_path):
+    import duckdb
+
+    from oval.config import RunConfig
+    from oval.pipeline.fingerprint import stage_fingerprints
+    from oval.pipeline.run import commit_frames, frame_table
+    from oval.sharding import RunStore
+
+    root = tmp_path / "imgs"
+    root.mkdir()
+    for k in range(3):
+        (root / f"{k}.jpg").write_bytes(_jpeg(40 + k, 30))
+    run = RunConfig(dataset="folder", root=str(root), run_dir=str(tmp_path / "run"), shard_size=2)
+    store, fps = RunStore.open(run.run_dir), stage_fingerprints(run)
+    commit_frames(store, run, frame_table(run), fps["frames"])
+    (root / "0.jpg").write_bytes(_jpeg(99, 99))  # same path, new header: only a re-read would see it
+    (root / "3.jpg").write_bytes(_jpeg(50, 20))  # a new frame: its shard is new, so its header is read
+    commit_frames(store, run, frame_table(run), fps["frames"])
+    sizes = duckdb.sql(f"select image_path, width, height from '{run.run_dir}/frames/*.parquet' order by 1")
+    assert sizes.fetchall() == [("0.jpg", 40, 30), ("1.jpg", 41, 30), ("2.jpg", 42, 30), ("3.jpg", 50, 20)]
