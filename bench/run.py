@@ -273,7 +273,7 @@ def bench_memory(small: int = 50, factor: int = 10) -> None:
     cmd = [*oval, "label", "demo", "--root", str(root), "--run-dir", str(killed), "--limit", str(big)]
     cmd += ["--config", str(TMP / f"instant-{big}.json")]
     shards = -(-big // default_shard)
-    first = _peak_memory(cmd, lambda: len(glob.glob(f"{killed}/annotations/_shard-*.done.json")) >= shards // 2)
+    first = _peak_memory(cmd, lambda: len(glob.glob(f"{killed}/_commits/annotations/shard-*[0-9].json")) >= shards // 2)
     time.sleep(2)  # let the killed Ray's orphaned workers exit (not counted)
     second = _peak_memory(cmd)
     total, clean = first.seconds + second.seconds, label[big].seconds
@@ -293,7 +293,7 @@ def project(run_dir: Path) -> None:
 
     for stage in STAGES:
         markers = [
-            json.loads(Path(p).read_text()) for p in glob.glob(f"{run_dir}/{stage.output_table}/_shard-*.done.json")
+            json.loads(Path(p).read_text()) for p in glob.glob(f"{run_dir}/_commits/{stage.output_table}/shard-*[0-9].json")
         ]
         cpu = sum(m["stats"].get("cpu_seconds", 0.0) for m in markers)
         unit, calls = CALLS[stage.name]

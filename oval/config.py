@@ -11,8 +11,10 @@ import os
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+MAX_FRAMES = 10**12  # far above any dataset; a larger --limit is a typo, not a request
+MAX_CONFIG_BYTES = 1024 * 1024  # a config file is a few KB; anything this large is not one
 AdapterKind = Literal["detector", "segmentor", "captioner", "condenser", "judge", "pools"]
 
 
@@ -231,7 +233,9 @@ class RunConfig(_Config):
     root: str = Field(description="Dataset root folder.")
     run_dir: str = Field(description="Run directory (local path or s3://...).")
     proposer: Literal["sparse", "dense"] = Field(default="sparse", description="Proposal source.")
-    limit: int | None = Field(default=None, ge=1, description="Label only the first N frames.")
+    limit: int | None = Field(
+        default=None, ge=1, le=MAX_FRAMES, description="Label only the first N frames (at most 10^12)."
+    )
     frame_step: int = Field(default=1, ge=1, description="Keep every N-th frame of each scene.")
     min_travel: float | None = Field(
         default=None, gt=0, description="Keep a frame only after the camera moved this far (pose units, metres)."
@@ -273,11 +277,26 @@ def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+class _NoAliasLoader(yaml.SafeLoader):
+    """YAML without anchors and aliases: a config never needs them, and nested aliases expand exponentially
+    (a "billion laughs" file of a few hundred bytes exhausts memory)."""
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.YAMLError(f"aliases (*{event.anchor}) are not allowed in OVAL config files{event.start_mark}")
+        return super().compose_node(parent, index)
+
+
 def load_config_file(path: str) -> dict[str, Any]:
     """A YAML or JSON config file as a dict; a clear error names the file."""
     try:
-        with open(path) as f:
-            data = json.load(f) if path.endswith(".json") else yaml.safe_load(f)
+        size = os.path.getsize(path)
+        if size > MAX_CONFIG_BYTES:
+            raise ValueError(f"{size} bytes; a config file may hold at most {MAX_CONFIG_BYTES}")
+        with open(path, encoding="utf-8") as f:
+            text = f.read()
+        data = json.loads(text) if path.endswith(".json") else yaml.load(text, Loader=_NoAliasLoader)  # noqa: S506
     except (OSError, ValueError, yaml.YAMLError) as exc:
         raise ValueError(f"{path}: cannot read config: {exc}") from exc
     if data is None:
@@ -287,22 +306,42 @@ def load_config_file(path: str) -> dict[str, Any]:
     return data
 
 
+def validate_run_config(values: dict[str, Any], source: str) -> RunConfig:
+    """`RunConfig` from `values`; a ValueError names `source` (the config file or the command line) and each
+    wrong key on its own line, instead of pydantic's dump."""
+    try:
+        return RunConfig.model_validate(values)
+    except ValidationError as exc:
+        lines = [f"{'.'.join(str(p) for p in e['loc']) or 'config'}: {e['msg']}" for e in exc.errors()]
+        raise ValueError(f"{source}: invalid config: " + "; ".join(lines)) from None
+
+
+def _path_list(values: dict[str, Any], key: str, source: str) -> list[str]:
+    """A list-of-paths key: a list of strings, never a string split into characters or a number."""
+    value = values.get(key) or []
+    if not isinstance(value, list) or not all(isinstance(p, str) for p in value):
+        raise ValueError(f"{source}: invalid config: {key}: must be a list of file paths, got {value!r}")
+    return value
+
+
 def build_config(cli_values: dict[str, Any], config_file: str | None = None) -> RunConfig:
     """File values first, then the explicit command-line values on top."""
     values = load_config_file(config_file) if config_file else {}
+    source = config_file or "command line"
     values = _merge(values, {k: v for k, v in cli_values.items() if v is not None})
     # Resolved once here, so every Ray worker sees the same absolute locations whatever its working directory.
     for key in ("root", "run_dir"):
-        if values.get(key) and "://" not in values[key]:
+        if isinstance(values.get(key), str) and values[key] and "://" not in values[key]:
             values[key] = os.path.abspath(values[key])
-    values["exclude"] = [os.path.abspath(p) for p in values.get("exclude") or []]
-    return RunConfig.model_validate(values)
+    values["exclude"] = [os.path.abspath(p) for p in _path_list(values, "exclude", source)]
+    return validate_run_config(values, source)
 
 
 def overlay_config(base: dict[str, Any], config_file: str | None) -> RunConfig:
     """A stored config (a run's run.json) with a config file's values on top, e.g. for `oval resume`."""
     values = _merge(base, load_config_file(config_file)) if config_file else base
-    return RunConfig.model_validate(values)
+    _path_list(values, "exclude", config_file or "run.json")
+    return validate_run_config(values, config_file or "run.json")
 
 
 def load_models_config(path: str) -> dict[str, Any]:

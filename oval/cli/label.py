@@ -10,8 +10,10 @@ from rich.table import Table
 
 from oval.config import RunConfig, build_config, load_models_config
 from oval.datasets import DatasetError, resolve_root
-from oval.pipeline.run import RunConflict, label, load_run
+from oval.pipeline.run import label, load_run
 from oval.pipeline.summary import RunSummary
+from oval.pipeline.worker import MACHINE_ERRNOS, machine_fault
+from oval.rundir import RunConflict
 
 
 def print_summary(s: RunSummary, console: Console) -> None:
@@ -85,7 +87,59 @@ def label_command(
     except (DatasetError, RunConflict, ValueError) as exc:
         typer.echo(f"error: {exc}", err=True)  # one unwrapped line, whatever the terminal width
         raise typer.Exit(2) from exc
+    except OSError as exc:
+        _machine_fault(exc, run.run_dir)
     finish(summary, run, console)
+
+
+def fault_lines(faults: list[str], run_dir: str) -> list[str]:
+    """One line per kind of machine fault ('what<TAB>table/shard<TAB>file' each), with what to do about it."""
+    by_kind: dict[str, list[tuple[str, str]]] = {}
+    for fault in faults:
+        what, shard, where = (fault.split("\t") + ["", ""])[:3]
+        by_kind.setdefault(what, []).append((shard, where))
+    lines = []
+    for what, shards in sorted(by_kind.items()):
+        first, where = sorted(shards)[0]
+        more = f" and {len(shards) - 1} more shard(s)" if len(shards) > 1 else ""
+        fix = "free space" if "space" in what or "quota" in what else "make it writable"
+        lines.append(
+            f"error: {what} writing {first}{more} under {run_dir} ({where}); {fix} and run `oval resume {run_dir}`"
+        )
+    return lines
+
+
+def _machine_fault(exc: OSError, run_dir: str) -> None:
+    """A fault of the machine met by the driver itself: one line for the user, the traceback in logs/."""
+    fault = machine_fault(exc)
+    if fault is None:
+        raise exc
+    what = MACHINE_ERRNOS[fault.errno]
+    log = _log_traceback(exc, run_dir)
+    typer.echo(
+        f"error: {what} writing {fault.filename or run_dir}; fix it and run `oval resume {run_dir}`"
+        + (f" (traceback in {log})" if log else ""),
+        err=True,
+    )
+    raise typer.Exit(1) from exc
+
+
+def _log_traceback(exc: BaseException, run_dir: str) -> str | None:
+    import os
+    import tempfile
+    import traceback
+
+    text = "".join(traceback.format_exception(exc))
+    for folder in (os.path.join(run_dir, "logs"), tempfile.gettempdir()):  # the run's disk may be the full one
+        try:
+            os.makedirs(folder, exist_ok=True)
+            path = os.path.join(folder, "oval-error.log")
+            with open(path, "a") as f:
+                f.write(text)
+            return path
+        except OSError:
+            continue
+    return None
 
 
 def _interrupted(run_dir: str) -> None:
@@ -97,8 +151,18 @@ def _interrupted(run_dir: str) -> None:
 
 
 def finish(summary: RunSummary, run: RunConfig, console: Console) -> None:
-    """Print the summary; exit 1 if shards are unfinished or too many images failed."""
+    """Print the summary; exit 1 if the machine refused writes, shards are unfinished or too many images failed."""
     print_summary(summary, Console())
+    if summary.faults:
+        for line in fault_lines(summary.faults, summary.run_dir):
+            typer.echo(line, err=True)
+        raise typer.Exit(1)
+    if summary.fenced:
+        console.print(
+            f"[red]{summary.fenced} commit(s) refused: another `oval` process took {summary.run_dir} over while "
+            "this one ran[/red]"
+        )
+        raise typer.Exit(1)
     if summary.failed_shards or summary.shards_incomplete:
         console.print(
             f"[red]{summary.shards_incomplete} of {summary.shards} shards are not finished; "
@@ -136,4 +200,6 @@ def resume_command(
     except (DatasetError, RunConflict, ValueError) as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from exc
+    except OSError as exc:
+        _machine_fault(exc, run.run_dir)
     finish(summary, run, console)

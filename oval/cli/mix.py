@@ -14,6 +14,7 @@ from rich.table import Table
 from oval.config import load_config_file
 from oval.reports.agreement import fmt
 from oval.reports.runs import ReportError
+from oval.rundir import RunConflict
 
 
 def fail(exc: Exception) -> None:
@@ -83,6 +84,9 @@ def mix_command(
     ray_address: Annotated[
         str | None, typer.Option(help="Existing Ray cluster (else RAY_ADDRESS, else local).")
     ] = None,
+    allow_partial: Annotated[
+        bool, typer.Option("--allow-partial", help="Build from the complete shards of unfinished runs.")
+    ] = False,
 ) -> None:
     """Build ADD and EDIT-REMOVE training examples from labeled runs into a mixture folder."""
     from oval.mixtures.config import MixConfig
@@ -96,12 +100,18 @@ def mix_command(
             fail(exc)
         from oval.mixtures.stats import mixture_stats
 
-        print_stats(mixture_stats(runs[1], manifest), Console(width=160))
+        try:
+            stats = mixture_stats(runs[1], manifest)
+        except RunConflict as exc:
+            fail(exc)
+        print_stats(stats, Console(width=160))
         return
     if out is None:
         fail(ValueError("--out is required: the mixture folder to write"))
+    from oval.cli.reports import check_complete
     from oval.pipeline.mix import build_mixture
 
+    check_complete(runs, allow_partial)
     try:
         values = load_config_file(config) if config else {}
         values.update({k: v for k, v in {"weighting": weighting, "seed": seed}.items() if v is not None})
@@ -109,7 +119,7 @@ def mix_command(
         manifest = build_mixture(runs, out, cfg, ray_address=ray_address)
     except ValidationError as exc:
         fail(ValueError(f"mixture config: {exc}"))
-    except (ReportError, ValueError, FileNotFoundError) as exc:
+    except (ReportError, ValueError, FileNotFoundError, RunConflict) as exc:
         fail(exc)
     stats = manifest["stats"]
     print_stats(stats, Console(width=160))
@@ -130,7 +140,7 @@ def score_command(
 
     try:
         result = score_mixture(mixture, _manifest(mixture), predictions)
-    except (ReportError, OSError) as exc:
+    except (ReportError, OSError, RunConflict) as exc:
         fail(exc)
     table = Table(title=f"{predictions} on {mixture}: {result['scored']} of {result['examples']} examples scored")
     table.add_column("task")

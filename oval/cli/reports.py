@@ -11,7 +11,7 @@ from rich.table import Table
 
 from oval.reports.agreement import AgreementReport, fmt, golden_report, write_report
 from oval.reports.metrics import METRICS
-from oval.reports.runs import ReportError
+from oval.reports.runs import PartialRun, ReportError, require_complete
 
 golden_app = typer.Typer(help="Golden sets: human verdicts to measure the judge against.", no_args_is_help=True)
 report_app = typer.Typer(help="Reports over runs and golden sets, computed with DuckDB.", no_args_is_help=True)
@@ -19,9 +19,42 @@ report_app = typer.Typer(help="Reports over runs and golden sets, computed with 
 DEMO_RUNS = ["runs/demo-sparse", "runs/demo-dense"]
 
 
+ALLOW_PARTIAL = typer.Option(
+    "--allow-partial", help="Report over the complete shards of an unfinished run (said on the first line)."
+)
+
+
 def fail(exc: Exception) -> None:
     typer.echo(f"error: {exc}", err=True)
     raise typer.Exit(2) from exc
+
+
+def check_complete(runs: list[str], allow_partial: bool) -> str | None:
+    """Say on the first line when a run is not complete; exit 1 unless `allow_partial`. Returns the banner."""
+    try:
+        lines = require_complete(runs, allow_partial)
+    except PartialRun as exc:
+        lines = str(exc).splitlines()
+        typer.echo(f"PARTIAL: {len([x for x in lines if not x.startswith(' ')])} run(s) not complete", err=True)
+        for line in lines:
+            typer.echo(line, err=True)
+        typer.echo(
+            "error: refusing to report over an incomplete run; finish it with `oval resume RUN`, "
+            "or pass --allow-partial to report over its complete shards",
+            err=True,
+        )
+        raise typer.Exit(1) from exc
+    except ReportError as exc:
+        fail(exc)
+    if not lines:
+        return None
+    banner = f"PARTIAL: covers only the complete shards; {'; '.join(x for x in lines if not x.startswith(' '))}"
+    typer.echo(banner, err=True)
+    return banner
+
+
+def with_banner(markdown: str, banner: str | None) -> str:
+    return f"> **{banner}**\n\n{markdown}" if banner else markdown
 
 
 def print_metrics(report: AgreementReport, console: Console, first: str = "slice") -> None:
@@ -42,10 +75,12 @@ def golden_export(
         int, typer.Option(help="Images to sample, stratified by dataset; each brings every run's objects on it.")
     ] = 100,
     seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
+    allow_partial: Annotated[bool, ALLOW_PARTIAL] = False,
 ) -> None:
     """Sample whole images from runs into a golden folder for humans to judge (golden.csv + overlays)."""
     from oval.reports.golden import export_golden
 
+    check_complete(runs, allow_partial)
     try:
         rows = export_golden(runs, out, images, seed)
     except (ReportError, ValueError) as exc:
@@ -89,14 +124,19 @@ def report_golden(
     runs: Annotated[list[str], typer.Argument(help="Run directories whose verdicts are measured.")],
     golden: Annotated[str, typer.Option(help="Golden folder (golden.csv or golden.parquet).")],
     out: Annotated[str | None, typer.Option(help="Folder for golden.md / golden.json; default RUN/reports.")] = None,
+    allow_partial: Annotated[bool, ALLOW_PARTIAL] = False,
 ) -> None:
     """Agreement, kappa, MCC, balanced accuracy, recalls and precision of the judge against human labels."""
+    banner = check_complete(runs, allow_partial)
     try:
         report = golden_report(runs, golden)
     except (ReportError, ValueError) as exc:
         fail(exc)
     print_metrics(report, Console(width=200))
-    md, js = write_report(out or os.path.join(runs[0], "reports"), "golden", report.markdown(), report.to_dict())
+    data = {**report.to_dict(), "partial": banner}
+    md, js = write_report(
+        out or os.path.join(runs[0], "reports"), "golden", with_banner(report.markdown(), banner), data
+    )
     typer.echo(f"wrote {md} and {js}")
 
 
@@ -141,10 +181,12 @@ def report_stats(
     runs: Annotated[list[str], typer.Argument(help="Run directories.")],
     out: Annotated[str | None, typer.Option(help="Folder for stats.md / stats.json; default RUN/reports.")] = None,
     dataset: Annotated[str | None, typer.Option(help="Only this dataset.")] = None,
+    allow_partial: Annotated[bool, ALLOW_PARTIAL] = False,
 ) -> None:
     """Per dataset and proposer: frames, accepted / rejected objects, objects per image, top rejection reasons."""
     from oval.reports.stats import COLUMNS, stats_markdown, stats_report
 
+    banner = check_complete(runs, allow_partial)
     try:
         report = stats_report(runs, dataset)
     except (ReportError, ValueError) as exc:
@@ -157,7 +199,9 @@ def report_stats(
         reasons = "\n".join(f"{r['n']:>5}  {r['reason']}" for r in row["top_rejection_reasons"])
         table.add_row(*(fmt(row[c]) for c in COLUMNS), reasons)
     Console(width=200).print(table)
-    md, js = write_report(out or os.path.join(runs[0], "reports"), "stats", stats_markdown(report), report)
+    report["partial"] = banner
+    folder = out or os.path.join(runs[0], "reports")
+    md, js = write_report(folder, "stats", with_banner(stats_markdown(report), banner), report)
     typer.echo(f"wrote {md} and {js}")
 
 
@@ -167,12 +211,14 @@ def report_view(
     images: Annotated[int, typer.Option(help="Sample images to draw.")] = 24,
     seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
     out: Annotated[str | None, typer.Option(help="HTML file to write; default RUN/reports/view.html.")] = None,
+    allow_partial: Annotated[bool, ALLOW_PARTIAL] = False,
 ) -> None:
     """A self-contained HTML page: sample images with anchors, labels and reasons, and summary plots."""
     from oval.reports.view import write_view
 
+    banner = check_complete([run], allow_partial)
     try:
-        path = write_view(run, out, images, seed)
+        path = write_view(run, out, images, seed, banner)
     except (ReportError, ValueError) as exc:
         fail(exc)
     typer.echo(f"wrote {path} ({os.path.getsize(path) // 1024} KiB); open it in a browser")
@@ -186,12 +232,15 @@ def report_leakage(
         bool, typer.Option(help="Also check the lists OVAL ships or finds in the dataset root.")
     ] = True,
     out: Annotated[str | None, typer.Option(help="Folder for leakage.json; default RUN/reports.")] = None,
+    allow_partial: Annotated[bool, ALLOW_PARTIAL] = False,
 ) -> None:
     """Prove that no excluded scene reached any table of a run (exit 1 if one did)."""
     from oval.reports.leakage import leakage_report
 
+    banner = check_complete([run], allow_partial)
     try:
         report = leakage_report(run, exclude or [], defaults)
+        report["partial"] = banner
     except (ReportError, ValueError) as exc:
         fail(exc)
     for name, t in report["tables"].items():

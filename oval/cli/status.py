@@ -9,8 +9,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from oval.pipeline.run import RunConflict
 from oval.pipeline.status import RunStatus, run_status
+from oval.rundir import RunConflict
 
 
 def print_status(status: RunStatus, console: Console) -> None:
@@ -26,6 +26,10 @@ def print_status(status: RunStatus, console: Console) -> None:
         console.print(f"[red]failed[/red] {line}")
     for line in status.corrupt:
         console.print(f"[yellow]corrupt[/yellow] {line}")
+    for rel in status.unnamed[:20]:
+        console.print(f"[yellow]not committed[/yellow] {rel}: no commit marker names this file")
+    if len(status.unnamed) > 20:
+        console.print(f"[yellow]not committed[/yellow] ... and {len(status.unnamed) - 20} more")
     console.print(status.next_step())
 
 
@@ -34,7 +38,9 @@ def status_command(
     verify: Annotated[bool, typer.Option(help="Also check every committed file against its sha256.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the status as JSON.")] = False,
 ) -> None:
-    """Per stage: shards done / failed / pending, records failed by kind, and what to run next."""
+    """Per stage: shards done / failed / pending, records failed by kind, and what to run next.
+
+    Exits 0 when the run is complete, 1 when it is not (or a table folder holds files no marker names)."""
     try:
         status = run_status(run_dir, verify=verify)
     except RunConflict as exc:
@@ -44,3 +50,5 @@ def status_command(
         typer.echo(json.dumps(status.to_dict(), indent=1))
     else:
         print_status(status, Console(width=160))
+    if not status.complete or status.unnamed:
+        raise typer.Exit(1)

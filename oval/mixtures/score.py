@@ -147,7 +147,7 @@ def score_mixture(out: str, manifest: dict[str, Any], predictions: str) -> dict[
     quantize = manifest["recipe"].get("quantize")
     acc: Counter[str] = Counter()
     total = 0
-    for path in example_files(out, manifest["fingerprint"], manifest["shards"]):
+    for path in example_files(out, manifest):
         for batch in pq.ParquetFile(path).iter_batches(columns=["example_id", "task", "context", "truth"]):
             for ex in batch.to_pylist():
                 total += 1

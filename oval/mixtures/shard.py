@@ -11,10 +11,15 @@ from oval.mixtures.build import build_example, conversation
 from oval.mixtures.config import MixConfig
 from oval.mixtures.schema import ExampleRow
 from oval.mixtures.weighting import repeats
+from oval.rundir import Markers, RunStore, commit_shard, data_file, read_committed
 from oval.schemas import to_table
-from oval.sharding import RunStore, commit_shard, read_committed, read_marker
 
 EXAMPLES = "examples"
+CONVERSATIONS = "conversations"
+
+
+def conversations_file(index: int) -> str:
+    return data_file(CONVERSATIONS, index, "jsonl")
 
 
 def image_uri(root: str, rel: str) -> str:
@@ -24,14 +29,14 @@ def image_uri(root: str, rel: str) -> str:
 def mix_shard(unit: dict[str, Any], cfg: MixConfig, factors: dict[str, float], out: str, fingerprint: str) -> int:
     """Build and commit mixture shard `unit['index']` from one run's annotations shard; returns its examples."""
     store = RunStore.open(out)
-    marker = read_marker(store, EXAMPLES, unit["index"])
-    if marker and marker["fingerprint"] == fingerprint:
-        return marker["stats"]["rows"]  # committed by an earlier or retried attempt
-    run = RunStore.open(unit["run"])
-    source = read_marker(run, "annotations", unit["shard_id"])
+    marker = Markers(store).current(EXAMPLES, unit["index"], fingerprint)
+    if marker:
+        return marker.rows  # committed by an earlier or retried attempt
+    run = RunStore.open(unit["run"], create=False)
+    source = Markers(run).current("annotations", unit["shard_id"], unit["annotations_fp"])
     if source is None:
         raise FileNotFoundError(f"{unit['run']}/annotations: shard {unit['shard_id']} is not committed")
-    rows = read_committed(run, f"annotations/shard-{unit['shard_id']:05d}.parquet", source).to_pylist()
+    rows = read_committed(run, data_file("annotations", unit["shard_id"]), source).to_pylist()
     by_image: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for row in rows:
         by_image[row["image_id"]].append(row)
@@ -49,16 +54,18 @@ def mix_shard(unit: dict[str, Any], cfg: MixConfig, factors: dict[str, float], o
             if example is not None:
                 examples.append(example)
     lines = "".join(json.dumps(conversation(e), ensure_ascii=False) + "\n" for e in examples).encode()
-    name = f"shard-{unit['index']:05d}"
     commit_shard(
         store,
         EXAMPLES,
         unit["index"],
         fingerprint,
-        {f"{EXAMPLES}/{name}.parquet": to_table(ExampleRow, examples), f"conversations/{name}.jsonl": lines},
+        {
+            data_file(EXAMPLES, unit["index"]): to_table(ExampleRow, examples),
+            conversations_file(unit["index"]): lines,
+        },
         {"rows": len(examples), "images": len(by_image), "source": f"{unit['run']}#{unit['shard_id']}"},
     )
     return len(examples)
 
 
-__all__ = ["EXAMPLES", "image_uri", "mix_shard"]
+__all__ = ["CONVERSATIONS", "EXAMPLES", "conversations_file", "image_uri", "mix_shard"]

@@ -14,20 +14,19 @@ from typing import Any
 import pyarrow.parquet as pq
 
 from oval.mixtures.shard import EXAMPLES
-from oval.sharding import RunStore, read_marker
+from oval.rundir import Markers, RunStore, data_file, refuse_legacy
 
 COLUMNS = ["task", "subtask", "q", "forced", "drawn", "context", "target"]
 INSERTED = ("duplicate", "hallucination")
 
 
-def example_files(out: str, fingerprint: str, shards: int) -> list[str]:
-    store = RunStore.open(out)
-    files = []
-    for s in range(shards):
-        marker = read_marker(store, EXAMPLES, s)
-        if marker and marker["fingerprint"] == fingerprint:
-            files.append(store.path(f"{EXAMPLES}/shard-{s:05d}.parquet"))
-    return files
+def example_files(out: str, manifest: dict[str, Any]) -> list[str]:
+    """The example files of the mixture's shards committed under the manifest's (the recipe's) fingerprint."""
+    fingerprint, shards = manifest["fingerprint"], manifest["shards"]
+    store = RunStore.open(out, create=False)
+    refuse_legacy(store, "oval mix RUNS --out")
+    markers = Markers(store)
+    return [store.path(data_file(EXAMPLES, s)) for s in range(shards) if markers.current(EXAMPLES, s, fingerprint)]
 
 
 def _share(k: int, n: int) -> float | None:
@@ -48,7 +47,7 @@ def _spatial(context: list[dict[str, Any]]) -> bool:
 
 def mixture_stats(out: str, manifest: dict[str, Any]) -> dict[str, Any]:
     cfg = manifest["recipe"]
-    files = example_files(out, manifest["fingerprint"], manifest["shards"])
+    files = example_files(out, manifest)
     tasks: Counter[str] = Counter()
     subtasks: Counter[tuple[str, str]] = Counter()
     qs: list[float] = []

@@ -49,15 +49,24 @@ def init_ray(address: str | None) -> None:
 
 
 class _StageActor:
-    """Ray Data callable class: builds the stage and its adapters once per actor."""
+    """Ray Data callable class: builds the stage and its adapters once per actor.
 
-    def __init__(self, stage_name: str, run_json: str, fingerprints: dict[str, str], retry_failed: bool) -> None:
-        self.worker = ShardWorker(stage_name, RunConfig.model_validate_json(run_json), fingerprints, retry_failed)
+    Each row is a shard id and the problems met on it so far (`problems`, one line each, newline-joined):
+    machine faults and fenced commits travel with the row to the driver, which reports them once."""
+
+    def __init__(
+        self, stage_name: str, run_json: str, fingerprints: dict[str, str], retry_failed: bool, epoch: int | None
+    ) -> None:
+        run = RunConfig.model_validate_json(run_json)
+        self.worker = ShardWorker(stage_name, run, fingerprints, retry_failed, epoch)
 
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, Any]:
-        for shard_id in batch["shard_id"]:
-            self.worker.run_shard(int(shard_id))
-        return batch
+        problems = []
+        for shard_id, before in zip(batch["shard_id"], batch["problems"], strict=True):
+            outcome = self.worker.run_shard(int(shard_id))
+            line = {"fault": outcome.get("fault"), "fenced": outcome["reason"]}.get(outcome["action"])
+            problems.append("\n".join(p for p in (str(before), f"{outcome['action']}: {line}" if line else "") if p))
+        return {"shard_id": batch["shard_id"], "problems": np.array(problems, dtype=object)}
 
 
 def run_stages(
@@ -66,8 +75,10 @@ def run_stages(
     stage_names: list[str],
     shard_ids: list[int],
     retry_failed: bool = False,
-) -> None:
-    """Run `stage_names` in order over `shard_ids` on Ray; returns when every shard went through all.
+    epoch: int | None = None,
+) -> list[str]:
+    """Run `stage_names` in order over `shard_ids` on Ray; returns when every shard went through all, with
+    the machine faults and fenced commits met on the way ('fault: ...' / 'fenced: ...', one per line).
 
     A shard that fails inside a stage is recorded by the worker (not raised), so one bad shard never stops
     the run. An actor whose process dies is restarted and its task retried (Ray Data's actor-pool defaults,
@@ -81,7 +92,8 @@ def run_stages(
     ctx.enable_progress_bars = False  # OVAL draws its own funnel from the commit markers
     ctx.print_on_execution_start = False
     ctx.verbose_stats_logs = False
-    ds = ray.data.from_items([{"shard_id": s} for s in shard_ids], override_num_blocks=max(1, len(shard_ids)))
+    rows = [{"shard_id": s, "problems": ""} for s in shard_ids]
+    ds = ray.data.from_items(rows, override_num_blocks=max(1, len(shard_ids)))
     run_json = run.model_dump_json()
     for name in stage_names:
         res = getattr(run.resources, name)
@@ -92,11 +104,14 @@ def run_stages(
                 "run_json": run_json,
                 "fingerprints": fingerprints,
                 "retry_failed": retry_failed,
+                "epoch": epoch,
             },
             batch_size=1,
             compute=ray.data.ActorPoolStrategy(size=res.concurrency),
             num_cpus=res.num_cpus,
             num_gpus=res.num_gpus or None,
         )
-    for _ in ds.iter_rows():
-        pass
+    problems = []
+    for row in ds.iter_rows():
+        problems += [line for line in str(row["problems"]).splitlines() if line]
+    return problems

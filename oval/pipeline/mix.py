@@ -20,13 +20,13 @@ from oval import __version__
 from oval.ids import stable_hash
 from oval.mixtures.build import BUILD_VERSION
 from oval.mixtures.config import MixConfig
-from oval.mixtures.shard import EXAMPLES, mix_shard
+from oval.mixtures.shard import EXAMPLES, conversations_file, mix_shard
 from oval.mixtures.weighting import dataset_factors
 from oval.pipeline.progress import MarkerProgress
 from oval.pipeline.quiet import native_stderr_to
 from oval.reports.db import report_connection
-from oval.reports.runs import ReportError, run_meta, table_files
-from oval.sharding import RunStore, read_marker
+from oval.reports.runs import ReportError, open_run, table_files
+from oval.rundir import LOGS, Markers, RunStore, drop_shard, marked_shards, migrate
 
 MANIFEST = "manifest.json"
 
@@ -35,28 +35,23 @@ def _units(run_dirs: list[str]) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     units, inputs = [], {}
     for run_dir in run_dirs:
         run_dir = os.path.abspath(run_dir)
-        meta = run_meta(run_dir)
-        fingerprint = meta.get("fingerprints", {}).get("annotations")
-        root = meta.get("config", {}).get("root")
-        if not fingerprint or not root:
-            raise ReportError(f"{run_dir}/run.json: not a finished OVAL run (no annotations fingerprint or root)")
-        store = RunStore.open(run_dir)
-        shards = [
-            s
-            for s in range(meta.get("shards", 0))
-            if (m := read_marker(store, "annotations", s)) and m["fingerprint"] == fingerprint
-        ]
+        rd = open_run(run_dir)
+        record = rd.run_file
+        root = record.config.get("root") if record else None
+        if record is None or "annotations" not in record.fingerprints or not root:
+            raise ReportError(f"{run_dir}/run.json: not an OVAL run (no annotations fingerprint or root)")
+        shards = rd.coverage("annotations").complete
         if not shards:
-            raise ReportError(f"{run_dir}/annotations: no committed shards (has the run finished?)")
-        missing = meta.get("shards", 0) - len(shards)
+            raise ReportError(f"{run_dir}/annotations: no complete shards (has the run finished?)")
         inputs[run_dir] = {
-            "dataset": meta["config"].get("dataset"),
-            "proposer": meta["config"].get("proposer"),
-            "fingerprints": meta.get("fingerprints", {}),
+            "dataset": record.config.get("dataset"),
+            "proposer": record.config.get("proposer"),
+            "fingerprints": record.fingerprints,
             "shards_used": len(shards),
-            "shards_missing": missing,
+            "shards_missing": len(rd.shard_ids) - len(shards),
         }
-        units += [{"run": run_dir, "root": root, "shard_id": s} for s in shards]
+        fingerprint = record.fingerprints["annotations"]
+        units += [{"run": run_dir, "root": root, "shard_id": s, "annotations_fp": fingerprint} for s in shards]
     for index, unit in enumerate(units):
         unit["index"] = index
     return units, inputs
@@ -88,7 +83,6 @@ def build_mixture(
     import ray.data
 
     from oval.pipeline.execute import init_ray
-    from oval.pipeline.run import _drop_shard
 
     console = console or Console(stderr=True)
     started = time.perf_counter()
@@ -105,18 +99,15 @@ def build_mixture(
         length=32,
     )
     store = RunStore.open(out)
-    for entry in store.list_dir(EXAMPLES):  # a different recipe or input: its shards must not mix with these
-        if entry.startswith("_shard-") and entry.endswith(".done.json"):
-            shard = int(entry[len("_shard-") : len("_shard-") + 5])
-            marker = read_marker(store, EXAMPLES, shard)
-            if not marker or marker["fingerprint"] != fingerprint or shard >= len(units):
-                _drop_shard(store, EXAMPLES, shard)
-                store.remove(f"conversations/shard-{shard:05d}.jsonl")
-    pending = [
-        u for u in units if not (m := read_marker(store, EXAMPLES, u["index"])) or m["fingerprint"] != fingerprint
-    ]
+    migrate(store)
+    markers = Markers(store)
+    for shard in marked_shards(store, EXAMPLES):  # a different recipe or input: its shards must not mix with these
+        if not markers.current(EXAMPLES, shard, fingerprint) or shard >= len(units):
+            drop_shard(store, EXAMPLES, shard, also=[conversations_file(shard)])
+            markers.forget(EXAMPLES, shard)
+    pending = [u for u in units if not markers.current(EXAMPLES, u["index"], fingerprint)]
     if pending:
-        with native_stderr_to(os.path.join(store.root, "logs", "ray.log")) as terminal:
+        with native_stderr_to(os.path.join(store.root, LOGS, "ray.log")) as terminal:
             init_ray(ray_address)
             ctx = ray.data.DataContext.get_current()
             ctx.enable_progress_bars = False

@@ -12,7 +12,7 @@ from typing import Any
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from oval.sharding import RunStore, read_marker
+from oval.rundir import Markers, RunStore
 
 
 class MarkerProgress:
@@ -48,15 +48,16 @@ class MarkerProgress:
         }
 
     def poll(self, final: bool = False) -> None:
+        markers = Markers(self.store)
         for table, seen in self.done.items():
             for shard_id in self.shard_ids:
                 if shard_id in seen:
                     continue
-                marker = read_marker(self.store, table, shard_id)
-                if not marker or marker.get("fingerprint") != self.fingerprints[table]:
+                marker = markers.current(table, shard_id, self.fingerprints[table])
+                if marker is None:
                     continue
-                if final or shard_id not in self.to_run or marker.get("committed_at", 0) >= self.since:
-                    seen[shard_id] = marker["stats"]
+                if final or shard_id not in self.to_run or marker.committed_at >= self.since:
+                    seen[shard_id] = marker.stats
             stats = list(seen.values())
             rows = sum(s.get("rows", 0) for s in stats)
             errors = sum(s.get("errors", 0) for s in stats)

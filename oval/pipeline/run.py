@@ -6,16 +6,12 @@ crash, a kill or a failed shard, running the same command again computes exactly
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import itertools
-import json
 import os
-import re
+import shutil
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
@@ -34,33 +30,42 @@ from oval.pipeline.progress import MarkerProgress
 from oval.pipeline.quiet import native_stderr_to
 from oval.pipeline.state import ShardState, shard_state
 from oval.pipeline.summary import RunSummary, summarize
-from oval.schemas import FrameRow, to_table
-from oval.sharding import (
+from oval.rundir import (
+    COMMITS,
+    LOGS,
+    RUN_FILE,
+    Markers,
+    RunConflict,
+    RunFile,
     RunStore,
     ShardCorrupt,
+    begin_epoch,
+    check_files,
     commit_shard,
-    failure_path,
-    is_committed,
-    marker_path,
+    data_file,
+    drop_shard,
+    errors_file,
+    marked_shards,
+    marker_file,
+    migrate,
     read_committed,
     read_failure,
-    read_marker,
+    read_run_file,
     remove_temp_files,
+    run_lock,
+    set_aside,
     shard_name,
-    split_frames,
+    unnamed_files,
 )
+from oval.schemas import FrameRow, to_table
+from oval.sharding import split_frames
 from oval.stages import STAGES
 
-RUN_FILE = "run.json"
-LOCK_FILE = ".lock"
 # What a run directory is *for*: resuming into it with any of these changed would mix meanings.
 IDENTITY_KEYS = ("dataset", "root", "proposer")
 TABLES = [s.output_table for s in STAGES]
-_SHARD_FILE = re.compile(r"_?shard-(\d{5})\.")  # data files and their `_`-prefixed markers
-
-
-class RunConflict(Exception):
-    """The run directory belongs to a different run, is in use, or is not a run directory."""
+STAGE_OF = {s.output_table: s.name for s in STAGES}
+TABLE_FOLDERS = ["frames", *TABLES, *(f"errors/{s.name}" for s in STAGES)]  # folders that hold only shard files
 
 
 @dataclass
@@ -82,10 +87,10 @@ class Plan:
 
 
 def check_identity(store: RunStore, run: RunConfig) -> None:
-    previous = store.read_json(RUN_FILE)
+    previous = read_run_file(store)
     if previous is None:
         return
-    old = previous.get("config", {})
+    old = previous.config
     diffs = [f"{k}: {old.get(k)!r} -> {getattr(run, k)!r}" for k in IDENTITY_KEYS if old.get(k) != getattr(run, k)]
     if diffs:
         raise RunConflict(
@@ -132,31 +137,25 @@ def list_frames(run: RunConfig) -> list[dict[str, Any]]:
     return frame_table(run).to_pylist()
 
 
-def _drop_shard(store: RunStore, table: str, shard_id: int) -> None:
-    name = shard_name(shard_id)
-    store.remove(marker_path(table, shard_id))
-    store.remove(f"{table}/{name}.parquet")
-    stage = next((s.name for s in STAGES if s.output_table == table), None)
-    if stage:
-        store.remove(f"errors/{stage}/{name}.parquet")
-    store.remove(failure_path(table, shard_id))
+def drop_table_shard(store: RunStore, table: str, shard_id: int) -> None:
+    """Drop a shard of a pipeline table, with the errors file its stage committed beside it."""
+    also = [errors_file(STAGE_OF[table], shard_id)] if table in STAGE_OF else []
+    drop_shard(store, table, shard_id, also)
 
 
 def _existing_frames(store: RunStore, fingerprint: str) -> dict[int, list[str]]:
     """image ids of every frame shard committed under `fingerprint`, by shard."""
+    markers = Markers(store)
     out: dict[int, list[str]] = {}
-    for entry in store.list_dir("frames"):
-        match = _SHARD_FILE.match(entry)
-        if not (match and entry.endswith(".done.json")):
+    for shard_id in marked_shards(store, "frames"):
+        marker = markers.current("frames", shard_id, fingerprint)
+        if marker is None:
             continue
-        shard_id = int(match[1])
-        marker = read_marker(store, "frames", shard_id)
-        if marker and marker.get("fingerprint") == fingerprint:
-            try:
-                table = read_committed(store, f"frames/{shard_name(shard_id)}.parquet", marker)
-            except ShardCorrupt:
-                continue
-            out[shard_id] = table.column("image_id").to_pylist()
+        try:
+            table = read_committed(store, data_file("frames", shard_id), marker)
+        except ShardCorrupt:
+            continue
+        out[shard_id] = table.column("image_id").to_pylist()
     return out
 
 
@@ -180,25 +179,24 @@ def assign_shards(ids: list[str], existing: dict[int, list[str]], shard_size: in
     return shards
 
 
-def commit_frames(store: RunStore, run: RunConfig, frames: pa.Table, fingerprint: str) -> list[int]:
+def commit_frames(
+    store: RunStore, run: RunConfig, frames: pa.Table, fingerprint: str, epoch: int | None = None
+) -> list[int]:
     """Commit each frame shard whose content changed, and invalidate everything computed from it."""
     ids = frames.column("image_id").to_pylist()
     shards = assign_shards(ids, _existing_frames(store, fingerprint), run.shard_size)
     while shards and not shards[-1]:
         shards.pop()
+    markers = Markers(store)
     # One header reader for the whole plan; it reads only for shards being committed, so a resume reads none.
     with SizeReader(image_root(run.dataset, run.root), run.allow_outside_root) as sizes:
         for shard_id, positions in enumerate(shards):
             ids_hash = stable_hash(*(ids[i] for i in positions), length=32)
-            marker = read_marker(store, "frames", shard_id)
-            if (
-                marker
-                and marker["stats"].get("ids_hash") == ids_hash
-                and is_committed(store, "frames", shard_id, fingerprint)
-            ):
+            marker = markers.current("frames", shard_id, fingerprint)
+            if marker and marker.stats.get("ids_hash") == ids_hash and not check_files(store, marker):
                 continue
             for table in TABLES:
-                _drop_shard(store, table, shard_id)
+                drop_table_shard(store, table, shard_id)
             rows = frames.take(positions).to_pylist()  # only a shard being committed becomes dicts
             sizes.fill(rows)
             table = to_table(FrameRow, rows)
@@ -207,15 +205,15 @@ def commit_frames(store: RunStore, run: RunConfig, frames: pa.Table, fingerprint
                 "frames",
                 shard_id,
                 fingerprint,
-                {f"frames/{shard_name(shard_id)}.parquet": table},
+                {data_file("frames", shard_id): table},
                 {"rows": len(rows), "ids_hash": ids_hash},
+                epoch=epoch,
             )
     # Shards past the end (the frame list shrank) must not linger in any table.
     for table in ["frames", *TABLES]:
-        for entry in store.list_dir(table):
-            match = _SHARD_FILE.match(entry)
-            if match and int(match[1]) >= len(shards):
-                _drop_shard(store, table, int(match[1]))
+        for shard_id in marked_shards(store, table):
+            if shard_id >= len(shards):
+                drop_table_shard(store, table, shard_id)
     return list(range(len(shards)))
 
 
@@ -229,23 +227,26 @@ def plan(
 ) -> Plan:
     """What each (stage, shard) needs, from the markers and (with `deep`) the sha256 of every committed file.
 
-    A corrupt file loses its marker here, so it is recomputed and no worker trusts it on a size match; a
-    shard made under another fingerprint is deleted with its errors.
+    A corrupt file or an unreadable marker loses its marker here, so it is recomputed and no worker trusts it
+    on a size match; a shard made under another fingerprint is deleted with its errors.
     Files are hashed on a thread pool: hashing releases the GIL, and on object storage the reads overlap.
     """
     stages = [cls(run) for cls in STAGES]
 
     def one(shard_id: int) -> tuple[int, dict[str, ShardState], list[str]]:
+        markers = Markers(store)  # one snapshot per shard: its stages are decided in order, upstream first
         states, corrupt = {}, []
         for stage in stages:
-            state = shard_state(store, stage, shard_id, fingerprints, retry_failed, deep)
+            state = shard_state(markers, stage, shard_id, fingerprints, retry_failed, deep)
             if state.corrupt:
                 corrupt.append(f"{stage.output_table}/{shard_name(shard_id)}: {state.reason}")
-                store.remove(marker_path(stage.output_table, shard_id))
+                store.remove(marker_file(stage.output_table, shard_id))
+                markers.forget(stage.output_table, shard_id)
             elif state.stale:
                 # Superseded by a new config: removed now, so a table never holds two configs' rows, even
                 # while (or if) the recomputation is interrupted.
-                _drop_shard(store, stage.output_table, shard_id)
+                drop_table_shard(store, stage.output_table, shard_id)
+                markers.forget(stage.output_table, shard_id)
             states[stage.name] = state
         return shard_id, states, corrupt
 
@@ -258,60 +259,65 @@ def plan(
     return result
 
 
-def has_failures(store: RunStore, shard_id: int, fingerprints: dict[str, str]) -> bool:
-    """True if any stage of the shard recorded failed records or failed as a whole (the `--failed-only` set)."""
-    for stage in STAGES:
+def needs_work(store: RunStore, run: RunConfig, shard_id: int, fingerprints: dict[str, str]) -> bool:
+    """True if any stage of the shard recorded failed records, failed as a whole, or is not up to date.
+
+    The `--failed-only` set. It must include shards that are merely behind: a `--failed-only` run that was
+    interrupted after merging a shard's retried records into one table leaves the later tables with stale
+    inputs and no errors left to find them by. Checked by size only (no sha256), so it stays cheap."""
+    markers = Markers(store)
+    for cls in STAGES:
+        stage = cls(run)
         table = stage.output_table
-        marker = read_marker(store, table, shard_id)
-        if marker and marker.get("fingerprint") == fingerprints[table] and marker["stats"].get("errors", 0) > 0:
+        state = shard_state(markers, stage, shard_id, fingerprints)
+        if state.action != "skip" or state.marker.errors > 0:
             return True
         failure = read_failure(store, table, shard_id)
-        if failure and failure.get("fingerprint") == fingerprints[table]:
+        if failure and failure.fingerprint == fingerprints[table]:
             return True
     return False
 
 
 def write_run_file(store: RunStore, run: RunConfig, fingerprints: dict[str, str], shard_ids: list[int]) -> None:
-    payload = {**fingerprint_inputs(run), "fingerprints": fingerprints, "shards": len(shard_ids)}
-    store.write_bytes_atomic(RUN_FILE, json.dumps(payload, indent=1).encode())
+    record = RunFile(**fingerprint_inputs(run), fingerprints=fingerprints, shards=len(shard_ids))
+    store.write_bytes_atomic(RUN_FILE, record.model_dump_json(indent=1).encode())
 
 
 def load_run(run_dir: str, config_file: str | None = None) -> RunConfig:
     """The config a run directory was made with (its run.json), with a config file's values on top."""
     if "://" not in run_dir and not os.path.isdir(run_dir):
         raise RunConflict(f"{run_dir}: no such run directory")
-    data = RunStore.open(run_dir).read_json(RUN_FILE)
-    if not data or "config" not in data:
-        raise RunConflict(f"{run_dir}/{RUN_FILE}: missing or unreadable; is this an OVAL run directory?")
+    record = read_run_file(RunStore.open(run_dir, create=False))
+    if record is None:
+        raise RunConflict(f"{run_dir}/{RUN_FILE}: missing; is this an OVAL run directory?")
     # The directory given wins over the stored one, so a run moved elsewhere still resumes in place.
     where = run_dir if "://" in run_dir else os.path.abspath(run_dir)
-    return overlay_config({**data["config"], "run_dir": where}, config_file)
+    return overlay_config({**record.config, "run_dir": where}, config_file)
 
 
-@contextlib.contextmanager
-def run_lock(store: RunStore) -> Iterator[None]:
-    """One writer per local run directory: a second `oval label` on it fails at once instead of racing."""
-    if not store.is_local:
-        yield  # object stores have no locks; run one driver per run directory (see the README)
-        return
-    fd = os.open(os.path.join(store.root, LOCK_FILE), os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError as exc:
-            raise RunConflict(f"{store.root}: another oval process is writing to this run directory") from exc
-        yield
-    finally:
-        os.close(fd)  # closing releases the lock, also when the process is killed
-
-
-def _frame_shards(store: RunStore, run: RunConfig, fingerprints: dict[str, str], reuse: bool) -> list[int]:
+def _frame_shards(store: RunStore, run: RunConfig, fingerprints: dict[str, str], reuse: bool, epoch: int) -> list[int]:
     if reuse:  # resume: the frame list is already committed, so the dataset need not be listed again
-        previous = store.read_json(RUN_FILE) or {}
-        ids = list(range(previous.get("shards", 0)))
-        if ids and all(is_committed(store, "frames", s, fingerprints["frames"]) for s in ids):
+        previous = read_run_file(store)
+        ids = list(range(previous.shards if previous else 0))
+        markers = Markers(store)
+        current = [markers.current("frames", s, fingerprints["frames"]) for s in ids]
+        if ids and all(m is not None and not check_files(store, m) for m in current):
             return ids
-    return commit_frames(store, run, frame_table(run), fingerprints["frames"])
+    return commit_frames(store, run, frame_table(run), fingerprints["frames"], epoch)
+
+
+def _tidy(store: RunStore, console: Console) -> None:
+    """Before planning, under the lock: the old layout moved, temp files and unnamed files out of the tables."""
+    moved = migrate(store)
+    if moved:
+        console.print(
+            f"[yellow]moved {moved} commit marker(s) of an older OVAL to {store.path(COMMITS)}/[/yellow]",
+            soft_wrap=True,
+        )
+    remove_temp_files(store)
+    named = Markers(store).readable(["frames", *TABLES])
+    for line in set_aside(store, unnamed_files(store, TABLE_FOLDERS, named)):
+        console.print(f"[yellow]moved aside a file no commit marker names: {line}[/yellow]", soft_wrap=True)
 
 
 def label(
@@ -322,36 +328,65 @@ def label(
 ) -> RunSummary:
     """Label a dataset into `run.run_dir`, computing whatever is not committed yet.
 
-    `retry_failed` also retries the records (and shards) that failed before; `failed_only` does only that.
+    `retry_failed` also retries the records (and shards) that failed before; `failed_only` plans only the
+    shards that have failures or are behind (see `needs_work`). A fault of the machine met by a worker
+    (full disk, read-only folder, no permission) is in `summary.faults`; other shards' work is kept.
     """
     from oval.pipeline.execute import run_stages
 
     console = console or Console(stderr=True)
     started = time.perf_counter()
+    local = "://" not in run.run_dir
+    created = local and not os.path.exists(run.run_dir)
     store = RunStore.open(run.run_dir)
-    with run_lock(store):
-        check_identity(store, run)
-        remove_temp_files(store)
-        fingerprints = stage_fingerprints(run)
-        shard_ids = _frame_shards(store, run, fingerprints, reuse=retry_failed)
-        write_run_file(store, run, fingerprints, shard_ids)
-        candidates = [s for s in shard_ids if has_failures(store, s, fingerprints)] if failed_only else shard_ids
-        work = plan(store, run, candidates, fingerprints, retry_failed or failed_only)
-        for problem in work.corrupt:
-            console.print(f"[yellow]recomputing {problem}[/yellow]")
-        if work.stages_to_run:
-            tables = {s.output_table: s.name for s in STAGES if s.name in work.stages_to_run}
-            # Ray's native log goes beside the run when it is local; a run on object storage logs to the temp dir.
-            log_dir = os.path.join(store.root, "logs") if store.is_local else tempfile.gettempdir()
-            log_path = os.path.join(log_dir, "ray.log")
-            with native_stderr_to(log_path) as terminal:
-                live = (
-                    Console(file=terminal, force_terminal=console.is_terminal, width=console.width)
-                    if console.file is sys.stderr
-                    else console
-                )
-                with MarkerProgress(store, tables, fingerprints, shard_ids, live, work.shards_to_run):
-                    run_stages(run, fingerprints, work.stages_to_run, work.shards_to_run, retry_failed or failed_only)
-        return summarize(
-            store, shard_ids, fingerprints, time.perf_counter() - started, work.shards_to_run, len(work.corrupt)
-        )
+    try:
+        with run_lock(store):
+            check_identity(store, run)
+            _tidy(store, console)
+            epoch = begin_epoch(store)
+            fingerprints = stage_fingerprints(run)
+            shard_ids = _frame_shards(store, run, fingerprints, retry_failed, epoch)
+            write_run_file(store, run, fingerprints, shard_ids)
+            candidates = (
+                [s for s in shard_ids if needs_work(store, run, s, fingerprints)] if failed_only else shard_ids
+            )
+            work = plan(store, run, candidates, fingerprints, retry_failed or failed_only)
+            for problem in work.corrupt:
+                console.print(f"[yellow]recomputing {problem}[/yellow]", soft_wrap=True)
+            problems: list[str] = []
+            if work.stages_to_run:
+                tables = {s.output_table: s.name for s in STAGES if s.name in work.stages_to_run}
+                # Ray's native log goes beside the run when it is local; on object storage, to the temp dir.
+                log_dir = os.path.join(store.root, LOGS) if store.is_local else tempfile.gettempdir()
+                with native_stderr_to(os.path.join(log_dir, "ray.log")) as terminal:
+                    live = (
+                        Console(file=terminal, force_terminal=console.is_terminal, width=console.width)
+                        if console.file is sys.stderr
+                        else console
+                    )
+                    with MarkerProgress(store, tables, fingerprints, shard_ids, live, work.shards_to_run):
+                        problems = run_stages(
+                            run,
+                            fingerprints,
+                            work.stages_to_run,
+                            work.shards_to_run,
+                            retry_failed or failed_only,
+                            epoch,
+                        )
+            summary = summarize(
+                store,
+                run,
+                shard_ids,
+                fingerprints,
+                time.perf_counter() - started,
+                work.shards_to_run,
+                len(work.corrupt),
+            )
+            summary.faults = sorted({p.split(": ", 1)[1] for p in problems if p.startswith("fault: ")})
+            summary.fenced = sum(p.startswith("fenced: ") for p in problems)
+            return summary
+    except (DatasetError, RunConflict, ValueError):
+        # A command rejected before it committed anything leaves nothing behind: no run directory, no .lock.
+        if created and not store.list_dir(COMMITS + "/frames"):
+            shutil.rmtree(run.run_dir, ignore_errors=True)
+        raise

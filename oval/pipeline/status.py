@@ -11,9 +11,9 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from oval.pipeline.fingerprint import stage_fingerprints
-from oval.pipeline.run import RUN_FILE, load_run
+from oval.pipeline.run import TABLE_FOLDERS, TABLES, load_run
 from oval.pipeline.state import shard_state
-from oval.sharding import RunStore, read_failure
+from oval.rundir import Markers, RunStore, read_failure, read_run_file, refuse_legacy, shard_name, unnamed_files
 from oval.stages import STAGES
 
 
@@ -38,6 +38,7 @@ class RunStatus:
     stages: list[StageStatus]
     failed_shards: list[str]
     corrupt: list[str]
+    unnamed: list[str] = field(default_factory=list)  # files in table folders that no marker names
 
     @property
     def records_failed(self) -> int:
@@ -48,6 +49,11 @@ class RunStatus:
         return all(s.done == s.shards for s in self.stages)
 
     def next_step(self) -> str:
+        if self.unnamed:
+            return (
+                f"{len(self.unnamed)} file(s) in table folders that no commit marker names (a glob would read "
+                f"them): `oval resume {self.run_dir}` removes interrupted outputs and moves the rest aside"
+            )
         if not self.complete:
             left = max(s.shards - s.done for s in self.stages)
             return f"{left} shard(s) not finished: run `oval resume {self.run_dir}`"
@@ -65,9 +71,12 @@ class RunStatus:
 def run_status(run_dir: str, verify: bool = False) -> RunStatus:
     """The state of every (stage, shard) of a run; `verify` also checks each committed file's sha256."""
     run = load_run(run_dir)
-    store = RunStore.open(run.run_dir)
+    store = RunStore.open(run.run_dir, create=False)
+    refuse_legacy(store)
     fingerprints = stage_fingerprints(run)
-    shard_ids = list(range((store.read_json(RUN_FILE) or {}).get("shards", 0)))
+    record = read_run_file(store)
+    shard_ids = list(range(record.shards if record else 0))
+    markers = Markers(store)
     stages, failed, corrupt = [], [], []
     for cls in STAGES:
         stage = cls(run)
@@ -76,23 +85,24 @@ def run_status(run_dir: str, verify: bool = False) -> RunStatus:
         kinds: Counter[str] = Counter()
         reasons: Counter[str] = Counter()
         for s in shard_ids:
-            state = shard_state(store, stage, s, fingerprints, deep=verify)
+            state = shard_state(markers, stage, s, fingerprints, deep=verify)
             failure = read_failure(store, table, s)
             if state.action == "skip":
                 st.done += 1
-                st.rows += state.marker["stats"].get("rows", 0)
-                kinds.update(state.marker["stats"].get("errors_by_kind", {}))
-            elif failure and failure.get("fingerprint") == fingerprints[table]:
+                st.rows += state.marker.rows
+                kinds.update(state.marker.stats.get("errors_by_kind", {}))
+            elif failure and failure.fingerprint == fingerprints[table]:
                 st.failed += 1
-                failed.append(f"{stage.name} shard-{s:05d}: {failure['error'].splitlines()[0]}")
+                failed.append(f"{stage.name} {shard_name(s)}: {failure.first_line}")
             else:
                 st.pending += 1
-                reasons[state.reason] += 1
+                reasons["marker unreadable" if state.corrupt and not state.marker else state.reason] += 1
                 if state.corrupt:
-                    corrupt.append(f"{table}/shard-{s:05d}: {state.reason}")
+                    corrupt.append(f"{table}/{shard_name(s)}: {state.reason}")
         st.records_failed, st.pending_reasons = dict(kinds), dict(reasons)
         stages.append(st)
-    return RunStatus(store.root, run.dataset, run.proposer, len(shard_ids), stages, failed, corrupt)
+    unnamed = unnamed_files(store, TABLE_FOLDERS, markers.readable(["frames", *TABLES]))
+    return RunStatus(store.root, run.dataset, run.proposer, len(shard_ids), stages, failed, corrupt, unnamed)
 
 
 __all__ = ["RunStatus", "StageStatus", "run_status"]

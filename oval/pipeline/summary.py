@@ -1,4 +1,9 @@
-"""The end-of-run summary, computed with DuckDB over the committed shards only."""
+"""The end-of-run summary, computed with DuckDB over the complete shards only.
+
+A shard counts as complete only when every table's marker is current and its inputs are the ones it was
+computed from (the same decision `oval status` and the planner make, `pipeline/state.py`), so a run whose
+`--failed-only` merge was interrupted half-way never reports itself finished.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +11,9 @@ from dataclasses import dataclass, field
 
 import duckdb
 
-from oval.sharding import RunStore, read_failure, read_marker
+from oval.config import RunConfig
+from oval.pipeline.state import shard_state
+from oval.rundir import Marker, Markers, RunStore, read_failure, shard_name
 from oval.stages import STAGES
 
 
@@ -25,9 +32,11 @@ class RunSummary:
     wall_seconds: float = 0.0
     shards: int = 0
     shards_run: int = 0
-    shards_incomplete: int = 0  # shards without committed annotations
+    shards_incomplete: int = 0  # shards where some stage is not current (missing, stale inputs, corrupt)
     failed_shards: list[str] = field(default_factory=list)  # 'stage shard-N: error', one per failed shard
     corrupt_recomputed: int = 0
+    faults: list[str] = field(default_factory=list)  # machine faults met by workers (full disk, ...), one line each
+    fenced: int = 0  # commits refused because a newer driver took the run over
 
     @property
     def objects_per_image(self) -> float:
@@ -38,14 +47,8 @@ class RunSummary:
         return self.failed_images / self.images if self.images else 0.0
 
 
-def committed_markers(store: RunStore, table: str, shard_ids: list[int], fingerprint: str) -> list[dict]:
-    """The markers of `table`'s shards committed under `fingerprint` (each read once)."""
-    markers = (read_marker(store, table, s) for s in shard_ids)
-    return [m for m in markers if m and m["fingerprint"] == fingerprint]
-
-
-def _files(store: RunStore, markers: list[dict], folder: str) -> list[str]:
-    return [store.path(rel) for m in markers for rel in m["files"] if rel.startswith(folder + "/")]
+def _files(store: RunStore, markers: list[Marker], folder: str) -> list[str]:
+    return [store.path(rel) for m in markers for rel in m.files if rel.startswith(folder + "/")]
 
 
 def failed_shards(store: RunStore, shard_ids: list[int], fingerprints: dict[str, str]) -> list[str]:
@@ -54,26 +57,34 @@ def failed_shards(store: RunStore, shard_ids: list[int], fingerprints: dict[str,
     for stage in STAGES:
         for s in shard_ids:
             failure = read_failure(store, stage.output_table, s)
-            if failure and failure.get("fingerprint") == fingerprints[stage.output_table]:
-                out.append(f"{stage.name} shard-{s:05d}: {failure['error'].splitlines()[0]}")
+            if failure and failure.fingerprint == fingerprints[stage.output_table]:
+                out.append(f"{stage.name} {shard_name(s)}: {failure.first_line}")
     return out
 
 
 def summarize(
     store: RunStore,
+    run: RunConfig,
     shard_ids: list[int],
     fingerprints: dict[str, str],
     wall: float,
     shards_run: list[int],
     corrupt_recomputed: int = 0,
 ) -> RunSummary:
-    markers = {
-        table: committed_markers(store, table, shard_ids, fingerprints[table])
-        for table in ("frames", *(s.output_table for s in STAGES))
-    }
-    images = sum(m["stats"]["rows"] for m in markers["frames"])
-    data = _files(store, markers["annotations"], "annotations")
-    errors = [f for s in STAGES for f in _files(store, markers[s.output_table], "errors")]
+    markers = Markers(store)
+    stages = [cls(run) for cls in STAGES]
+    complete: dict[str, list[Marker]] = {s.output_table: [] for s in stages}
+    incomplete = 0
+    for s in shard_ids:
+        states = [shard_state(markers, stage, s, fingerprints) for stage in stages]
+        incomplete += any(st.action != "skip" for st in states)
+        for stage, st in zip(stages, states, strict=True):
+            if st.action == "skip":
+                complete[stage.output_table].append(st.marker)
+    frames = [m for s in shard_ids if (m := markers.current("frames", s, fingerprints["frames"]))]
+    images = sum(m.rows for m in frames)
+    data = _files(store, complete["annotations"], "annotations")
+    errors = [f for s in stages for f in _files(store, complete[s.output_table], "errors")]
     con = duckdb.connect()
     counts = {"accept": 0, "reject": 0, "skip": 0}
     objects = labeled = 0
@@ -90,7 +101,7 @@ def summarize(
             failed.setdefault(stage, {})[kind] = n
     # Every propose error is one image: it failed to decode or its proposer call failed.
     failed_images = sum(failed.get("propose", {}).values())
-    seconds = {s.name: round(sum(m["stats"].get("seconds", 0.0) for m in markers[s.output_table]), 2) for s in STAGES}
+    seconds = {s.name: round(sum(m.stats.get("seconds", 0.0) for m in complete[s.output_table]), 2) for s in stages}
     return RunSummary(
         run_dir=store.root,
         images=images,
@@ -105,10 +116,10 @@ def summarize(
         wall_seconds=round(wall, 2),
         shards=len(shard_ids),
         shards_run=len(shards_run),
-        shards_incomplete=len(shard_ids) - len(markers["annotations"]),
+        shards_incomplete=incomplete,
         failed_shards=failed_shards(store, shard_ids, fingerprints),
         corrupt_recomputed=corrupt_recomputed,
     )
 
 
-__all__ = ["RunSummary", "committed_markers", "failed_shards", "summarize"]
+__all__ = ["RunSummary", "failed_shards", "summarize"]

@@ -8,6 +8,7 @@ over several runs is byte-for-byte what one uninterrupted run writes.
 
 from __future__ import annotations
 
+import errno
 import logging
 import time
 import traceback
@@ -24,24 +25,44 @@ from oval.datasets import image_root
 from oval.imaging import ImageDecodeError, read_image
 from oval.paths import UnsafePath, resolve_inside
 from oval.pipeline.state import MAX_LINEAGE, ShardState, shard_state
-from oval.schemas import ErrorRow, to_table
-from oval.sharding import (
+from oval.rundir import (
+    Fenced,
+    Markers,
     RunStore,
     ShardCorrupt,
+    clear_failure,
     commit_shard,
-    data_sha,
-    failure_path,
-    marker_path,
+    data_file,
+    errors_file,
+    marker_file,
     read_committed,
-    read_marker,
     record_failure,
     shard_name,
 )
+from oval.schemas import ErrorRow, to_table
 from oval.stages import STAGES, ShardBatch, Stage
 
 log = logging.getLogger(__name__)
 STAGES_BY_NAME = {s.name: s for s in STAGES}
 VERDICTS = ("accept", "reject", "skip")
+# Faults of the machine, not of the data: every shard would hit them, so they stop the run with one clear
+# line (see `machine_fault`) instead of being recorded shard after shard as if the shard were at fault.
+MACHINE_ERRNOS = {
+    errno.ENOSPC: "no space left on device",
+    errno.EDQUOT: "disk quota exceeded",
+    errno.EROFS: "read-only file system",
+    errno.EACCES: "permission denied",
+    errno.EPERM: "operation not permitted",
+}
+
+
+def machine_fault(exc: BaseException) -> OSError | None:
+    """The OSError behind `exc` if it is a fault of the machine (full disk, read-only, no permission)."""
+    while exc is not None:
+        if isinstance(exc, OSError) and exc.errno in MACHINE_ERRNOS:
+            return exc
+        exc = exc.__cause__ or exc.__context__
+    return None
 
 
 class MissingInput(Exception):
@@ -53,13 +74,13 @@ def load_table(store: RunStore, table: str, shard_id: int, fingerprint: str, rel
 
     A file that fails verification loses its marker, so the next run recomputes it instead of tripping on it.
     """
-    marker = read_marker(store, table, shard_id)
-    if marker is None or marker.get("fingerprint") != fingerprint:
+    marker = Markers(store).current(table, shard_id, fingerprint)
+    if marker is None:
         raise MissingInput(f"{store.path(table, shard_name(shard_id))}: not committed for the current config")
     try:
-        return read_committed(store, rel or f"{table}/{shard_name(shard_id)}.parquet", marker)
+        return read_committed(store, rel or data_file(table, shard_id), marker)
     except ShardCorrupt:
-        store.remove(marker_path(table, shard_id))
+        store.remove(marker_file(table, shard_id))
         raise
 
 
@@ -78,9 +99,15 @@ class ShardWorker:
     """Holds one stage with its adapters (set up once) and runs it shard by shard."""
 
     def __init__(
-        self, stage_name: str, run: RunConfig, fingerprints: dict[str, str], retry_failed: bool = False
+        self,
+        stage_name: str,
+        run: RunConfig,
+        fingerprints: dict[str, str],
+        retry_failed: bool = False,
+        epoch: int | None = None,
     ) -> None:
         self.run = run
+        self.epoch = epoch
         self.fingerprints = fingerprints
         self.retry_failed = retry_failed
         self.store = RunStore.open(run.run_dir)
@@ -110,21 +137,51 @@ class ShardWorker:
         return images
 
     def run_shard(self, shard_id: int) -> dict[str, Any]:
+        """Bring one shard of the stage up to date. Returns what happened; raises nothing a shard can cause.
+
+        `action` is skip, blocked, full, delta, failed (the stage raised: recorded, retried by the next run),
+        fault (the machine refused a write: `fault` holds one line for the user) or fenced (a newer driver
+        owns the run: nothing was written)."""
         stage = self.stage
-        state = shard_state(self.store, stage, shard_id, self.fingerprints, self.retry_failed)
+        try:
+            state = shard_state(Markers(self.store), stage, shard_id, self.fingerprints, self.retry_failed)
+        except OSError as exc:  # the run directory itself is unreadable: the driver reports it
+            return self._fault(shard_id, "plan", exc)
         outcome = {"shard_id": shard_id, "stage": stage.name, "action": state.action, "reason": state.reason}
         if state.action in ("skip", "blocked"):
             return outcome
         table = stage.output_table
         try:
             self._compute(shard_id, state)
+            clear_failure(self.store, table, shard_id)
+        except Fenced as exc:
+            return {**outcome, "action": "fenced", "reason": str(exc)}
         except Exception as exc:  # a bug or a broken input must cost this shard only, never the run
             error = f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=8)}"
             log.error("%s shard %d failed: %s", stage.name, shard_id, error)
-            record_failure(self.store, table, shard_id, self.fingerprints[table], error)
+            if machine_fault(exc):
+                return self._fault(shard_id, table, exc)
+            try:
+                record_failure(self.store, table, shard_id, self.fingerprints[table], error, self.epoch)
+            except Fenced as fenced:
+                return {**outcome, "action": "fenced", "reason": str(fenced)}
+            except OSError as write_error:  # the record itself cannot be written: the driver reports both
+                return self._fault(shard_id, table, write_error)
             return {**outcome, "action": "failed", "reason": f"{type(exc).__name__}: {exc}"}
-        self.store.remove(failure_path(table, shard_id))
         return outcome
+
+    def _fault(self, shard_id: int, table: str, exc: BaseException) -> dict[str, Any]:
+        cause = machine_fault(exc) or exc
+        what = MACHINE_ERRNOS.get(getattr(cause, "errno", None), type(cause).__name__)
+        where = getattr(cause, "filename", None) or self.store.root
+        try:  # the failure record, if the disk still takes a few hundred bytes; the driver reports it anyway
+            record_failure(
+                self.store, table, shard_id, self.fingerprints.get(table, ""), f"{what}: {cause}", self.epoch
+            )
+        except Exception:
+            pass
+        fault = f"{what}\t{table}/{shard_name(shard_id)}\t{where}"  # grouped by kind by the driver
+        return {"shard_id": shard_id, "stage": self.stage.name, "action": "fault", "reason": what, "fault": fault}
 
     def _restrict(self, batch: ShardBatch, todo: set[str]) -> tuple[ShardBatch, set[str]]:
         """The part of `batch` needed to recompute `todo`, and the records whose old output it replaces."""
@@ -159,8 +216,7 @@ class ShardWorker:
     def _compute(self, shard_id: int, state: ShardState) -> None:
         stage, store, fps = self.stage, self.store, self.fingerprints
         table, key = stage.output_table, stage.record_key
-        name = shard_name(shard_id)
-        data_rel, errors_rel = f"{table}/{name}.parquet", f"errors/{stage.name}/{name}.parquet"
+        data_rel, errors_rel = data_file(table, shard_id), errors_file(stage.name, shard_id)
         started, cpu_started = time.perf_counter(), time.process_time()
         frames = load_table(store, "frames", shard_id, fps["frames"]).to_pylist()
         tables = {t: load_table(store, t, shard_id, fps[t]) for t in stage.reads}
@@ -198,13 +254,13 @@ class ShardWorker:
         rows.sort(key=lambda r: order.get(r[key], len(order)))
         errors.sort(key=lambda e: (order.get(e["record_id"], len(order)), e["record_id"]))
         old = state.marker if state.action == "delta" else None
-        stats = self._stats(rows, errors, result.stats, old["stats"] if old else {})
-        before = old["stats"] if old else {}
+        stats = self._stats(rows, errors, result.stats, old.stats if old else {})
+        before = old.stats if old else {}
         stats["seconds"] = round(before.get("seconds", 0.0) + time.perf_counter() - started, 4)
         # CPU time of this worker process (its Ray threads included, so an upper bound): what the benchmark's
         # projection to 1.3M images charges each stage, independent of how many actors shared the cores.
         stats["cpu_seconds"] = round(before.get("cpu_seconds", 0.0) + time.process_time() - cpu_started, 4)
-        lineage = [*old.get("lineage", []), data_sha(old)][-MAX_LINEAGE:] if old else []
+        lineage = [*old.lineage, old.data_sha][-MAX_LINEAGE:] if old else []
         commit_shard(
             store,
             table,
@@ -212,7 +268,9 @@ class ShardWorker:
             fps[table],
             {data_rel: to_table(stage.output_model, rows), errors_rel: to_table(ErrorRow, errors)},
             stats,
-            {"inputs": state.inputs, "lineage": lineage},
+            inputs=state.inputs,
+            lineage=lineage,
+            epoch=self.epoch,
         )
 
     @staticmethod
@@ -233,4 +291,4 @@ class ShardWorker:
         return stats
 
 
-__all__ = ["MissingInput", "ShardWorker", "load_table"]
+__all__ = ["MACHINE_ERRNOS", "MissingInput", "ShardWorker", "load_table", "machine_fault"]

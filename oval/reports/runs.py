@@ -1,4 +1,10 @@
-"""Reading a run folder for reports: only committed shards, and the config the run was made with."""
+"""Reading a run folder for reports: only complete, verified shards, and the config the run was made with.
+
+Every file a report reads has been checked against its marker (size and sha256, the hash cached by size and
+mtime in the run's `_commits/verified.json`), so a same-size file with one flipped verdict is found, not
+counted. A run that is not complete is named by `incomplete()`; the CLI refuses to report over it unless
+`--allow-partial` is given, and then says so on the report's first line.
+"""
 
 from __future__ import annotations
 
@@ -6,45 +12,110 @@ import glob
 import os
 from typing import Any
 
-from oval.sharding import RunStore, read_marker
+from oval.rundir import RunConflict, RunDir, VerifyCache
 
 
 class ReportError(Exception):
     """A report cannot be made from its inputs; the message names the file and the problem."""
 
 
-def run_meta(run_dir: str) -> dict[str, Any]:
-    """run.json of a run folder ({} for a folder made by another tool)."""
+class PartialRun(ReportError):
+    """A run a report reads is not complete: shards missing, stale or corrupt."""
+
+
+_CACHES: dict[str, VerifyCache] = {}  # one verification cache per run in this process
+
+
+def open_run(run_dir: str) -> RunDir:
     if not os.path.isdir(run_dir):
         raise ReportError(f"{run_dir}: no such run directory")
-    return RunStore.open(run_dir).read_json("run.json") or {}
+    try:
+        return RunDir.open(run_dir)
+    except RunConflict as exc:
+        raise ReportError(str(exc)) from exc
 
 
-def table_files(run_dir: str, table: str, folder: str | None = None) -> list[str]:
-    """The Parquet files of `table` that are committed under the run's current fingerprint.
+def _cache(rd: RunDir) -> VerifyCache:
+    cache = _CACHES.get(rd.store.root)
+    if cache is None:
+        cache = _CACHES[rd.store.root] = VerifyCache(rd.store)
+    return cache
+
+
+def run_meta(run_dir: str) -> dict[str, Any]:
+    """run.json of a run folder ({} for a folder made by another tool)."""
+    rd = open_run(run_dir)
+    return rd.run_file.model_dump() if rd.run_file else {}
+
+
+def table_files(run_dir: str, table: str, folder: str | None = None, with_table: str | None = None) -> list[str]:
+    """The verified Parquet files of `table`'s complete shards (current fingerprint, inputs unchanged).
 
     A folder without run.json (written by another tool) is read as it is: every `table/*.parquet`.
-    `folder` picks another file set committed under the same markers (e.g. 'errors/judge').
+    `folder` picks another file set committed under the same markers (e.g. 'errors/judge'); `with_table`
+    keeps only the shards where that table is complete too (frames of the shards that have annotations).
     """
     folder = folder or table
-    meta = run_meta(run_dir)
-    fingerprint = meta.get("fingerprints", {}).get(table)
-    if fingerprint is None:
+    rd = open_run(run_dir)
+    if rd.run_file is None:
         files = sorted(glob.glob(os.path.join(glob.escape(run_dir), folder, "*.parquet")))
     else:
-        store = RunStore.open(run_dir)
+        if table not in rd.tables:
+            raise ReportError(f"{run_dir}/run.json: the run has no table {table!r}")
+        cache = _cache(rd)
+        keep = set(rd.coverage(with_table, cache).complete) if with_table else None
         files = []
-        for shard_id in range(meta.get("shards", 0)):
-            marker = read_marker(store, table, shard_id)
-            if marker and marker.get("fingerprint") == fingerprint:
-                files += [store.path(rel) for rel in marker["files"] if rel.startswith(f"{folder}/")]
+        for s in rd.coverage(table, cache).complete:
+            if keep is None or s in keep:
+                marker = rd.current(table, s)
+                files += [rd.store.path(rel) for rel in marker.files if rel.startswith(folder + "/")]
+        cache.save()
     if not files:
-        raise ReportError(f"{os.path.join(run_dir, folder)}: no committed shards (has the run finished?)")
+        raise ReportError(f"{os.path.join(run_dir, folder)}: no complete shards (has the run finished?)")
     return files
+
+
+def incomplete(run_dirs: list[str], verify: tuple[str, ...] = ("frames", "annotations")) -> list[str]:
+    """One line per run that is not complete, naming how many shards of which tables are missing or corrupt.
+
+    Every table must be current in every shard; the tables in `verify` (those reports read) are also checked
+    by sha256."""
+    lines = []
+    for run_dir in run_dirs:
+        rd = open_run(run_dir)
+        if rd.run_file is None:
+            continue  # another tool's folder: nothing to check it against
+        if not rd.shard_ids:
+            lines.append(f"{run_dir}: no frame shards committed")
+            continue
+        cache = _cache(rd)
+        short = [c for t in rd.tables if (c := rd.coverage(t, cache if t in verify else None)).incomplete]
+        cache.save()
+        if short:
+            lines.append(f"{run_dir}: " + "; ".join(c.describe() for c in short))
+            lines += [f"  corrupt {line}" for c in short for line in c.corrupt[:5]]
+    return lines
+
+
+def require_complete(run_dirs: list[str], allow_partial: bool) -> list[str]:
+    """[] for complete runs; else the lines saying what is missing, or `PartialRun` unless `allow_partial`."""
+    lines = incomplete(run_dirs)
+    if lines and not allow_partial:
+        raise PartialRun("\n".join(lines))
+    return lines
 
 
 def anchor_method(run_dir: str) -> str | None:
     return run_meta(run_dir).get("config", {}).get("anchor", {}).get("method")
 
 
-__all__ = ["ReportError", "anchor_method", "run_meta", "table_files"]
+__all__ = [
+    "PartialRun",
+    "ReportError",
+    "anchor_method",
+    "incomplete",
+    "open_run",
+    "require_complete",
+    "run_meta",
+    "table_files",
+]

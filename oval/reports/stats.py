@@ -35,11 +35,13 @@ def stats_report(run_dirs: list[str], dataset: str | None = None) -> dict[str, A
         files = table_files(run_dir, "annotations")
         proposer = con.execute("SELECT any_value(proposer) FROM read_parquet(?)", [files]).fetchone()[0]
         proposers[run_dir] = proposer
+    # Frames of the shards that have annotations: a partial run's objects per image must not divide by frames
+    # whose objects were never counted.
     con.execute("CREATE TEMP TABLE frame_counts (dataset VARCHAR, proposer VARCHAR, frames BIGINT)")
     for run_dir in run_dirs:
         con.execute(
             "INSERT INTO frame_counts SELECT dataset, ?, count(*) FROM read_parquet(?) GROUP BY dataset",
-            [proposers[run_dir], table_files(run_dir, "frames")],
+            [proposers[run_dir], table_files(run_dir, "frames", with_table="annotations")],
         )
     rows = con.execute(
         """

@@ -27,6 +27,7 @@ THUMB_WIDTH = 480
 STYLE = """
 body{font-family:system-ui,sans-serif;margin:24px;color:#222;max-width:1500px}
 h1{font-size:20px} h2{font-size:17px;margin-top:28px}
+.partial{background:#fff3cd;border:1px solid #e0b000;padding:8px 12px}
 .grid{display:flex;flex-wrap:wrap;gap:18px}
 .card{border:1px solid #ddd;border-radius:6px;padding:8px;width:480px}
 .card ol{font-size:12px;margin:6px 0 0 18px;padding:0}
@@ -95,7 +96,7 @@ def _accept_bars(rates: list[tuple[str, float, int]]) -> str:
     return f'<svg width="680" height="{height}" role="img">{rows}</svg>'
 
 
-def view_report(run_dir: str, images: int = 24, seed: int = 0) -> str:
+def view_report(run_dir: str, images: int = 24, seed: int = 0, banner: str | None = None) -> str:
     """The HTML page as a string."""
     meta = run_meta(run_dir)
     root = meta.get("config", {}).get("root")
@@ -113,7 +114,9 @@ def view_report(run_dir: str, images: int = 24, seed: int = 0) -> str:
     by_image: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for o in objects:
         by_image[o["image_id"]].append(o)
-    frames = con.execute("SELECT count(*) FROM read_parquet(?)", [table_files(run_dir, "frames")]).fetchone()[0]
+    frames = con.execute(
+        "SELECT count(*) FROM read_parquet(?)", [table_files(run_dir, "frames", with_table="annotations")]
+    ).fetchone()[0]
     counts = [len(by_image.get(i, [])) for i in by_image] + [0] * max(0, frames - len(by_image))
     rates = con.execute(
         "SELECT dataset, avg((verdict = 'accept')::INT), count(*) FROM read_parquet(?) GROUP BY 1 ORDER BY 1",
@@ -153,6 +156,7 @@ def view_report(run_dir: str, images: int = 24, seed: int = 0) -> str:
 <meta http-equiv="Content-Security-Policy" content="default-src 'none'; img-src data:; style-src 'unsafe-inline'">
 <title>OVAL run {esc(os.path.basename(run_dir.rstrip("/")))}</title><style>{STYLE}</style></head><body>
 <h1>OVAL run {esc(run_dir)}</h1>
+{f'<p class="partial"><strong>{esc(banner)}</strong></p>' if banner else ""}
 <p>{esc(config.get("dataset", "?"))}, {esc(config.get("proposer", "?"))} proposals:
 {frames} images, {len(objects)} objects, {accepted} accepted ({share:.1%}).
 Green dot: accepted; red cross: rejected;
@@ -164,10 +168,12 @@ hover a marker for its reason.</p>
 """
 
 
-def write_view(run_dir: str, out: str | None = None, images: int = 24, seed: int = 0) -> str:
+def write_view(
+    run_dir: str, out: str | None = None, images: int = 24, seed: int = 0, banner: str | None = None
+) -> str:
     path = out or os.path.join(run_dir, "reports", "view.html")
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    page = view_report(run_dir, images, seed)
+    page = view_report(run_dir, images, seed, banner)
     with open(path, "w", encoding="utf-8") as f:
         f.write(page)
     return path

@@ -9,7 +9,7 @@ from oval.config import RunConfig
 from oval.pipeline.fingerprint import stage_fingerprints
 from oval.pipeline.run import commit_frames, frame_table
 from oval.pipeline.worker import ShardWorker
-from oval.sharding import RunStore
+from oval.rundir import RunStore
 from oval.stages import STAGES
 
 

@@ -44,7 +44,8 @@ def test_label_writes_the_annotations_table(sparse_run):
     counts = dict(duckdb.sql(f"select verdict, count(*) from '{run_dir}/annotations/*.parquet' group by 1").fetchall())
     assert sum(counts.values()) == len(rows)
     for table_name in ("frames", "proposals", "objects", "descriptions", "judgments", "pools", "annotations"):
-        assert len(list((run_dir / table_name).glob("_shard-*.done.json"))) == 3  # 24 frames / 8 per shard
+        assert len(list((run_dir / "_commits" / table_name).glob("shard-*.json"))) == 3  # 24 frames / 8 per shard
+        assert {p.suffix for p in (run_dir / table_name).iterdir()} == {".parquet"}  # table folders: only Parquet
 
 
 def test_rerun_computes_nothing_and_changes_nothing(sparse_run, demo_root):

@@ -35,13 +35,13 @@ def _config(path: Path, values: dict) -> str:
 
 
 def _markers(run_dir: Path) -> int:
-    return len(glob.glob(f"{run_dir}/*/_shard-*.done.json"))
+    return len(glob.glob(f"{run_dir}/_commits/*/shard-*[0-9].json"))
 
 
 def _committed_at(run_dir: Path) -> dict[str, float]:
     return {
         p.parent.name + "/" + p.name: json.loads(p.read_text())["committed_at"]
-        for p in sorted(run_dir.glob("*/_shard-*.done.json"))
+        for p in sorted(run_dir.glob("_commits/*/shard-*[0-9].json"))
     }
 
 

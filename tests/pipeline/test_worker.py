@@ -8,7 +8,7 @@ import pytest
 from oval.pipeline.fingerprint import stage_fingerprints
 from oval.pipeline.run import plan
 from oval.pipeline.state import shard_state
-from oval.sharding import RunStore, read_failure, read_marker
+from oval.rundir import Markers, RunStore, marker_file, read_failure, read_marker
 from oval.stages.anchor import AnchorStage
 
 from .serial import digests, make_run, run_serial
@@ -69,7 +69,7 @@ def test_plan_finds_truncated_and_bit_flipped_files_and_recomputes_them(clean, d
 
     store, fps = RunStore.open(run.run_dir), stage_fingerprints(run)
     anchor = AnchorStage(run)
-    assert shard_state(store, anchor, 0, fps, deep=False).action == "skip"  # a size check alone misses it
+    assert shard_state(Markers(store), anchor, 0, fps, deep=False).action == "skip"  # a size check alone misses it
     work = plan(store, run, [0, 1], fps)
     assert [c.split(":")[0] for c in work.corrupt] == ["objects/shard-00000", "judgments/shard-00001"]
     assert "sha256" in work.corrupt[0] and "truncated" in work.corrupt[1]
@@ -89,7 +89,7 @@ def test_a_corrupt_input_fails_only_its_shard_and_is_recomputed_next_time(clean,
     data = bytearray(proposals.read_bytes())
     data[-200] ^= 0x01
     proposals.write_bytes(bytes(data))
-    os.remove(tmp_path / "run" / "objects" / "_shard-00001.done.json")  # make anchor read the damaged file
+    os.remove(tmp_path / "run" / marker_file("objects", 1))  # make anchor read the damaged file
 
     outcomes = run_serial(run)  # planless: the worker itself meets the damage when it reads
     anchor = [o for o in outcomes if o["stage"] == "anchor"]

@@ -4,11 +4,12 @@ import json
 import shutil
 
 import duckdb
-import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
 from oval.cli.main import app
+
+from ..rundir.helpers import recommit
 
 runner = CliRunner()
 
@@ -63,11 +64,13 @@ def test_stats_counts_match_the_annotations(demo_run, tmp_path):
 def test_view_is_self_contained_and_escapes_model_text(demo_run, tmp_path):
     run_dir = tmp_path / "run"
     shutil.copytree(demo_run, run_dir)
-    path = run_dir / "annotations" / "shard-00000.parquet"
-    table = pq.read_table(path).to_pylist()
-    table[0]["label"] = '<script>alert("x")</script>'
-    table[0]["reason"] = '"><img src=x onerror=alert(1)>'
-    pq.write_table(pq.read_table(path).from_pylist(table, schema=pq.read_schema(path)), path)
+
+    def hostile(rows):  # what a hostile model answer would commit
+        rows[0]["label"] = '<script>alert("x")</script>'
+        rows[0]["reason"] = '"><img src=x onerror=alert(1)>'
+        return rows
+
+    recommit(run_dir, "annotations", 0, hostile)
     result = runner.invoke(app, ["report", "view", str(run_dir), "--images", "24"])
     assert result.exit_code == 0, result.output
     page = (run_dir / "reports" / "view.html").read_text()

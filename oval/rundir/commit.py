@@ -1,0 +1,221 @@
+"""The commit protocol of a (table, shard): files first (temp file, fsync, rename), then a marker, last.
+
+A shard counts as committed only if its marker parses, names the current fingerprint, and every file it
+lists still has the recorded size (and, when checked deeply, sha256). Readers go through `read_committed`,
+so a truncated, bit-flipped or unmarked file is never read. On object storage (no rename) each PUT is
+atomic and the marker object, written last, is the commit.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import time
+from collections.abc import Iterable
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+from pydantic import ValidationError
+
+from oval.rundir.fence import check_epoch
+from oval.rundir.layout import COMMITS, data_file, failure_file, marker_file, marker_shard
+from oval.rundir.marker import MARKER_VERSION, Failure, FileEntry, Marker, why_invalid
+from oval.rundir.store import RunStore
+
+
+class ShardCorrupt(Exception):
+    """A committed shard no longer matches its marker, or its marker is unreadable."""
+
+
+class BadMarker(ShardCorrupt):
+    """A marker file that is not a marker: torn, not JSON, or JSON of the wrong shape."""
+
+
+def schema_hash(schema: pa.Schema) -> str:
+    return hashlib.sha256(schema.serialize().to_pybytes()).hexdigest()[:16]
+
+
+def encode_parquet(table: pa.Table) -> bytes:
+    sink = io.BytesIO()
+    # Page checksums make a bit flip fail loudly on read instead of decoding garbage.
+    pq.write_table(table, sink, compression="zstd", write_page_checksum=True)
+    return sink.getvalue()
+
+
+def commit_shard(
+    store: RunStore,
+    table: str,
+    shard_id: int,
+    fingerprint: str,
+    files: dict[str, pa.Table | bytes],
+    stats: dict[str, Any],
+    inputs: dict[str, str] | None = None,
+    lineage: list[str] | None = None,
+    epoch: int | None = None,
+) -> Marker:
+    """Commit several files of one (table, shard) under one marker, written last.
+
+    `files` maps a relative path (e.g. 'objects/shard-00003.parquet') to a table (written as Parquet) or to
+    bytes (a text file such as JSONL). `inputs` holds the sha256 of each input shard, `lineage` the versions
+    a merge replaced. With `epoch`, a worker whose driver was superseded writes nothing (`Fenced`).
+    """
+    check_epoch(store, epoch)
+    store.remove(marker_file(table, shard_id))  # an old marker must never vouch for new bytes
+    entries = {}
+    for rel, content in files.items():
+        if isinstance(content, bytes):
+            data, rows, schema = content, content.count(b"\n"), None
+        else:
+            data, rows, schema = encode_parquet(content), content.num_rows, schema_hash(content.schema)
+        store.write_bytes_atomic(rel, data)
+        entries[rel] = FileEntry(
+            path=rel, rows=rows, bytes=len(data), sha256=hashlib.sha256(data).hexdigest(), schema_hash=schema
+        )
+    marker = Marker(
+        version=MARKER_VERSION,
+        table=table,
+        shard_id=shard_id,
+        fingerprint=fingerprint,
+        files=entries,
+        stats=stats,
+        inputs=inputs or {},
+        lineage=lineage or [],
+        epoch=epoch,
+        committed_at=time.time(),
+    )
+    check_epoch(store, epoch)
+    store.write_bytes_atomic(marker_file(table, shard_id), marker.model_dump_json(indent=1).encode())
+    return marker
+
+
+def parse_marker(store: RunStore, rel: str) -> Marker | None:
+    """The marker at `rel`; None when there is none; `BadMarker` (naming the file and why) when unreadable."""
+    try:
+        data = store.read_json(rel)
+    except ValueError as exc:
+        raise BadMarker(f"{exc}") from exc
+    if data is None:
+        return None
+    try:
+        return Marker.model_validate(data)
+    except ValidationError as exc:
+        raise BadMarker(f"{store.path(rel)}: not a commit marker ({why_invalid(exc)})") from exc
+
+
+def read_marker(store: RunStore, table: str, shard_id: int) -> Marker | None:
+    return parse_marker(store, marker_file(table, shard_id))
+
+
+def check_files(store: RunStore, marker: Marker, deep: bool = True) -> str | None:
+    """Why the files a marker lists no longer match it (None when they all do). sha256 only when `deep`."""
+    for rel, entry in marker.files.items():
+        info = store.info(rel)
+        if info.type.name != "File":
+            return f"{rel} is missing"
+        if info.size != entry.bytes:
+            return f"{rel} has {info.size} bytes, its marker says {entry.bytes} (truncated or rewritten)"
+        if deep and hashlib.sha256(store.read_bytes(rel)).hexdigest() != entry.sha256:
+            return f"{rel} does not match its sha256 (changed or corrupt on disk)"
+    return None
+
+
+def read_committed(store: RunStore, rel: str, marker: Marker) -> pa.Table:
+    """Read one file of a committed shard, verifying it against its marker first."""
+    entry = marker.files.get(rel)
+    if entry is None:
+        raise ShardCorrupt(f"{store.path(rel)}: not listed in its marker")
+    try:
+        data = store.read_bytes(rel)
+    except FileNotFoundError as exc:
+        raise ShardCorrupt(f"{store.path(rel)}: missing, although its marker names it") from exc
+    if hashlib.sha256(data).hexdigest() != entry.sha256:
+        raise ShardCorrupt(f"{store.path(rel)}: sha256 does not match its marker (file changed or corrupt)")
+    table = pq.read_table(pa.BufferReader(data), page_checksum_verification=True)
+    if table.num_rows != entry.rows:
+        raise ShardCorrupt(f"{store.path(rel)}: {table.num_rows} rows, marker says {entry.rows}")
+    return table
+
+
+def record_failure(
+    store: RunStore, table: str, shard_id: int, fingerprint: str, error: str, epoch: int | None = None
+) -> None:
+    """Note that a whole (stage, shard) failed; it stays uncommitted and the next run tries it again."""
+    check_epoch(store, epoch)
+    failure = Failure(
+        table=table, shard_id=shard_id, fingerprint=fingerprint, error=error, at=time.time(), epoch=epoch
+    )
+    store.write_bytes_atomic(failure_file(table, shard_id), failure.model_dump_json().encode())
+
+
+def read_failure(store: RunStore, table: str, shard_id: int) -> Failure | None:
+    """The failure record of a (table, shard), None when there is none or it is unreadable (it only informs)."""
+    try:
+        data = store.read_json(failure_file(table, shard_id))
+        return Failure.model_validate(data) if data is not None else None
+    except (ValueError, ValidationError):
+        return None
+
+
+def clear_failure(store: RunStore, table: str, shard_id: int) -> None:
+    store.remove(failure_file(table, shard_id))
+
+
+def drop_shard(store: RunStore, table: str, shard_id: int, also: Iterable[str] = ()) -> None:
+    """Remove a (table, shard): its marker first (so nothing vouches for what follows), then its files.
+
+    The files are those the marker names, the shard's data file, and `also` (e.g. its errors file), so a
+    shard whose marker is unreadable still goes entirely."""
+    try:
+        marker = read_marker(store, table, shard_id)
+    except BadMarker:
+        marker = None
+    store.remove(marker_file(table, shard_id))
+    for rel in {data_file(table, shard_id), *also, *(marker.files if marker else ())}:
+        store.remove(rel)
+    store.remove(failure_file(table, shard_id))
+
+
+def marked_shards(store: RunStore, table: str) -> list[int]:
+    """Shard ids that have a marker file for `table`, from one listing (the markers are not read)."""
+    ids = (marker_shard(name) for name in store.list_dir(f"{COMMITS}/{table}"))
+    return sorted(i for i in ids if i is not None)
+
+
+def remove_temp_files(store: RunStore) -> int:
+    """Delete the temp files that killed writers left behind (dot-prefixed, never read). Returns how many."""
+    if not store.is_local:
+        return 0
+    removed = 0
+    for dirpath, _, names in os.walk(store.root):
+        for name in names:
+            if name.startswith(".") and ".tmp-" in name:
+                os.remove(os.path.join(dirpath, name))
+                removed += 1
+    return removed
+
+
+def write_json(store: RunStore, rel: str, value: Any) -> None:
+    store.write_bytes_atomic(rel, json.dumps(value, indent=1).encode())
+
+
+__all__ = [
+    "BadMarker",
+    "ShardCorrupt",
+    "check_files",
+    "clear_failure",
+    "commit_shard",
+    "drop_shard",
+    "encode_parquet",
+    "marked_shards",
+    "parse_marker",
+    "read_committed",
+    "read_failure",
+    "read_marker",
+    "record_failure",
+    "remove_temp_files",
+    "schema_hash",
+    "write_json",
+]

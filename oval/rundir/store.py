@@ -1,0 +1,111 @@
+"""A run directory on any pyarrow filesystem (local disk or object storage): bytes in, bytes out, atomically."""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from typing import Any
+
+import pyarrow.fs as pafs
+
+from oval.paths import filesystem_for
+
+MAX_JSON_BYTES = 16 * 1024 * 1024  # a marker or run.json larger than this is not one OVAL wrote
+
+
+@dataclass(frozen=True)
+class RunStore:
+    fs: pafs.FileSystem
+    root: str
+
+    @classmethod
+    def open(cls, uri: str, create: bool = True) -> RunStore:
+        fs, path = filesystem_for(uri)
+        if create:
+            fs.create_dir(path, recursive=True)
+        return cls(fs, path.rstrip("/"))
+
+    @property
+    def is_local(self) -> bool:
+        return isinstance(self.fs, pafs.LocalFileSystem)
+
+    def path(self, *parts: str) -> str:
+        return "/".join([self.root, *parts])
+
+    def info(self, rel: str) -> pafs.FileInfo:
+        return self.fs.get_file_info(self.path(rel))
+
+    def exists(self, rel: str) -> bool:
+        return self.info(rel).type == pafs.FileType.File
+
+    def read_bytes(self, rel: str) -> bytes:
+        with self.fs.open_input_stream(self.path(rel)) as f:
+            return f.read()
+
+    def write_bytes_atomic(self, rel: str, data: bytes) -> None:
+        """Write so that `rel` holds either its old content or all of `data`, never a prefix."""
+        target = self.path(rel)
+        parent = target.rsplit("/", 1)[0]
+        self.fs.create_dir(parent, recursive=True)
+        if not self.is_local:
+            with self.fs.open_output_stream(target) as f:  # a PUT is atomic on object stores
+                f.write(data)
+            return
+        # Dot-prefixed: a temp file left by a killed worker stays invisible to pyarrow's discovery and globs.
+        tmp = f"{parent}/.{target.rsplit('/', 1)[1]}.tmp-{os.getpid()}"
+        try:
+            with open(tmp, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, target)
+        except BaseException:
+            # A full disk must not leave a half-written temp file eating the space the user just freed.
+            if os.path.exists(tmp):
+                os.remove(tmp)
+            raise
+        dir_fd = os.open(parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+
+    def remove(self, rel: str) -> None:
+        if self.exists(rel):
+            self.fs.delete_file(self.path(rel))
+
+    def move(self, rel: str, dest: str) -> None:
+        self.fs.create_dir(self.path(dest).rsplit("/", 1)[0], recursive=True)
+        self.fs.move(self.path(rel), self.path(dest))
+
+    def list_dir(self, rel: str) -> list[str]:
+        """Base names in a folder (files and folders), sorted; [] when it does not exist."""
+        selector = pafs.FileSelector(self.path(rel), allow_not_found=True)
+        return sorted(info.base_name for info in self.fs.get_file_info(selector))
+
+    def list_files(self, rel: str, recursive: bool = False) -> list[pafs.FileInfo]:
+        """Files under a folder, with sizes and modification times: one listing, no reads."""
+        selector = pafs.FileSelector(self.path(rel), allow_not_found=True, recursive=recursive)
+        return sorted(
+            (i for i in self.fs.get_file_info(selector) if i.type == pafs.FileType.File), key=lambda i: i.path
+        )
+
+    def rel(self, path: str) -> str:
+        return path[len(self.root) + 1 :] if path.startswith(self.root + "/") else path
+
+    def read_json(self, rel: str) -> Any:
+        """The parsed JSON at `rel`, None when there is no such file; ValueError names the file when it is
+        not JSON (truncated, binary, or too large to be one of OVAL's)."""
+        info = self.info(rel)
+        if info.type != pafs.FileType.File:
+            return None
+        if info.size > MAX_JSON_BYTES:
+            raise ValueError(f"{self.path(rel)}: {info.size} bytes, too large for an OVAL JSON file")
+        try:
+            return json.loads(self.read_bytes(rel))
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ValueError(f"{self.path(rel)}: not valid JSON ({exc})") from exc
+
+
+__all__ = ["RunStore"]

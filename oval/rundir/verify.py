@@ -1,0 +1,62 @@
+"""Verified reads for reports: each file's sha256 checked against its marker, hashed once per change.
+
+Reports read a run's files through DuckDB, which trusts whatever bytes it finds. So before a report reads a
+shard, every file of it is hashed and compared with its marker. Hashing 40k shards on every report would
+cost minutes, so a verified file is remembered in `R/_commits/verified.json` by (path, size, mtime): the
+next report rehashes only files whose size or modification time changed since. A file rewritten with its
+size and mtime both forged back is beyond this cache; `oval status --verify` always rehashes everything.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from typing import Any
+
+from oval.rundir.layout import VERIFIED_FILE
+from oval.rundir.marker import Marker
+from oval.rundir.store import RunStore
+
+
+class VerifyCache:
+    def __init__(self, store: RunStore) -> None:
+        self.store = store
+        self.hashed = 0  # files hashed by this cache (the cost the cache exists to avoid)
+        self._dirty = False
+        try:
+            data = store.read_json(VERIFIED_FILE)
+        except ValueError:
+            data = None  # a torn cache only costs a rehash
+        self._known: dict[str, list[Any]] = data if isinstance(data, dict) else {}
+
+    def check(self, marker: Marker) -> str | None:
+        """Why a file of `marker` does not match it (None when all do), hashing only what changed."""
+        for rel, entry in marker.files.items():
+            info = self.store.info(rel)
+            if info.type.name != "File":
+                return f"{rel} is missing"
+            if info.size != entry.bytes:
+                return f"{rel} has {info.size} bytes, its marker says {entry.bytes} (truncated or rewritten)"
+            stamp = [info.size, info.mtime_ns, entry.sha256]
+            if self._known.get(rel) == stamp:
+                continue
+            self.hashed += 1
+            if hashlib.sha256(self.store.read_bytes(rel)).hexdigest() != entry.sha256:
+                self._known.pop(rel, None)
+                return f"{rel} does not match its sha256 (changed or corrupt on disk)"
+            self._known[rel] = stamp
+            self._dirty = True
+        return None
+
+    def save(self) -> None:
+        """Keep what was verified for the next report; a read-only run directory just is not cached."""
+        if not self._dirty:
+            return
+        try:
+            self.store.write_bytes_atomic(VERIFIED_FILE, json.dumps(self._known).encode())
+        except OSError:
+            pass
+        self._dirty = False
+
+
+__all__ = ["VerifyCache"]

@@ -1,0 +1,78 @@
+"""Config input is bounded and validated; a rejected command leaves nothing behind."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from typer.testing import CliRunner
+
+from oval.cli.main import app
+
+runner = CliRunner()
+
+# Nine levels of ten aliases each: 10^9 strings once expanded, from a file of about 700 bytes.
+BOMB = "a: &a [lol, lol, lol, lol, lol, lol, lol, lol, lol, lol]\n" + "".join(
+    f"{chr(98 + i)}: &{chr(98 + i)} [{', '.join(['*' + chr(97 + i)] * 10)}]\n" for i in range(8)
+)
+
+
+def _label(tmp_path, demo_root, *extra):
+    run_dir = tmp_path / "run"
+    result = runner.invoke(app, ["label", "demo", "--root", demo_root, "--run-dir", str(run_dir), *extra])
+    return result, run_dir
+
+
+def test_a_yaml_bomb_is_refused_at_once_naming_the_file(tmp_path, demo_root):
+    cfg = tmp_path / "bomb.yaml"
+    cfg.write_text(BOMB)
+    started = time.perf_counter()
+    result, run_dir = _label(tmp_path, demo_root, "--config", str(cfg))
+    assert time.perf_counter() - started < 10  # parsing it would take minutes and all memory
+    assert result.exit_code == 2
+    assert f"error: {cfg}: cannot read config: aliases (*a) are not allowed" in result.output
+    assert not run_dir.exists()
+
+
+def test_an_oversized_config_file_is_refused(tmp_path, demo_root):
+    cfg = tmp_path / "huge.yaml"
+    cfg.write_text("# padding\n" * 200_000)
+    result, run_dir = _label(tmp_path, demo_root, "--config", str(cfg))
+    assert result.exit_code == 2 and "a config file may hold at most 1048576" in result.output
+    assert str(cfg) in result.output and not run_dir.exists()
+
+
+@pytest.mark.parametrize(
+    ("yaml_text", "message"),
+    [
+        ("exclude: [1]\n", "exclude: must be a list of file paths, got [1]"),
+        ('exclude: "abc"\n', "exclude: must be a list of file paths, got 'abc'"),
+        ("shard_sise: 5\n", "shard_sise: Extra inputs are not permitted"),
+        ("judge: {reasonin: none}\n", "judge.reasonin: Extra inputs are not permitted"),
+    ],
+)
+def test_a_wrong_config_key_is_one_line_naming_the_file_and_the_key(tmp_path, demo_root, yaml_text, message):
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text(yaml_text)
+    result, run_dir = _label(tmp_path, demo_root, "--config", str(cfg))
+    assert result.exit_code == 2, result.output
+    assert result.output.startswith(f"error: {cfg}: invalid config: ") and message in result.output
+    assert "Traceback" not in result.output and "errors.pydantic.dev" not in result.output
+    assert not run_dir.exists()
+
+
+@pytest.mark.parametrize("limit", ["100000000000000000000000000", "0", "-5"])
+def test_an_absurd_limit_is_a_usage_error_that_leaves_nothing_behind(tmp_path, demo_root, limit):
+    result, run_dir = _label(tmp_path, demo_root, "--limit", limit)
+    assert result.exit_code == 2, result.output
+    assert "limit: Input should be" in result.output and "Traceback" not in result.output
+    assert not run_dir.exists()  # no run directory, so no .lock either
+
+
+def test_a_dataset_with_no_frames_leaves_no_run_directory(tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    run_dir = tmp_path / "run"
+    result = runner.invoke(app, ["label", "folder", "--root", str(empty), "--run-dir", str(run_dir)])
+    assert result.exit_code == 2 and "no images under" in result.output
+    assert not run_dir.exists()
