@@ -273,7 +273,7 @@ def bench_memory(small: int = 50, factor: int = 10) -> None:
     cmd = [*oval, "label", "demo", "--root", str(root), "--run-dir", str(killed), "--limit", str(big)]
     cmd += ["--config", str(TMP / f"instant-{big}.json")]
     shards = -(-big // default_shard)
-    first = _peak_memory(cmd, lambda: len(glob.glob(f"{killed}/_commits/annotations/shard-*[0-9].json")) >= shards // 2)
+    first = _peak_memory(cmd, lambda: len(_markers(killed, "annotations")) >= shards // 2)
     time.sleep(2)  # let the killed Ray's orphaned workers exit (not counted)
     second = _peak_memory(cmd)
     total, clean = first.seconds + second.seconds, label[big].seconds
@@ -287,14 +287,21 @@ def bench_memory(small: int = 50, factor: int = 10) -> None:
     )
 
 
+def _markers(run_dir: Path, table: str) -> list:
+    """The readable commit markers of a table (through the run-directory module, never by path)."""
+    from oval.rundir import Markers, RunStore
+
+    if not run_dir.exists():
+        return []
+    return Markers(RunStore.open(str(run_dir), create=False)).readable([table])
+
+
 def project(run_dir: Path) -> None:
     """OVAL's own CPU-hours per stage at the paper's scale, from the CPU time the zero-cost run's workers used."""
     from oval.stages import STAGES
 
     for stage in STAGES:
-        markers = [
-            json.loads(Path(p).read_text()) for p in glob.glob(f"{run_dir}/_commits/{stage.output_table}/shard-*[0-9].json")
-        ]
+        markers = [m.model_dump() for m in _markers(run_dir, stage.output_table)]
         cpu = sum(m["stats"].get("cpu_seconds", 0.0) for m in markers)
         unit, calls = CALLS[stage.name]
         key = "images" if unit == "image" else "objects"
