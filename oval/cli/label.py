@@ -103,8 +103,10 @@ def fault_lines(faults: list[str], run_dir: str) -> list[str]:
         first, where = sorted(shards)[0]
         more = f" and {len(shards) - 1} more shard(s)" if len(shards) > 1 else ""
         fix = "free space" if "space" in what or "quota" in what else "make it writable"
+        # The file is named only when it lies outside the run directory (e.g. a temp dir on another disk).
+        outside = f" ({where})" if where and not where.startswith(run_dir) else ""
         lines.append(
-            f"error: {what} writing {first}{more} under {run_dir} ({where}); {fix} and run `oval resume {run_dir}`"
+            f"error: {what} writing {first}{more} under {run_dir}{outside}; {fix} and run `oval resume {run_dir}`"
         )
     return lines
 

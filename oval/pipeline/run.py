@@ -45,12 +45,14 @@ from oval.rundir import (
     data_file,
     drop_shard,
     errors_file,
+    file_shard,
     marked_shards,
     marker_file,
     migrate,
     read_committed,
     read_failure,
     read_run_file,
+    record_failure,
     remove_temp_files,
     run_lock,
     set_aside,
@@ -320,6 +322,21 @@ def _tidy(store: RunStore, console: Console) -> None:
         console.print(f"[yellow]moved aside a file no commit marker names: {line}[/yellow]", soft_wrap=True)
 
 
+def _record_faults(store: RunStore, faults: list[str], fingerprints: dict[str, str], epoch: int) -> None:
+    """A worker that could not write its shard's failure record left it to the driver: try once more here
+    (the driver may sit on another disk); a fault the disk still refuses is only reported."""
+    for fault in faults:
+        what, shard, _ = (fault.split("\t") + ["", ""])[:3]
+        table, _, name = shard.partition("/")
+        shard_id = file_shard(name + ".")
+        if table not in fingerprints or shard_id is None or read_failure(store, table, shard_id):
+            continue
+        try:
+            record_failure(store, table, shard_id, fingerprints[table], what, epoch)
+        except OSError:
+            pass
+
+
 def label(
     run: RunConfig,
     console: Console | None = None,
@@ -383,6 +400,7 @@ def label(
                 len(work.corrupt),
             )
             summary.faults = sorted({p.split(": ", 1)[1] for p in problems if p.startswith("fault: ")})
+            _record_faults(store, summary.faults, fingerprints, epoch)
             summary.fenced = sum(p.startswith("fenced: ") for p in problems)
             return summary
     except (DatasetError, RunConflict, ValueError):

@@ -60,10 +60,12 @@ class RunStore:
                 f.flush()
                 os.fsync(f.fileno())
             os.replace(tmp, target)
-        except BaseException:
+        except BaseException as exc:
             # A full disk must not leave a half-written temp file eating the space the user just freed.
             if os.path.exists(tmp):
                 os.remove(tmp)
+            if isinstance(exc, OSError) and exc.filename is None:  # a failed flush names no file: name it
+                raise OSError(exc.errno, exc.strerror, target) from exc
             raise
         dir_fd = os.open(parent, os.O_RDONLY)
         try:
