@@ -69,12 +69,12 @@ class Marker(_Record):
 class Failure(_Record):
     """A (stage, shard) that raised as a whole; it stays uncommitted and the next run tries it again."""
 
-    table: str
-    shard_id: int
-    fingerprint: str
-    error: str
-    at: float
-    epoch: int | None = None
+    table: str = Field(description="Table the stage writes.")
+    shard_id: int = Field(ge=0, description="Shard number.")
+    fingerprint: str = Field(description="The table's fingerprint when it failed (a new config retries anew).")
+    error: str = Field(description="The exception and its traceback.")
+    at: float = Field(description="Unix time of the failure.")
+    epoch: int | None = Field(default=None, description="Lock epoch of the driver whose worker failed.")
 
     @property
     def first_line(self) -> str:

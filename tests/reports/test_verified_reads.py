@@ -110,6 +110,7 @@ def test_objects_per_image_of_a_partial_run_divides_by_the_frames_that_have_anno
 
 
 def test_a_second_report_on_an_unchanged_run_rehashes_nothing(run_dir):
+    (run_dir / "_commits" / "verified.json").unlink(missing_ok=True)  # the shared run was reported on before
     _CACHES.clear()
     table_files(str(run_dir), "annotations")
     assert _CACHES[str(run_dir)].hashed == 6  # a data and an errors file per shard, each hashed once

@@ -117,3 +117,12 @@ def test_a_worker_of_an_older_epoch_cannot_commit(tmp_path):
     marker = read_marker(store, "objects", 0)
     assert marker.fingerprint == "fp1" and marker.epoch == old  # nothing of the fenced commit landed
     assert json.loads((tmp_path / "_commits" / "epoch.json").read_text())["epoch"] == new
+
+
+def test_the_run_directory_reference_is_generated_from_the_models():
+    from pathlib import Path
+
+    from oval.rundir.reference import render
+
+    doc = Path(__file__).parents[2] / "docs" / "run-directory.md"
+    assert doc.read_text() == render(), "stale: run `python -m oval.rundir.reference > docs/run-directory.md`"
