@@ -521,33 +521,29 @@ def bench_verified(shards: int = 2000, rows_per_shard: int = 263) -> None:
     store.write_bytes_atomic("run.json", record_run.model_dump_json().encode())
     made = time.perf_counter() - started
 
-    def timed() -> float:
+    def timed(folder: Path) -> float:
         runs._CACHES.clear()  # a new process: only the cache file in the run directory is kept
         started = time.perf_counter()
-        assert not runs.incomplete([str(run_dir)])
-        stats_report([str(run_dir)])
+        with runs.one_snapshot():  # as the CLI runs a report
+            assert not runs.incomplete([str(folder)])
+            stats_report([str(folder)])
         return time.perf_counter() - started
 
     store.remove(VERIFIED_FILE)
-    cold = timed()
-    warm = timed()
-    files = [str(p) for p in sorted((run_dir / "annotations").glob("*.parquet"))]
-    frame_files = [str(p) for p in sorted((run_dir / "frames").glob("*.parquet"))]
-    started = time.perf_counter()
-    con = duckdb.connect()
-    con.execute("SELECT dataset, verdict, count(*) FROM read_parquet(?) GROUP BY ALL", [files]).fetchall()
-    con.execute("SELECT dataset, count(*) FROM read_parquet(?) GROUP BY ALL", [frame_files]).fetchall()
-    con.execute(
-        "SELECT reason, count(*) AS n FROM read_parquet(?) WHERE verdict = 'reject' "
-        "GROUP BY 1 ORDER BY n DESC LIMIT 3",
-        [files],
-    ).fetchall()
-    bare = time.perf_counter() - started
+    cold = timed(run_dir)
+    warm = timed(run_dir)
+    # The same report unverified: the same Parquet files in a folder with no run.json (read as another tool's
+    # output, every file taken as it is), which is what reports did before they checked sha256.
+    bare_dir = TMP / "unverified"
+    shutil.rmtree(bare_dir, ignore_errors=True)
+    for table in ("frames", "annotations"):
+        shutil.copytree(run_dir / table, bare_dir / table)
+    bare = timed(bare_dir)
     size = sum(p.stat().st_size for p in (run_dir).rglob("*.parquet")) / 2**20
     detail = (
         f"{shards} shards x {rows_per_shard} objects ({shards * rows_per_shard / 1e3:.0f} k objects, "
-        f"{size:.0f} MiB of Parquet, {2 * shards} files hashed cold); warm {warm:.2f} s, "
-        f"unverified DuckDB queries {bare:.2f} s; run made in {made:.0f} s"
+        f"{size:.0f} MiB of Parquet, {2 * shards} files hashed cold); cold {cold:.2f} s, warm {warm:.2f} s, "
+        f"the same report unverified {bare:.2f} s; run made in {made:.0f} s"
     )
     record("report stats, cold verification cache (seconds)", cold, "cost, no target", True, detail)
     record("report stats, warm verification cache (seconds)", warm, "cost, no target", True, detail)

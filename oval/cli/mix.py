@@ -110,8 +110,10 @@ def mix_command(
         fail(ValueError("--out is required: the mixture folder to write"))
     from oval.cli.reports import check_complete
     from oval.pipeline.mix import build_mixture
+    from oval.reports.runs import one_snapshot
 
-    check_complete(runs, allow_partial)
+    with one_snapshot():
+        check_complete(runs, allow_partial)
     try:
         values = load_config_file(config) if config else {}
         values.update({k: v for k, v in {"weighting": weighting, "seed": seed}.items() if v is not None})

@@ -11,12 +11,19 @@ from rich.table import Table
 
 from oval.reports.agreement import AgreementReport, fmt, golden_report, write_report
 from oval.reports.metrics import METRICS
-from oval.reports.runs import PartialRun, ReportError, require_complete
+from oval.reports.runs import PartialRun, ReportError, one_snapshot, require_complete
 
 golden_app = typer.Typer(help="Golden sets: human verdicts to measure the judge against.", no_args_is_help=True)
 report_app = typer.Typer(help="Reports over runs and golden sets, computed with DuckDB.", no_args_is_help=True)
 
 DEMO_RUNS = ["runs/demo-sparse", "runs/demo-dense"]
+
+
+@golden_app.callback()
+@report_app.callback()
+def _snapshot(ctx: typer.Context) -> None:
+    """Each report reads one snapshot of its runs' markers: the shards it checks are the shards it reads."""
+    ctx.with_resource(one_snapshot())
 
 
 ALLOW_PARTIAL = typer.Option(

@@ -8,8 +8,10 @@ counted. A run that is not complete is named by `incomplete()`; the CLI refuses 
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import os
+from collections.abc import Iterator
 from typing import Any
 
 from oval.rundir import RunConflict, RunDir, VerifyCache
@@ -24,15 +26,34 @@ class PartialRun(ReportError):
 
 
 _CACHES: dict[str, VerifyCache] = {}  # one verification cache per run in this process
+_SNAPSHOT: dict[str, RunDir] | None = None  # set inside `one_snapshot()`
+
+
+@contextlib.contextmanager
+def one_snapshot() -> Iterator[None]:
+    """Inside, every `open_run` of a path returns the same `RunDir`: each marker is read once per report, and
+    the shards a report reads are exactly the ones its completeness check saw."""
+    global _SNAPSHOT
+    outer, _SNAPSHOT = _SNAPSHOT, {} if _SNAPSHOT is None else _SNAPSHOT
+    try:
+        yield
+    finally:
+        _SNAPSHOT = outer
 
 
 def open_run(run_dir: str) -> RunDir:
     if not os.path.isdir(run_dir):
         raise ReportError(f"{run_dir}: no such run directory")
+    key = os.path.abspath(run_dir)
+    if _SNAPSHOT is not None and key in _SNAPSHOT:
+        return _SNAPSHOT[key]
     try:
-        return RunDir.open(run_dir)
+        rd = RunDir.open(run_dir)
     except RunConflict as exc:
         raise ReportError(str(exc)) from exc
+    if _SNAPSHOT is not None:
+        _SNAPSHOT[key] = rd
+    return rd
 
 
 def _cache(rd: RunDir) -> VerifyCache:
@@ -114,6 +135,7 @@ __all__ = [
     "ReportError",
     "anchor_method",
     "incomplete",
+    "one_snapshot",
     "open_run",
     "require_complete",
     "run_meta",
