@@ -23,14 +23,14 @@ def print_status(status: RunStatus, console: Console) -> None:
         table.add_row(s.stage, f"{s.done}/{s.shards}", str(s.failed), str(s.pending), str(s.rows), kinds, why)
     console.print(table)
     for line in status.failed_shards:
-        console.print(f"[red]failed[/red] {line}")
+        console.print(f"[red]failed[/red] {line}", highlight=False)
     for line in status.corrupt:
-        console.print(f"[yellow]corrupt[/yellow] {line}")
+        console.print(f"[yellow]corrupt[/yellow] {line}", highlight=False)
     for rel in status.unnamed[:20]:
-        console.print(f"[yellow]not committed[/yellow] {rel}: no commit marker names this file")
+        console.print(f"[yellow]not committed[/yellow] {rel}: no commit marker names this file", highlight=False)
     if len(status.unnamed) > 20:
         console.print(f"[yellow]not committed[/yellow] ... and {len(status.unnamed) - 20} more")
-    console.print(status.next_step())
+    console.print(status.next_step(), highlight=False)
 
 
 def status_command(

@@ -315,11 +315,14 @@ def _tidy(store: RunStore, console: Console) -> None:
         console.print(
             f"[yellow]moved {moved} commit marker(s) of an older OVAL to {store.path(COMMITS)}/[/yellow]",
             soft_wrap=True,
+            highlight=False,
         )
     remove_temp_files(store)
     named = Markers(store).readable(["frames", *TABLES])
     for line in set_aside(store, unnamed_files(store, TABLE_FOLDERS, named)):
-        console.print(f"[yellow]moved aside a file no commit marker names: {line}[/yellow]", soft_wrap=True)
+        console.print(
+            f"[yellow]moved aside a file no commit marker names: {line}[/yellow]", soft_wrap=True, highlight=False
+        )
 
 
 def _record_faults(store: RunStore, faults: list[str], fingerprints: dict[str, str], epoch: int) -> None:
@@ -369,7 +372,7 @@ def label(
             )
             work = plan(store, run, candidates, fingerprints, retry_failed or failed_only)
             for problem in work.corrupt:
-                console.print(f"[yellow]recomputing {problem}[/yellow]", soft_wrap=True)
+                console.print(f"[yellow]recomputing {problem}[/yellow]", soft_wrap=True, highlight=False)
             problems: list[str] = []
             if work.stages_to_run:
                 tables = {s.output_table: s.name for s in STAGES if s.name in work.stages_to_run}

@@ -49,14 +49,14 @@ class RunStatus:
         return all(s.done == s.shards for s in self.stages)
 
     def next_step(self) -> str:
-        if self.unnamed:
-            return (
-                f"{len(self.unnamed)} file(s) in table folders that no commit marker names (a glob would read "
-                f"them): `oval resume {self.run_dir}` removes interrupted outputs and moves the rest aside"
-            )
         if not self.complete:
             left = max(s.shards - s.done for s in self.stages)
             return f"{left} shard(s) not finished: run `oval resume {self.run_dir}`"
+        if self.unnamed:
+            return (
+                f"{len(self.unnamed)} file(s) in table folders that no commit marker names (a glob would read "
+                f"them): `oval resume {self.run_dir}` moves them aside"
+            )
         if self.records_failed:
             return (
                 f"complete; {self.records_failed} record(s) failed: `oval resume {self.run_dir} --failed-only` "

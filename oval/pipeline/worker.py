@@ -146,7 +146,7 @@ class ShardWorker:
         try:
             state = shard_state(Markers(self.store), stage, shard_id, self.fingerprints, self.retry_failed)
         except OSError as exc:  # the run directory itself is unreadable: the driver reports it
-            return self._fault(shard_id, "plan", exc)
+            return self._fault(shard_id, stage.output_table, exc)
         outcome = {"shard_id": shard_id, "stage": stage.name, "action": state.action, "reason": state.reason}
         if state.action in ("skip", "blocked"):
             return outcome
