@@ -26,7 +26,14 @@ def image_uri(root: str, rel: str) -> str:
     return f"{root.rstrip('/')}/{rel}" if "://" in root else os.path.join(root, rel)
 
 
-def mix_shard(unit: dict[str, Any], cfg: MixConfig, factors: dict[str, float], out: str, fingerprint: str) -> int:
+def mix_shard(
+    unit: dict[str, Any],
+    cfg: MixConfig,
+    factors: dict[str, float],
+    out: str,
+    fingerprint: str,
+    epoch: int | None = None,
+) -> int:
     """Build and commit mixture shard `unit['index']` from one run's annotations shard; returns its examples."""
     store = RunStore.open(out)
     marker = Markers(store).current(EXAMPLES, unit["index"], fingerprint)
@@ -64,6 +71,7 @@ def mix_shard(unit: dict[str, Any], cfg: MixConfig, factors: dict[str, float], o
             conversations_file(unit["index"]): lines,
         },
         {"rows": len(examples), "images": len(by_image), "source": f"{unit['run']}#{unit['shard_id']}"},
+        epoch=epoch,
     )
     return len(examples)
 

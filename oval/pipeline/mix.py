@@ -26,7 +26,7 @@ from oval.pipeline.progress import MarkerProgress
 from oval.pipeline.quiet import native_stderr_to
 from oval.reports.db import report_connection
 from oval.reports.runs import ReportError, open_run, table_files
-from oval.rundir import LOGS, Markers, RunStore, drop_shard, marked_shards, migrate
+from oval.rundir import LOGS, Markers, RunStore, begin_epoch, drop_shard, marked_shards, migrate, run_lock
 
 MANIFEST = "manifest.json"
 
@@ -69,10 +69,10 @@ def _images_per_dataset(run_dirs: list[str]) -> dict[str, int]:
 
 
 def _mix_batch(
-    batch: dict[str, np.ndarray], cfg_json: str, factors: dict[str, float], out: str, fingerprint: str
+    batch: dict[str, np.ndarray], cfg_json: str, factors: dict[str, float], out: str, fingerprint: str, epoch: int
 ) -> dict[str, Any]:
     cfg = MixConfig.model_validate_json(cfg_json)
-    counts = [mix_shard(json.loads(str(u)), cfg, factors, out, fingerprint) for u in batch["unit"]]
+    counts = [mix_shard(json.loads(str(u)), cfg, factors, out, fingerprint, epoch) for u in batch["unit"]]
     return {"examples": np.array(counts)}
 
 
@@ -99,51 +99,58 @@ def build_mixture(
         length=32,
     )
     store = RunStore.open(out)
-    migrate(store)
-    markers = Markers(store)
-    for shard in marked_shards(store, EXAMPLES):  # a different recipe or input: its shards must not mix with these
-        if not markers.current(EXAMPLES, shard, fingerprint) or shard >= len(units):
-            drop_shard(store, EXAMPLES, shard, also=[conversations_file(shard)])
-            markers.forget(EXAMPLES, shard)
-    pending = [u for u in units if not markers.current(EXAMPLES, u["index"], fingerprint)]
-    if pending:
-        with native_stderr_to(os.path.join(store.root, LOGS, "ray.log")) as terminal:
-            init_ray(ray_address)
-            ctx = ray.data.DataContext.get_current()
-            ctx.enable_progress_bars = False
-            ctx.print_on_execution_start = False
-            live = Console(file=terminal, force_terminal=console.is_terminal, width=console.width)
-            with MarkerProgress(store, {EXAMPLES: "mix"}, {EXAMPLES: fingerprint}, [u["index"] for u in units], live):
-                ds = ray.data.from_items([{"unit": json.dumps(u)} for u in pending], override_num_blocks=len(pending))
-                ds = ds.map_batches(
-                    _mix_batch,
-                    batch_size=1,
-                    num_cpus=0.5,
-                    fn_kwargs={
-                        "cfg_json": cfg.model_dump_json(),
-                        "factors": factors,
-                        "out": store.root,
-                        "fingerprint": fingerprint,
-                    },
-                )
-                for _ in ds.iter_rows():
-                    pass
-    from oval.mixtures.stats import mixture_stats
+    with run_lock(store):  # one writer per mixture folder; its workers are fenced by the epoch
+        epoch = begin_epoch(store)
+        migrate(store)
+        markers = Markers(store)
+        for shard in marked_shards(store, EXAMPLES):  # a different recipe or input: its shards must not mix with these
+            if not markers.current(EXAMPLES, shard, fingerprint) or shard >= len(units):
+                drop_shard(store, EXAMPLES, shard, also=[conversations_file(shard)])
+                markers.forget(EXAMPLES, shard)
+        pending = [u for u in units if not markers.current(EXAMPLES, u["index"], fingerprint)]
+        if pending:
+            with native_stderr_to(os.path.join(store.root, LOGS, "ray.log")) as terminal:
+                init_ray(ray_address)
+                ctx = ray.data.DataContext.get_current()
+                ctx.enable_progress_bars = False
+                ctx.print_on_execution_start = False
+                live = Console(file=terminal, force_terminal=console.is_terminal, width=console.width)
+                with MarkerProgress(
+                    store, {EXAMPLES: "mix"}, {EXAMPLES: fingerprint}, [u["index"] for u in units], live
+                ):
+                    ds = ray.data.from_items(
+                        [{"unit": json.dumps(u)} for u in pending], override_num_blocks=len(pending)
+                    )
+                    ds = ds.map_batches(
+                        _mix_batch,
+                        batch_size=1,
+                        num_cpus=0.5,
+                        fn_kwargs={
+                            "cfg_json": cfg.model_dump_json(),
+                            "factors": factors,
+                            "out": store.root,
+                            "fingerprint": fingerprint,
+                            "epoch": epoch,
+                        },
+                    )
+                    for _ in ds.iter_rows():
+                        pass
+        from oval.mixtures.stats import mixture_stats
 
-    manifest = {
-        "oval_version": __version__,
-        "recipe": cfg.model_dump(mode="json"),
-        "seed": cfg.seed,
-        "fingerprint": fingerprint,
-        "inputs": inputs,
-        "images_per_dataset": images,
-        "factors": factors,
-        "shards": len(units),
-        "shards_computed": len(pending),
-        "seconds": round(time.perf_counter() - started, 2),
-    }
-    manifest["stats"] = mixture_stats(store.root, manifest)
-    store.write_bytes_atomic(MANIFEST, json.dumps(manifest, indent=1).encode())
+        manifest = {
+            "oval_version": __version__,
+            "recipe": cfg.model_dump(mode="json"),
+            "seed": cfg.seed,
+            "fingerprint": fingerprint,
+            "inputs": inputs,
+            "images_per_dataset": images,
+            "factors": factors,
+            "shards": len(units),
+            "shards_computed": len(pending),
+            "seconds": round(time.perf_counter() - started, 2),
+        }
+        manifest["stats"] = mixture_stats(store.root, manifest)
+        store.write_bytes_atomic(MANIFEST, json.dumps(manifest, indent=1).encode())
     return manifest
 
 
