@@ -109,12 +109,13 @@ def build_mixture(
                 markers.forget(EXAMPLES, shard)
         pending = [u for u in units if not markers.current(EXAMPLES, u["index"], fingerprint)]
         if pending:
+            interactive, width = console.is_terminal, console.width  # before fd 2 points at the log file
             with native_stderr_to(os.path.join(store.root, LOGS, "ray.log")) as terminal:
                 init_ray(ray_address)
                 ctx = ray.data.DataContext.get_current()
                 ctx.enable_progress_bars = False
                 ctx.print_on_execution_start = False
-                live = Console(file=terminal, force_terminal=console.is_terminal, width=console.width)
+                live = Console(file=terminal, force_terminal=interactive, width=width)
                 with MarkerProgress(
                     store, {EXAMPLES: "mix"}, {EXAMPLES: fingerprint}, [u["index"] for u in units], live
                 ):

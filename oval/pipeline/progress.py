@@ -1,6 +1,8 @@
-"""A live funnel drawn from the commit markers: per stage, shards committed, rows out, records failed.
+"""Live progress drawn from the commit markers: per stage, shards committed, rows out, records failed, ETA.
 
-Reading markers (not Ray internals) means progress works the same on a cluster and survives restarts.
+Reading markers (not Ray internals) means progress works the same on a cluster and survives restarts. On a
+terminal it is a live table of bars; anywhere else (a log file, CI, a pipe) it is one plain line per
+stage every `plain_every` seconds and at the end, so a log shows how far a run got.
 """
 
 from __future__ import annotations
@@ -10,7 +12,14 @@ import time
 from typing import Any
 
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 
 from oval.rundir import Markers, RunStore
 
@@ -25,27 +34,46 @@ class MarkerProgress:
         console: Console,
         to_run: list[int] | None = None,
         interval: float = 0.5,
+        plain_every: float = 10.0,
     ) -> None:
         self.store, self.tables, self.fingerprints, self.shard_ids = store, tables, fingerprints, shard_ids
-        self.interval = interval
+        self.console = console
+        self.interval, self.plain_every = interval, plain_every
+        self.live = console.is_terminal
         # A shard being recomputed still has its old marker until its new one lands: count it only once the
         # marker is newer than this run, so the bars show this run's work rather than the previous one's.
         self.to_run = set(shard_ids if to_run is None else to_run)
         self.since = time.time()
         self.done: dict[str, dict[int, dict[str, Any]]] = {t: {} for t in tables}
         self._stop = threading.Event()
+        self._last_plain = 0.0
+        # Narrow terminals drop the bar first, so the counts and the times always fit.
+        bar = [BarColumn(bar_width=None if console.width >= 120 else 12)] if console.width >= 90 else []
         self.progress = Progress(
-            TextColumn("{task.description:<10}"),
-            BarColumn(),
+            TextColumn("{task.description:<9}"),
+            *bar,
             MofNCompleteColumn(),
             TextColumn("{task.fields[info]}"),
             TimeElapsedColumn(),
+            TextColumn("eta"),
+            TimeRemainingColumn(),
             console=console,
             transient=False,
+            disable=not self.live,
         )
         self.task_ids = {
             t: self.progress.add_task(stage, total=len(shard_ids), info="") for t, stage in tables.items()
         }
+
+    def _info(self, table: str) -> str:
+        stats = list(self.done[table].values())
+        rows = sum(s.get("rows", 0) for s in stats)
+        errors = sum(s.get("errors", 0) for s in stats)
+        info = f"rows {rows:>7}  failed {errors:>5}"
+        if table in ("judgments", "annotations"):
+            accepted, rejected = (sum(s.get(k, 0) for s in stats) for k in ("accept", "reject"))
+            info += f"  accept {accepted:>6}  reject {rejected:>6}"
+        return info
 
     def poll(self, final: bool = False) -> None:
         markers = Markers(self.store)
@@ -58,14 +86,13 @@ class MarkerProgress:
                     continue
                 if final or shard_id not in self.to_run or marker.committed_at >= self.since:
                     seen[shard_id] = marker.stats
-            stats = list(seen.values())
-            rows = sum(s.get("rows", 0) for s in stats)
-            errors = sum(s.get("errors", 0) for s in stats)
-            info = f"rows {rows:>6}  failed {errors:>4}"
-            if table in ("judgments", "annotations"):
-                accepted, rejected = (sum(s.get(k, 0) for s in stats) for k in ("accept", "reject"))
-                info += f"  accept {accepted:>5}  reject {rejected:>5}"
-            self.progress.update(self.task_ids[table], completed=len(seen), info=info)
+            self.progress.update(self.task_ids[table], completed=len(seen), info=self._info(table))
+        if not self.live and (final or time.monotonic() - self._last_plain >= self.plain_every):
+            self._last_plain = time.monotonic()
+            elapsed = time.time() - self.since
+            for table, stage in self.tables.items():
+                line = f"{stage:<9} {len(self.done[table]):>6}/{len(self.shard_ids)} shards  {self._info(table)}"
+                self.console.print(f"{line}  {elapsed:6.0f} s", highlight=False, soft_wrap=True)
 
     def _loop(self) -> None:
         while not self._stop.wait(self.interval):
@@ -73,6 +100,7 @@ class MarkerProgress:
 
     def __enter__(self) -> MarkerProgress:
         self.progress.start()
+        self._last_plain = time.monotonic()  # the first plain lines after `plain_every`, not at 0/N
         self.poll()
         self._thread = threading.Thread(target=self._loop, daemon=True)
         self._thread.start()

@@ -378,9 +378,18 @@ def label(
                 tables = {s.output_table: s.name for s in STAGES if s.name in work.stages_to_run}
                 # Ray's native log goes beside the run when it is local; on object storage, to the temp dir.
                 log_dir = os.path.join(store.root, LOGS) if store.is_local else tempfile.gettempdir()
+                # Asked before fd 2 is redirected: inside, stderr is the log file and never a terminal.
+                interactive, width = console.is_terminal, console.width
+                where = run.ray_address or os.environ.get("RAY_ADDRESS") or "a local Ray instance"
+                console.print(
+                    f"{len(work.shards_to_run)} of {len(shard_ids)} shards to compute; starting {where} and "
+                    f"{len(work.stages_to_run)} stage worker pool(s)...",
+                    highlight=False,
+                    soft_wrap=True,
+                )
                 with native_stderr_to(os.path.join(log_dir, "ray.log")) as terminal:
                     live = (
-                        Console(file=terminal, force_terminal=console.is_terminal, width=console.width)
+                        Console(file=terminal, force_terminal=interactive, width=width)
                         if console.file is sys.stderr
                         else console
                     )

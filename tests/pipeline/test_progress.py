@@ -1,0 +1,62 @@
+"""What a person sees while a run works: live bars on a terminal, plain lines in a log."""
+
+from __future__ import annotations
+
+import os
+import pty
+import re
+import select
+import subprocess
+import sys
+import time
+
+ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
+
+
+def _label_cmd(demo_root: str, run_dir) -> list[str]:
+    return [sys.executable, "-m", "oval.cli.main", "label", "demo", "--root", demo_root, "--run-dir", str(run_dir),
+            "--limit", "24", "--shard-size", "4"]  # fmt: skip
+
+
+def test_progress_is_drawn_live_on_a_terminal_and_advances(demo_root, tmp_path):
+    controller, terminal = pty.openpty()
+    env = {**os.environ, "COLUMNS": "100", "LINES": "40", "TERM": "xterm-256color"}
+    proc = subprocess.Popen(
+        _label_cmd(demo_root, tmp_path / "run"), stdin=terminal, stdout=terminal, stderr=terminal, env=env
+    )
+    os.close(terminal)
+    chunks: list[tuple[float, str]] = []
+    while True:
+        ready, _, _ = select.select([controller], [], [], 0.2)
+        if ready:
+            try:
+                data = os.read(controller, 65536)
+            except OSError:  # the child closed the terminal
+                break
+            if not data:
+                break
+            chunks.append((time.monotonic(), data.decode("utf-8", "replace")))
+        elif proc.poll() is not None:
+            break
+    ended = time.monotonic()
+    proc.wait()
+    os.close(controller)
+    assert proc.returncode == 0, "".join(c for _, c in chunks)[-3000:]
+    text = ANSI.sub("", "".join(c for _, c in chunks))
+    assert "starting a local Ray instance" in text
+    # Frames of the live table arrive while the run works, not all at once when it ends.
+    summary_at = next(t for t, c in chunks if "OVAL run:" in c)
+    frames = [(t, ANSI.sub("", c)) for t, c in chunks if "annotate" in ANSI.sub("", c) and t < summary_at]
+    assert frames and summary_at - frames[0][0] > 1.0, "no progress before the summary"
+    counts = {int(m) for _, c in frames for m in re.findall(r"propose\s.*?(\d+)/6", c)}
+    assert len(counts) >= 2 and max(counts) == 6, f"propose never advanced: {sorted(counts)}"
+    assert ended - summary_at < 5
+    assert "eta" in text
+
+
+def test_progress_is_plain_lines_when_stderr_is_not_a_terminal(demo_root, tmp_path):
+    result = subprocess.run(_label_cmd(demo_root, tmp_path / "run"), capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert not ANSI.search(result.stderr), "escape codes in a log"
+    lines = [line for line in result.stderr.splitlines() if line.startswith("annotate ")]
+    assert lines and re.match(r"annotate\s+6/6 shards  rows\s+\d+  failed\s+0  accept\s+\d+  reject\s+\d+", lines[-1])
