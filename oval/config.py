@@ -306,35 +306,67 @@ def load_config_file(path: str) -> dict[str, Any]:
     return data
 
 
-def validate_run_config(values: dict[str, Any], source: str) -> RunConfig:
-    """`RunConfig` from `values`; a ValueError names `source` (the config file or the command line) and each
-    wrong key on its own line, instead of pydantic's dump."""
+def validate_run_config(values: dict[str, Any], source: str, flags: set[str] = frozenset()) -> RunConfig:
+    """`RunConfig` from `values`; a ValueError names where each wrong value came from (the command-line flag,
+    or `source`, the config file) and what was wrong, instead of pydantic's dump."""
     try:
         return RunConfig.model_validate(values)
     except ValidationError as exc:
-        lines = [f"{'.'.join(str(p) for p in e['loc']) or 'config'}: {e['msg']}" for e in exc.errors()]
-        raise ValueError(f"{source}: invalid config: " + "; ".join(lines)) from None
+        parts = []
+        for e in exc.errors():
+            key = str(e["loc"][0]) if e["loc"] else ""
+            if key in flags and len(e["loc"]) == 1:
+                parts.append(_explain(e, f"--{key.replace('_', '-')}"))
+            else:
+                parts.append(f"{source}: {_explain(e)}")
+        raise ValueError("invalid config: " + "; ".join(parts)) from None
+
+
+def _explain(error: Any, where: str | None = None) -> str:
+    """One pydantic error as 'key.path: what is wrong (got X)', with a "did you mean" for a misspelt key or
+    choice."""
+    import difflib
+
+    loc = [str(p) for p in error["loc"]]
+    where = where or ".".join(loc) or "config"
+    if error["type"] == "extra_forbidden":
+        model: Any = RunConfig
+        for part in loc[:-1]:  # the model that owns the misspelt key
+            field = model.model_fields.get(part)
+            model = field.annotation if field and isinstance(field.annotation, type) else None
+            if model is None or not issubclass(model, BaseModel):
+                break
+        known = list(model.model_fields) if isinstance(model, type) and issubclass(model, BaseModel) else []
+        guess = difflib.get_close_matches(loc[-1], known, n=1)
+        return f"{where}: unknown key" + (f"; did you mean {'.'.join([*loc[:-1], guess[0]])!r}?" if guess else "")
+    if error["type"] == "literal_error":
+        allowed = [v.strip(" '") for v in error["ctx"]["expected"].replace(" or ", ", ").split(",")]
+        guess = difflib.get_close_matches(str(error["input"]), allowed, n=1)
+        hint = f"; did you mean {guess[0]!r}?" if guess else ""
+        return f"{where}: {error['input']!r} is not one of {', '.join(allowed)}{hint}"
+    return f"{where}: {error['msg']} (got {error['input']!r})"
 
 
 def _path_list(values: dict[str, Any], key: str, source: str) -> list[str]:
     """A list-of-paths key: a list of strings, never a string split into characters or a number."""
     value = values.get(key) or []
     if not isinstance(value, list) or not all(isinstance(p, str) for p in value):
-        raise ValueError(f"{source}: invalid config: {key}: must be a list of file paths, got {value!r}")
+        raise ValueError(f"invalid config: {source}: {key}: must be a list of file paths, got {value!r}")
     return value
 
 
 def build_config(cli_values: dict[str, Any], config_file: str | None = None) -> RunConfig:
     """File values first, then the explicit command-line values on top."""
     values = load_config_file(config_file) if config_file else {}
-    source = config_file or "command line"
+    source = config_file or "config"
+    flags = {k for k, v in cli_values.items() if v is not None}
     values = _merge(values, {k: v for k, v in cli_values.items() if v is not None})
     # Resolved once here, so every Ray worker sees the same absolute locations whatever its working directory.
     for key in ("root", "run_dir"):
         if isinstance(values.get(key), str) and values[key] and "://" not in values[key]:
             values[key] = os.path.abspath(values[key])
     values["exclude"] = [os.path.abspath(p) for p in _path_list(values, "exclude", source)]
-    return validate_run_config(values, source)
+    return validate_run_config(values, source, flags)
 
 
 def overlay_config(base: dict[str, Any], config_file: str | None) -> RunConfig:

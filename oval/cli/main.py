@@ -10,6 +10,21 @@ from oval.cli.reports import golden_app, report_app
 from oval.cli.status import status_command
 
 app = typer.Typer(help="OVAL: open-vocabulary automatic labeling.", no_args_is_help=True, add_completion=False)
+def _version(value: bool) -> None:
+    if value:
+        from oval import __version__
+
+        typer.echo(f"oval {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
+) -> None:
+    """OVAL: open-vocabulary automatic labeling."""
+
+
 app.command("label")(label_command)
 app.command("resume")(resume_command)
 app.command("status")(status_command)

@@ -47,8 +47,9 @@ def test_an_oversized_config_file_is_refused(tmp_path, demo_root):
     [
         ("exclude: [1]\n", "exclude: must be a list of file paths, got [1]"),
         ('exclude: "abc"\n', "exclude: must be a list of file paths, got 'abc'"),
-        ("shard_sise: 5\n", "shard_sise: Extra inputs are not permitted"),
-        ("judge: {reasonin: none}\n", "judge.reasonin: Extra inputs are not permitted"),
+        ("shard_sise: 5\n", "shard_sise: unknown key; did you mean 'shard_size'?"),
+        ("judge: {reasonin: none}\n", "judge.reasonin: unknown key; did you mean 'judge.reasoning'?"),
+        ("judge: {image: plan}\n", "judge.image: 'plan' is not one of plain, annotated; did you mean 'plain'?"),
     ],
 )
 def test_a_wrong_config_key_is_one_line_naming_the_file_and_the_key(tmp_path, demo_root, yaml_text, message):
@@ -56,7 +57,7 @@ def test_a_wrong_config_key_is_one_line_naming_the_file_and_the_key(tmp_path, de
     cfg.write_text(yaml_text)
     result, run_dir = _label(tmp_path, demo_root, "--config", str(cfg))
     assert result.exit_code == 2, result.output
-    assert result.output.startswith(f"error: {cfg}: invalid config: ") and message in result.output
+    assert result.output.startswith("error: invalid config: ") and f"{cfg}: {message}" in result.output
     assert "Traceback" not in result.output and "errors.pydantic.dev" not in result.output
     assert not run_dir.exists()
 
@@ -65,8 +66,19 @@ def test_a_wrong_config_key_is_one_line_naming_the_file_and_the_key(tmp_path, de
 def test_an_absurd_limit_is_a_usage_error_that_leaves_nothing_behind(tmp_path, demo_root, limit):
     result, run_dir = _label(tmp_path, demo_root, "--limit", limit)
     assert result.exit_code == 2, result.output
-    assert "limit: Input should be" in result.output and "Traceback" not in result.output
+    assert "error: invalid config: --limit: Input should be" in result.output and f"(got {limit})" in result.output
+    assert "Traceback" not in result.output
     assert not run_dir.exists()  # no run directory, so no .lock either
+
+
+def test_a_misspelt_choice_on_the_command_line_names_the_flag_and_suggests(tmp_path, demo_root):
+    result, run_dir = _label(tmp_path, demo_root, "--proposer", "dnese")
+    assert result.exit_code == 2
+    assert (
+        result.output
+        == "error: invalid config: --proposer: 'dnese' is not one of sparse, dense; did you mean 'dense'?\n"
+    )
+    assert not run_dir.exists()
 
 
 def test_a_dataset_with_no_frames_leaves_no_run_directory(tmp_path):

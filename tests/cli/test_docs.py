@@ -54,3 +54,10 @@ def test_readme_documents_every_column_and_config_key():
         for name, info in model.model_fields.items():
             if not (isinstance(info.annotation, type) and issubclass(info.annotation, BaseModel)):
                 assert f"{name}` |" in readme, f"{model.__name__}.{name}"
+
+
+def test_version_is_printed():
+    from oval import __version__
+
+    result = runner.invoke(app, ["--version"])
+    assert result.exit_code == 0 and result.output == f"oval {__version__}\n"
