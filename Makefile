@@ -17,7 +17,7 @@ LABEL_ARGS := --proposer $(PROPOSER) $(if $(LIMIT),--limit $(LIMIT)) $(if $(DATA
 	$(if $(RUN_DIR),--run-dir $(RUN_DIR)) $(if $(FRAME_STEP),--frame-step $(FRAME_STEP)) \
 	$(if $(MODELS),--adapters real --models-config $(MODELS))
 
-.PHONY: install label resume status golden-demo judge-ablation mix check-models bench test lint format clean
+.PHONY: install label resume status golden-demo judge-ablation mix check-models bench docs test lint format clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -66,6 +66,10 @@ check-models: install
 bench: install
 	$(BIN)/oval label demo --proposer dense
 	$(BIN)/python bench/run.py
+
+# The generated references (configuration keys, table schemas, run-directory records) from the models.
+docs: install
+	$(BIN)/python -m oval.reference
 
 test: install
 	$(BIN)/pytest

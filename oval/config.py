@@ -1,7 +1,8 @@
 """Run configuration: one frozen pydantic model per stage, composed into `RunConfig`.
 
-Every field has a description (the README's configuration table is generated from them) and unknown keys
-are errors. A stage's config enters its fingerprint, so changing it recomputes that stage and what follows.
+Every field has a description (docs/configuration.md is generated from them by `python -m oval.reference`)
+and unknown keys are errors. A stage's config enters its fingerprint, so changing it recomputes that stage
+and what follows.
 """
 
 from __future__ import annotations

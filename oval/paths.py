@@ -15,6 +15,15 @@ def filesystem_for(uri: str) -> tuple[Any, str]:
     return pafs.LocalFileSystem(), os.path.abspath(uri)
 
 
+def display_path(path: str) -> str:
+    """`path` as a person would type it here: relative when it lies under the working directory."""
+    if "://" in path:
+        return path
+    here = os.getcwd()
+    full = os.path.abspath(path)
+    return os.path.relpath(full, here) if full == here or full.startswith(here + os.sep) else full
+
+
 class UnsafePath(ValueError):
     """A relative path from a table or index that is absolute or escapes its root."""
 
@@ -32,4 +41,4 @@ def resolve_inside(root: str, rel: str, what: str = "path") -> str:
     return full
 
 
-__all__ = ["UnsafePath", "filesystem_for", "resolve_inside"]
+__all__ = ["UnsafePath", "display_path", "filesystem_for", "resolve_inside"]

@@ -10,6 +10,8 @@ from oval.cli.reports import golden_app, report_app
 from oval.cli.status import status_command
 
 app = typer.Typer(help="OVAL: open-vocabulary automatic labeling.", no_args_is_help=True, add_completion=False)
+
+
 def _version(value: bool) -> None:
     if value:
         from oval import __version__

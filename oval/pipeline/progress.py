@@ -69,11 +69,13 @@ class MarkerProgress:
         stats = list(self.done[table].values())
         rows = sum(s.get("rows", 0) for s in stats)
         errors = sum(s.get("errors", 0) for s in stats)
+        verdicts = table in ("judgments", "annotations")
+        accepted, rejected = (sum(s.get(k, 0) for s in stats) for k in ("accept", "reject"))
+        if self.console.width < 100:  # 80 columns: counts, elapsed and ETA must all fit on one line
+            info = f"{rows:>7} rows {errors:>4} fail"
+            return info + (f" {accepted:>6} acc {rejected:>6} rej" if verdicts else " " * 22)
         info = f"rows {rows:>7}  failed {errors:>5}"
-        if table in ("judgments", "annotations"):
-            accepted, rejected = (sum(s.get(k, 0) for s in stats) for k in ("accept", "reject"))
-            info += f"  accept {accepted:>6}  reject {rejected:>6}"
-        return info
+        return info + (f"  accept {accepted:>6}  reject {rejected:>6}" if verdicts else " " * 30)
 
     def poll(self, final: bool = False) -> None:
         markers = Markers(self.store)

@@ -10,6 +10,7 @@ from collections import Counter
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from oval.paths import display_path
 from oval.pipeline.fingerprint import stage_fingerprints
 from oval.pipeline.run import TABLE_FOLDERS, TABLES, load_run
 from oval.pipeline.state import shard_state
@@ -102,7 +103,9 @@ def run_status(run_dir: str, verify: bool = False) -> RunStatus:
         st.records_failed, st.pending_reasons = dict(kinds), dict(reasons)
         stages.append(st)
     unnamed = unnamed_files(store, TABLE_FOLDERS, markers.readable(["frames", *TABLES]))
-    return RunStatus(store.root, run.dataset, run.proposer, len(shard_ids), stages, failed, corrupt, unnamed)
+    return RunStatus(
+        display_path(store.root), run.dataset, run.proposer, len(shard_ids), stages, failed, corrupt, unnamed
+    )
 
 
 __all__ = ["RunStatus", "StageStatus", "run_status"]

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import duckdb
 
 from oval.config import RunConfig
+from oval.paths import display_path
 from oval.pipeline.state import shard_state
 from oval.rundir import Marker, Markers, RunStore, read_failure, shard_name
 from oval.stages import STAGES
@@ -103,7 +104,7 @@ def summarize(
     failed_images = sum(failed.get("propose", {}).values())
     seconds = {s.name: round(sum(m.stats.get("seconds", 0.0) for m in complete[s.output_table]), 2) for s in stages}
     return RunSummary(
-        run_dir=store.root,
+        run_dir=display_path(store.root),
         images=images,
         images_labeled=labeled,
         objects=objects,

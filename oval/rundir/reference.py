@@ -1,4 +1,4 @@
-"""`docs/run-directory.md`, generated from the record models (`python -m oval.rundir.reference`).
+"""`docs/reference/run-directory.md`, generated from the record models (by `python -m oval.reference`).
 
 A test compares the committed file with `render()`, so the reference cannot drift from the code.
 """
@@ -27,7 +27,7 @@ def render() -> str:
     lines = [
         "# The run directory: reference",
         "",
-        "Generated from `oval/rundir/marker.py` by `python -m oval.rundir.reference`; do not edit by hand.",
+        "Generated from `oval/rundir/marker.py` by `python -m oval.reference`; do not edit by hand.",
         f"Marker format version: {MARKER_VERSION}.",
         "",
         "```",

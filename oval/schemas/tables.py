@@ -1,4 +1,4 @@
-"""Row models of every table OVAL writes. The README's column tables are generated from these."""
+"""Row models of every table OVAL writes. docs/tables.md is generated from these by `python -m oval.reference`."""
 
 from __future__ import annotations
 

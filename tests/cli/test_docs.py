@@ -42,18 +42,35 @@ def test_every_command_has_help():
         assert result.exit_code == 0 and "Usage" in result.output, name
 
 
-def test_readme_documents_every_column_and_config_key():
+def test_the_docs_document_every_column_and_config_key():
     from pathlib import Path
 
     from oval.schemas import TABLES, arrow_schema
 
-    readme = (Path(__file__).parents[2] / "README.md").read_text()
-    missing = [f"{t}.{f.name}" for t, m in TABLES.items() for f in arrow_schema(m) if f"| `{f.name}` |" not in readme]
+    docs = Path(__file__).parents[2] / "docs"
+    tables, configuration = (docs / "tables.md").read_text(), (docs / "configuration.md").read_text()
+    missing = [f"{t}.{f.name}" for t, m in TABLES.items() for f in arrow_schema(m) if f"| `{f.name}` |" not in tables]
     assert missing == []
     for model in _models(RunConfig):
         for name, info in model.model_fields.items():
             if not (isinstance(info.annotation, type) and issubclass(info.annotation, BaseModel)):
-                assert f"{name}` |" in readme, f"{model.__name__}.{name}"
+                assert f"{name}` |" in configuration, f"{model.__name__}.{name}"
+
+
+def test_links_in_the_readme_and_docs_point_inside_the_repository():
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).parents[2]
+    assert len((root / "README.md").read_bytes()) <= 12 * 1024, "the README is the front door: keep it short"
+    broken = []
+    for page in [root / "README.md", *sorted((root / "docs").rglob("*.md"))]:
+        text = page.read_text()
+        assert "../shared" not in text and "/work/" not in text, page
+        for target in re.findall(r"\]\(([^)#]+)(?:#[^)]*)?\)", text):
+            if "://" not in target and not (page.parent / target).exists():
+                broken.append(f"{page.relative_to(root)} -> {target}")
+    assert broken == []
 
 
 def test_version_is_printed():

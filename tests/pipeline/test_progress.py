@@ -59,4 +59,4 @@ def test_progress_is_plain_lines_when_stderr_is_not_a_terminal(demo_root, tmp_pa
     assert result.returncode == 0, result.stderr
     assert not ANSI.search(result.stderr), "escape codes in a log"
     lines = [line for line in result.stderr.splitlines() if line.startswith("annotate ")]
-    assert lines and re.match(r"annotate\s+6/6 shards  rows\s+\d+  failed\s+0  accept\s+\d+  reject\s+\d+", lines[-1])
+    assert lines and re.match(r"annotate\s+6/6 shards\s+\d+ rows\s+0 fail\s+\d+ acc\s+\d+ rej", lines[-1]), lines

@@ -124,5 +124,5 @@ def test_the_run_directory_reference_is_generated_from_the_models():
 
     from oval.rundir.reference import render
 
-    doc = Path(__file__).parents[2] / "docs" / "run-directory.md"
-    assert doc.read_text() == render(), "stale: run `python -m oval.rundir.reference > docs/run-directory.md`"
+    doc = Path(__file__).parents[2] / "docs" / "reference" / "run-directory.md"
+    assert doc.read_text() == render(), "stale: run `python -m oval.reference`"
