@@ -2,17 +2,41 @@
 
 from __future__ import annotations
 
+import functools
 import os
+import urllib.parse
 from typing import Any
+
+# The standard AWS settings OVAL reads for s3:// URIs (besides credentials, which pyarrow finds itself in
+# AWS_ACCESS_KEY_ID / AWS_SECRET_ACCESS_KEY / AWS_SESSION_TOKEN, ~/.aws, or the instance metadata).
+S3_SETTINGS = ("AWS_ENDPOINT_URL_S3", "AWS_ENDPOINT_URL", "AWS_REGION", "AWS_DEFAULT_REGION")
 
 
 def filesystem_for(uri: str) -> tuple[Any, str]:
-    """The pyarrow filesystem and path for a local path or a URI (s3://, gs://, file://, ...)."""
+    """The pyarrow filesystem and path for a local path or a URI (s3://, gs://, file://, ...).
+
+    pyarrow ignores `AWS_ENDPOINT_URL` (apache/arrow#49643), so for s3:// OVAL reads the endpoint and region
+    from the standard variables itself: the same settings reach MinIO, Ceph, moto or AWS. One filesystem per
+    setting is kept for the process, so reading many images does not build a client per image."""
     import pyarrow.fs as pafs
 
+    if uri.startswith("s3://"):
+        return _s3(tuple(os.environ.get(k) for k in S3_SETTINGS)), uri[len("s3://") :].rstrip("/")
     if "://" in uri:
         return pafs.FileSystem.from_uri(uri)
     return pafs.LocalFileSystem(), os.path.abspath(uri)
+
+
+@functools.lru_cache(maxsize=8)
+def _s3(settings: tuple[str | None, ...]) -> Any:
+    import pyarrow.fs as pafs
+
+    endpoint_s3, endpoint, region, default_region = settings
+    kwargs: dict[str, Any] = {"region": region or default_region or "us-east-1"}
+    if endpoint_s3 or endpoint:
+        url = urllib.parse.urlsplit(endpoint_s3 or endpoint)
+        kwargs.update(endpoint_override=url.netloc + url.path.rstrip("/"), scheme=url.scheme or "https")
+    return pafs.S3FileSystem(**kwargs)
 
 
 def display_path(path: str) -> str:

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import duckdb
+import pyarrow.dataset as pads
 
 from oval.config import RunConfig
 from oval.paths import display_path
@@ -52,6 +53,13 @@ def _files(store: RunStore, markers: list[Marker], folder: str) -> list[str]:
     return [store.path(rel) for m in markers for rel in m.files if rel.startswith(folder + "/")]
 
 
+def _scan(store: RunStore, files: list[str]) -> pads.Dataset:
+    """The files as one Arrow dataset on the run's own filesystem, for DuckDB to scan: the same code reads a
+    local run and one on object storage (DuckDB's own S3 support, httpfs, is an extension OVAL cannot
+    assume)."""
+    return pads.dataset(files, filesystem=store.fs, format="parquet")
+
+
 def failed_shards(store: RunStore, shard_ids: list[int], fingerprints: dict[str, str]) -> list[str]:
     """One line per (stage, shard) that failed as a whole under the current config."""
     out = []
@@ -90,15 +98,15 @@ def summarize(
     counts = {"accept": 0, "reject": 0, "skip": 0}
     objects = labeled = 0
     if data:
-        for verdict, n in con.execute("select verdict, count(*) from read_parquet(?) group by 1", [data]).fetchall():
+        con.register("annotations", _scan(store, data))
+        for verdict, n in con.execute("select verdict, count(*) from annotations group by 1").fetchall():
             counts[verdict] = n
-        objects, labeled = con.execute(
-            "select count(*), count(distinct image_id) from read_parquet(?)", [data]
-        ).fetchone()
+        objects, labeled = con.execute("select count(*), count(distinct image_id) from annotations").fetchall()[0]
     failed: dict[str, dict[str, int]] = {}
     if errors:
-        q = "select stage, error_kind, count(*) from read_parquet(?, union_by_name=true) group by 1, 2 order by 1, 2"
-        for stage, kind, n in con.execute(q, [errors]).fetchall():
+        con.register("errors", _scan(store, errors))
+        q = "select stage, error_kind, count(*) from errors group by 1, 2 order by 1, 2"
+        for stage, kind, n in con.execute(q).fetchall():
             failed.setdefault(stage, {})[kind] = n
     # Every propose error is one image: it failed to decode or its proposer call failed.
     failed_images = sum(failed.get("propose", {}).values())
