@@ -23,11 +23,16 @@ def fail(exc: Exception) -> None:
 
 
 def _manifest(out: str) -> dict[str, Any]:
-    path = os.path.join(out, "manifest.json")
-    if not os.path.exists(path):
-        raise ReportError(f"{path}: not found; is {out} a mixture made by `oval mix`?")
-    with open(path) as f:
-        return json.load(f)
+    from oval.rundir import RunStore
+
+    store = RunStore.open(out, create=False)
+    try:
+        data = store.read_json("manifest.json")
+    except ValueError as exc:
+        raise ReportError(str(exc)) from exc
+    if data is None:
+        raise ReportError(f"{out}/manifest.json: not found; is {out} a mixture made by `oval mix`?")
+    return data
 
 
 def print_stats(stats: dict[str, Any], console: Console) -> None:
@@ -91,7 +96,7 @@ def mix_command(
     """Build ADD and EDIT-REMOVE training examples from labeled runs into a mixture folder."""
     from oval.mixtures.config import MixConfig
 
-    if runs[0] == "stats" and not os.path.exists(os.path.join(runs[0], "run.json")):
+    if runs[0] == "stats" and not os.path.exists(os.path.join(runs[0], "run.json")):  # a run named "stats" wins
         if len(runs) != 2:
             fail(ValueError("usage: oval mix stats MIXTURE"))
         try:

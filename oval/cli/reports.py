@@ -9,7 +9,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from oval.reports.agreement import AgreementReport, fmt, golden_report, write_report
+from oval.reports.agreement import AgreementReport, fmt, golden_report, write_json_report, write_report
 from oval.reports.metrics import METRICS
 from oval.reports.runs import PartialRun, ReportError, one_snapshot, require_complete
 
@@ -253,12 +253,7 @@ def report_leakage(
     for name, t in report["tables"].items():
         typer.echo(f"{name:<13} {t['leaked']:>7} of {t['rows']:>9} rows from excluded scenes")
     sources = ", ".join(f"{k} ({n})" for k, n in report["sources"].items())
-    folder = out or os.path.join(run, "reports")
-    os.makedirs(folder, exist_ok=True)
-    with open(os.path.join(folder, "leakage.json"), "w") as f:
-        import json
-
-        json.dump(report, f, indent=1)
+    write_json_report(out or os.path.join(run, "reports"), "leakage", report)
     if report["leaked_rows"]:
         for e in report["examples"]:
             typer.echo(f"leaked: {e['image_path']} (scene {e['scene']})", err=True)

@@ -147,8 +147,13 @@ def score_mixture(out: str, manifest: dict[str, Any], predictions: str) -> dict[
     quantize = manifest["recipe"].get("quantize")
     acc: Counter[str] = Counter()
     total = 0
+    from oval.rundir import RunStore
+
+    fs = RunStore.open(out, create=False).fs  # the mixture may be on object storage
     for path in example_files(out, manifest):
-        for batch in pq.ParquetFile(path).iter_batches(columns=["example_id", "task", "context", "truth"]):
+        with fs.open_input_file(path) as handle:
+            batches = list(pq.ParquetFile(handle).iter_batches(columns=["example_id", "task", "context", "truth"]))
+        for batch in batches:
             for ex in batch.to_pylist():
                 total += 1
                 ops = preds.get(ex["example_id"])

@@ -7,7 +7,6 @@ proportion is checked against its configured value within three standard errors 
 from __future__ import annotations
 
 import math
-import os
 from collections import Counter
 from typing import Any
 
@@ -55,8 +54,11 @@ def mixture_stats(out: str, manifest: dict[str, Any]) -> dict[str, Any]:
     expected_draws = variance = 0.0
     displacement: dict[str, list[float]] = {"none": [], "position": [], "far": []}
     violations = Counter()
+    fs = RunStore.open(out, create=False).fs
     for path in files:
-        for batch in pq.ParquetFile(path).iter_batches(columns=COLUMNS, batch_size=2048):
+        with fs.open_input_file(path) as handle:
+            batches = list(pq.ParquetFile(handle).iter_batches(columns=COLUMNS, batch_size=2048))
+        for batch in batches:
             for ex in batch.to_pylist():
                 tasks[ex["task"]] += 1
                 subtasks[(ex["task"], ex["subtask"])] += 1
@@ -148,7 +150,7 @@ def mixture_stats(out: str, manifest: dict[str, Any]) -> dict[str, Any]:
         },
         "violations": dict(violations),
         "files": len(files),
-        "bytes": sum(os.path.getsize(f) for f in files),
+        "bytes": sum(info.size for info in fs.get_file_info(files)),
     }
 
 

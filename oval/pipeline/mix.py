@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 import time
 from typing import Any
 
@@ -34,7 +35,7 @@ MANIFEST = "manifest.json"
 def _units(run_dirs: list[str]) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     units, inputs = [], {}
     for run_dir in run_dirs:
-        run_dir = os.path.abspath(run_dir)
+        run_dir = run_dir if "://" in run_dir else os.path.abspath(run_dir)
         rd = open_run(run_dir)
         record = rd.run_file
         root = record.config.get("root") if record else None
@@ -110,7 +111,9 @@ def build_mixture(
         pending = [u for u in units if not markers.current(EXAMPLES, u["index"], fingerprint)]
         if pending:
             interactive, width = console.is_terminal, console.width  # before fd 2 points at the log file
-            with native_stderr_to(os.path.join(store.root, LOGS, "ray.log")) as terminal:
+            # Ray's native log beside the mixture when it is local; on object storage, in the temp dir.
+            log_dir = os.path.join(store.root, LOGS) if store.is_local else tempfile.gettempdir()
+            with native_stderr_to(os.path.join(log_dir, "ray.log")) as terminal:
                 init_ray(ray_address)
                 ctx = ray.data.DataContext.get_current()
                 ctx.enable_progress_bars = False
@@ -129,7 +132,7 @@ def build_mixture(
                         fn_kwargs={
                             "cfg_json": cfg.model_dump_json(),
                             "factors": factors,
-                            "out": store.root,
+                            "out": out if "://" in out else store.root,
                             "fingerprint": fingerprint,
                             "epoch": epoch,
                         },
@@ -150,7 +153,7 @@ def build_mixture(
             "shards_computed": len(pending),
             "seconds": round(time.perf_counter() - started, 2),
         }
-        manifest["stats"] = mixture_stats(store.root, manifest)
+        manifest["stats"] = mixture_stats(out, manifest)
         store.write_bytes_atomic(MANIFEST, json.dumps(manifest, indent=1).encode())
     return manifest
 

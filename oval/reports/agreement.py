@@ -117,7 +117,29 @@ def golden_report(run_dirs: list[str], golden_dir: str) -> AgreementReport:
     return report
 
 
+def write_json_report(out_dir: str, name: str, data: dict[str, Any]) -> str:
+    """`out_dir/name.json`, locally or beside a run on object storage."""
+    text = json.dumps(data, indent=1)
+    if "://" in out_dir:
+        from oval.rundir import RunStore
+
+        RunStore.open(out_dir).write_bytes_atomic(f"{name}.json", text.encode())
+        return f"{out_dir}/{name}.json"
+    os.makedirs(out_dir, exist_ok=True)
+    path = os.path.join(out_dir, f"{name}.json")
+    with open(path, "w") as f:
+        f.write(text)
+    return path
+
+
 def write_report(out_dir: str, name: str, markdown: str, data: dict[str, Any]) -> tuple[str, str]:
+    if "://" in out_dir:  # a run on object storage keeps its reports beside it
+        from oval.rundir import RunStore
+
+        store = RunStore.open(out_dir)
+        store.write_bytes_atomic(f"{name}.md", markdown.encode())
+        store.write_bytes_atomic(f"{name}.json", json.dumps(data, indent=1).encode())
+        return f"{out_dir}/{name}.md", f"{out_dir}/{name}.json"
     os.makedirs(out_dir, exist_ok=True)
     md, js = os.path.join(out_dir, f"{name}.md"), os.path.join(out_dir, f"{name}.json")
     with open(md, "w") as f:
@@ -127,4 +149,12 @@ def write_report(out_dir: str, name: str, markdown: str, data: dict[str, Any]) -
     return md, js
 
 
-__all__ = ["AgreementReport", "agreement_report", "fmt", "golden_report", "golden_table", "write_report"]
+__all__ = [
+    "AgreementReport",
+    "agreement_report",
+    "fmt",
+    "golden_report",
+    "golden_table",
+    "write_json_report",
+    "write_report",
+]

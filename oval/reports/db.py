@@ -12,8 +12,13 @@ import duckdb
 
 
 def report_connection(*folders: str) -> duckdb.DuckDBPyConnection:
+    """A connection that may read only `folders`; a remote folder (s3://...) is read from the verified local
+    copies in the cache, so the cache is allowed instead."""
+    from oval.rundir.verify import cache_dir
+
     con = duckdb.connect()
-    allowed = sorted({os.path.realpath(f).rstrip("/") + "/" for f in folders})
+    local = {cache_dir() if "://" in f else f for f in folders}
+    allowed = sorted({os.path.realpath(f).rstrip("/") + "/" for f in local})
     con.execute("SET allowed_directories = ?", [allowed])
     con.execute("SET enable_external_access = false")
     con.execute("SET autoload_known_extensions = false")

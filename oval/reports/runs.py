@@ -42,7 +42,7 @@ def one_snapshot() -> Iterator[None]:
 
 
 def open_run(run_dir: str) -> RunDir:
-    if not os.path.isdir(run_dir):
+    if "://" not in run_dir and not os.path.isdir(run_dir):
         raise ReportError(f"{run_dir}: no such run directory")
     key = os.path.abspath(run_dir)
     if _SNAPSHOT is not None and key in _SNAPSHOT:
@@ -89,7 +89,12 @@ def table_files(run_dir: str, table: str, folder: str | None = None, with_table:
         for s in rd.coverage(table, cache).complete:
             if keep is None or s in keep:
                 marker = rd.current(table, s)
-                files += [rd.store.path(rel) for rel in marker.files if rel.startswith(folder + "/")]
+                for rel, entry in marker.files.items():
+                    if rel.startswith(folder + "/"):
+                        # DuckDB reads local files only (its S3 support is an extension): a remote run's
+                        # verified objects are read from local, content-addressed copies.
+                        local = rd.store.is_local
+                        files.append(rd.store.path(rel) if local else cache.local_copy(rel, entry.sha256))
         cache.save()
     if not files:
         raise ReportError(f"{os.path.join(run_dir, folder)}: no complete shards (has the run finished?)")

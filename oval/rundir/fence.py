@@ -19,6 +19,8 @@ import socket
 import time
 from collections.abc import Iterator
 
+from pyarrow.fs import S3FileSystem
+
 from oval.rundir.layout import EPOCH_FILE, LOCK_FILE
 from oval.rundir.store import RunStore
 
@@ -60,7 +62,13 @@ def check_epoch(store: RunStore, epoch: int | None) -> None:
 def run_lock(store: RunStore) -> Iterator[None]:
     """One driver per local run directory: a second `oval label` on it fails at once instead of racing."""
     if not store.is_local:
-        yield  # object stores have no flock; the epoch still fences the workers of an earlier driver
+        if isinstance(store.fs, S3FileSystem):
+            from oval.rundir.lease import S3Lease
+
+            with S3Lease(store.root):  # object stores have no flock: a lease object with a conditional PUT
+                yield
+            return
+        yield  # another object store: no lease yet; the epoch still fences an earlier driver's workers
         return
     fd = os.open(os.path.join(store.root, LOCK_FILE), os.O_RDWR | os.O_CREAT, 0o644)
     try:

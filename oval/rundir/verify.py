@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from typing import Any
 
 from oval.rundir.layout import VERIFIED_FILE
@@ -48,6 +49,24 @@ class VerifyCache:
             self._dirty = True
         return None
 
+    def local_copy(self, rel: str, sha256: str) -> str:
+        """A local file with the verified bytes of remote object `rel`, for readers (DuckDB) that cannot
+        reach object storage themselves. Content-addressed by sha256 in `cache_dir()`, so each version is
+        downloaded and hashed once, and a copy can never hold other bytes than its name says."""
+        path = os.path.join(cache_dir(), sha256[:2], f"{sha256}.parquet")
+        if os.path.exists(path):
+            return path
+        data = self.store.read_bytes(rel)
+        self.hashed += 1
+        if hashlib.sha256(data).hexdigest() != sha256:
+            raise ValueError(f"{self.store.path(rel)}: does not match its sha256 (changed or corrupt)")
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        tmp = f"{path}.tmp-{os.getpid()}"
+        with open(tmp, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+        return path
+
     def save(self) -> None:
         """Keep what was verified for the next report; a read-only run directory just is not cached."""
         if not self._dirty:
@@ -59,4 +78,9 @@ class VerifyCache:
         self._dirty = False
 
 
-__all__ = ["VerifyCache"]
+def cache_dir() -> str:
+    """Where verified copies of remote shards are kept for reports: `$OVAL_CACHE`, else ~/.cache/oval."""
+    return os.path.join(os.environ.get("OVAL_CACHE") or os.path.expanduser("~/.cache/oval"), "verified")
+
+
+__all__ = ["VerifyCache", "cache_dir"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import signal
 import subprocess
@@ -12,6 +13,7 @@ from pathlib import Path
 
 import boto3
 import pyarrow.fs as pafs
+import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
@@ -81,13 +83,83 @@ def test_a_run_on_s3_commits_every_table_and_reruns_with_nothing_to_compute(s3_r
 def test_a_killed_run_on_s3_resumes_to_the_same_objects(s3_run, s3_images):
     run_dir = f"s3://{BUCKET}/runs/killed"
     cmd = [sys.executable, "-m", "oval.cli.main", "label", "folder", "--root", s3_images, "--run-dir", run_dir, *ARGS]
-    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    env = {**os.environ, "OVAL_LEASE_TTL": "6"}  # the killed driver's lease then blocks the next one for 6 s
+    proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while _markers(run_dir) < 10 and proc.poll() is None and time.time() < deadline:
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
+    killed_at = time.time()
     assert _markers(run_dir) < 4 * 7, "the run finished before it could be killed"
+    refused = runner.invoke(app, ["resume", run_dir])
+    assert refused.exit_code == 2 and "another oval driver holds this run directory" in refused.output
+    time.sleep(max(0.0, killed_at + 6.5 - time.time()))  # its lease has expired: nobody renews it
     result = runner.invoke(app, ["resume", run_dir])
     assert result.exit_code == 0, result.output
     assert _s3_digests(run_dir) == _s3_digests(s3_run)
+
+
+def test_a_second_driver_on_the_same_s3_run_is_refused(ray_session, s3_images):
+    run_dir = f"s3://{BUCKET}/runs/busy"
+    cmd = [sys.executable, "-m", "oval.cli.main", "label", "folder", "--root", s3_images, "--run-dir", run_dir, *ARGS]
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        fs, base = filesystem_for(run_dir)
+        deadline = time.time() + 120
+        while fs.get_file_info(f"{base}/_commits/lease.json").type != pafs.FileType.File and time.time() < deadline:
+            time.sleep(0.05)
+        assert proc.poll() is None, "the first driver ended before the second could start"
+        second = _label(s3_images, run_dir)
+        assert second.exit_code == 2, second.output
+        assert f"error: {run_dir.removeprefix('s3://')}" not in second.output  # the URI as the user wrote it
+        assert f"error: {run_dir}: another oval driver holds this run directory" in second.output
+        assert proc.wait(timeout=180) == 0  # the first driver was not disturbed
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert fs.get_file_info(f"{base}/_commits/lease.json").type == pafs.FileType.NotFound  # released
+
+
+def test_reports_read_a_run_on_s3_through_verified_local_copies(s3_run, tmp_path, monkeypatch):
+    monkeypatch.setenv("OVAL_CACHE", str(tmp_path / "cache"))
+    from oval.reports import runs
+
+    runs._CACHES.clear()
+    stats = runner.invoke(app, ["report", "stats", s3_run])
+    assert stats.exit_code == 0, stats.output
+    fs, base = filesystem_for(s3_run)
+    with fs.open_input_stream(f"{base}/reports/stats.json") as f:
+        report = json.loads(f.read())
+    objects = sum(pq.read_table(f"{base}/annotations/shard-{s:05d}.parquet", filesystem=fs).num_rows for s in range(4))
+    assert report["rows"][0]["total"] == objects and report["rows"][0]["frames"] == 16
+    copies = list((tmp_path / "cache" / "verified").rglob("*.parquet"))
+    assert len(copies) >= 8  # frames and annotations of 4 shards, named by their sha256
+    assert all(hashlib.sha256(p.read_bytes()).hexdigest() == p.stem for p in copies)
+    leakage = runner.invoke(app, ["report", "leakage", s3_run, "--exclude", str(_exclusions(tmp_path))])
+    assert leakage.exit_code == 0, leakage.output
+    assert "no leakage" in leakage.output
+
+
+def _exclusions(tmp_path: Path) -> Path:
+    path = tmp_path / "exclude.txt"
+    path.write_text("scene999\n")
+    return path
+
+
+def test_a_mixture_from_a_run_on_s3_is_written_to_s3(s3_run):
+    out = f"s3://{BUCKET}/mixtures/a"
+    result = runner.invoke(app, ["mix", s3_run, "--out", out])
+    assert result.exit_code == 0, result.output
+    fs, base = filesystem_for(out)
+    with fs.open_input_stream(f"{base}/manifest.json") as f:
+        manifest = json.loads(f.read())
+    examples = sum(pq.read_table(f"{base}/examples/shard-{s:05d}.parquet", filesystem=fs).num_rows for s in range(4))
+    assert manifest["stats"]["examples"] == examples > 0
+    with fs.open_input_stream(f"{base}/conversations/shard-00000.jsonl") as f:
+        first = json.loads(f.read().splitlines()[0])
+    assert first["image"].startswith(f"s3://{BUCKET}/images/")  # the image where the run read it
+    stats = runner.invoke(app, ["mix", "stats", out])
+    assert stats.exit_code == 0, stats.output
+    again = runner.invoke(app, ["mix", s3_run, "--out", out])
+    assert again.exit_code == 0 and "(0 computed" in again.output
