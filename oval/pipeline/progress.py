@@ -21,7 +21,8 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from oval.rundir import Markers, RunStore
+from oval.rundir import COMMITS, Markers, RunStore
+from oval.rundir.layout import marker_shard
 
 
 class MarkerProgress:
@@ -45,6 +46,8 @@ class MarkerProgress:
         self.to_run = set(shard_ids if to_run is None else to_run)
         self.since = time.time()
         self.done: dict[str, dict[int, dict[str, Any]]] = {t: {} for t in tables}
+        self._wanted = set(shard_ids)
+        self._checked: dict[tuple[str, int], tuple[int, int]] = {}  # (table, shard) -> (size, mtime) last read
         self._stop = threading.Event()
         self._last_plain = 0.0
         # Narrow terminals drop the bar first, so the counts and the times always fit.
@@ -78,11 +81,18 @@ class MarkerProgress:
         return info + (f"  accept {accepted:>6}  reject {rejected:>6}" if verdicts else " " * 30)
 
     def poll(self, final: bool = False) -> None:
+        """One listing of `_commits/<table>/` per table; a marker is read only when it is new or changed since
+        the last poll, so an idle poll of a 40k-shard run on S3 costs 7 LISTs and no GETs."""
         markers = Markers(self.store)
         for table, seen in self.done.items():
-            for shard_id in self.shard_ids:
-                if shard_id in seen:
+            for info in self.store.list_files(f"{COMMITS}/{table}"):
+                shard_id = marker_shard(info.base_name)
+                if shard_id is None or shard_id in seen or shard_id not in self._wanted:
                     continue
+                stamp = (info.size, info.mtime_ns)
+                if self._checked.get((table, shard_id)) == stamp and not final:
+                    continue
+                self._checked[(table, shard_id)] = stamp
                 marker = markers.current(table, shard_id, self.fingerprints[table])
                 if marker is None:
                     continue

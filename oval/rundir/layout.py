@@ -7,6 +7,7 @@ R/errors/<stage>/shard-00000.parquet
 R/_commits/<table>/shard-00000.json         the commit marker of (table, shard), written last
 R/_commits/<table>/shard-00000.failed.json  a (stage, shard) that raised as a whole
 R/_commits/epoch.json               the lock epoch: workers of an older driver may not commit
+R/_commits/lease.json               on S3: the driver's lease (no flock there)
 R/_commits/verified.json            the reports' cache of verified sha256 (size and mtime keyed)
 R/_strays/...                       files found in a table folder that no marker named, moved aside
 ```
