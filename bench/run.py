@@ -549,6 +549,125 @@ def bench_verified(shards: int = 2000, rows_per_shard: int = 263) -> None:
     record("report stats, warm verification cache (seconds)", warm, "cost, no target", True, detail)
 
 
+class _RequestLog:
+    """Counts the requests moto's S3 server answers (it logs one line per request through werkzeug)."""
+
+    def __init__(self) -> None:
+        import logging
+        import re
+
+        self.counts: dict[str, int] = {}
+        self._line = re.compile(r'"(GET|HEAD|PUT|POST|DELETE) (\S+)')
+        log = self
+
+        class Handler(logging.Handler):
+            def emit(self, record: logging.LogRecord) -> None:
+                match = log._line.search(re.sub(r"\x1b\[[0-9;]*m", "", record.getMessage()))  # colour codes
+                if match:
+                    method = "LIST" if match[1] == "GET" and "list-type" in match[2] else match[1]
+                    log.counts[method] = log.counts.get(method, 0) + 1
+
+        logger = logging.getLogger("werkzeug")
+        logger.setLevel(logging.INFO)
+        logger.propagate = False
+        logger.handlers = [Handler()]
+
+    def take(self) -> dict[str, int]:
+        counts, self.counts = self.counts, {}
+        return counts
+
+
+def bench_s3(shards: int = 200) -> None:
+    """S3 requests of a finished 1,000-shard run: an idle progress poll, `oval status`, and `oval resume` with
+    nothing to compute, against moto's S3 server (each request counted as the server sees it)."""
+    import socket
+
+    import boto3
+    import pyarrow as pa
+    from moto.server import ThreadedMotoServer
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    requests = _RequestLog()
+    server = ThreadedMotoServer(ip_address="127.0.0.1", port=port, verbose=False)
+    server.start()
+    os.environ.update(
+        AWS_ENDPOINT_URL=f"http://127.0.0.1:{port}", AWS_ACCESS_KEY_ID="bench", AWS_SECRET_ACCESS_KEY="bench",
+        AWS_REGION="us-east-1",
+    )  # fmt: skip
+    try:
+        from typer.testing import CliRunner
+
+        from oval.cli.main import app
+        from oval.config import RunConfig
+        from oval.pipeline.fingerprint import stage_fingerprints
+        from oval.pipeline.progress import MarkerProgress
+        from oval.pipeline.run import write_run_file
+        from oval.rundir import RunStore, commit_shard, data_file
+        from oval.stages import STAGES
+
+        boto3.client("s3").create_bucket(Bucket="bench")
+        run_dir = "s3://bench/runs/r"
+        run = RunConfig(dataset="folder", root="s3://bench/images", run_dir=run_dir)
+        fps = stage_fingerprints(run)
+        store = RunStore.open(run_dir)
+        started = time.perf_counter()
+        tiny = pa.table({"image_id": ["a"], "object_id": ["b"], "verdict": ["accept"]})
+        for s in range(shards):  # a finished run, consistent as the planner checks it (inputs' sha256)
+            shas = {"frames": commit_shard(store, "frames", s, fps["frames"], {data_file("frames", s): tiny},
+                                           {"rows": 1}).data_sha}  # fmt: skip
+            for stage in STAGES:
+                inputs = {t: shas[t] for t in ("frames", *stage.reads)}
+                table = stage.output_table
+                files = {data_file(table, s): tiny}
+                marker = commit_shard(store, table, s, fps[table], files, {"rows": 1}, inputs=inputs)
+                shas[stage.output_table] = marker.data_sha
+        write_run_file(store, run, fps, list(range(shards)))
+        made = time.perf_counter() - started
+        requests.take()
+        tables = {s.output_table: s.name for s in STAGES}
+        progress = MarkerProgress(store, tables, fps, list(range(shards)), Console(file=open(os.devnull, "w")))
+        progress.poll()  # the first poll reads every marker once
+        first = requests.take()
+        progress.poll()
+        idle = requests.take()
+        status = CliRunner().invoke(app, ["status", run_dir])
+        assert status.exit_code == 0, status.output
+        status_counts = requests.take()
+        resume = CliRunner().invoke(app, ["resume", run_dir])
+        assert resume.exit_code == 0 and "0 of" in resume.output, (resume.output, resume.exception)
+        resume_counts = requests.take()
+    finally:
+        server.stop()
+
+    def fmt(c: dict[str, int]) -> str:
+        return ", ".join(f"{k} {v}" for k, v in sorted(c.items())) or "none"
+
+    markers = shards * (len(STAGES) + 1)
+    record(
+        f"S3 requests of an idle progress poll, {shards} shards (LIST + GET)",
+        sum(idle.values()),
+        "one LIST per table, no GET",
+        idle.get("GET", 0) == 0 and idle.get("HEAD", 0) == 0,
+        f"idle poll: {fmt(idle)}; first poll: {fmt(first)} ({markers} markers); run made in {made:.0f} s",
+    )
+    record(
+        f"S3 requests of `oval status`, {shards} shards",
+        sum(status_counts.values()),
+        "no GET per marker when nothing changed (not met: status reads every marker)",
+        False,
+        f"{fmt(status_counts)}",
+    )
+    record(
+        f"S3 requests of `oval resume` on a finished run, {shards} shards",
+        sum(resume_counts.values()),
+        "no GET per marker when nothing changed (not met: the plan reads every marker and hashes every file)",
+        False,
+        f"{fmt(resume_counts)}",
+    )
+
+
 # --- 5. mixtures ----------------------------------------------------------------------------------------
 
 
@@ -596,6 +715,7 @@ PARTS = {
     "overhead": bench_overhead,
     "reports": bench_reports,
     "verified": bench_verified,
+    "s3": bench_s3,
 }
 
 

@@ -98,14 +98,21 @@ class RunStore:
 
     def read_json(self, rel: str) -> Any:
         """The parsed JSON at `rel`, None when there is no such file; ValueError names the file when it is
-        not JSON (truncated, binary, or too large to be one of OVAL's)."""
-        info = self.info(rel)
-        if info.type != pafs.FileType.File:
-            return None
-        if info.size > MAX_JSON_BYTES:
-            raise ValueError(f"{self.path(rel)}: {info.size} bytes, too large for an OVAL JSON file")
+        not JSON (truncated, binary, or too large to be one of OVAL's). One request on object storage: the
+        read itself tells whether the object exists, and at most MAX_JSON_BYTES + 1 bytes are read."""
         try:
-            return json.loads(self.read_bytes(rel))
+            with self.fs.open_input_stream(self.path(rel)) as f:
+                data = f.read(MAX_JSON_BYTES + 1)
+        except FileNotFoundError:
+            return None
+        except OSError as exc:
+            if self.info(rel).type != pafs.FileType.File:  # a folder, or gone between listing and read
+                return None
+            raise exc
+        if len(data) > MAX_JSON_BYTES:
+            raise ValueError(f"{self.path(rel)}: more than {MAX_JSON_BYTES} bytes, too large for an OVAL JSON file")
+        try:
+            return json.loads(data)
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise ValueError(f"{self.path(rel)}: not valid JSON ({exc})") from exc
 
