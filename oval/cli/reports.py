@@ -228,7 +228,8 @@ def report_view(
         path = write_view(run, out, images, seed, banner)
     except (ReportError, ValueError) as exc:
         fail(exc)
-    typer.echo(f"wrote {path} ({os.path.getsize(path) // 1024} KiB); open it in a browser")
+    size = f" ({os.path.getsize(path) // 1024} KiB)" if "://" not in path else ""
+    typer.echo(f"wrote {path}{size}; open it in a browser")
 
 
 @report_app.command("leakage")

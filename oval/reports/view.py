@@ -172,8 +172,14 @@ def write_view(
     run_dir: str, out: str | None = None, images: int = 24, seed: int = 0, banner: str | None = None
 ) -> str:
     path = out or os.path.join(run_dir, "reports", "view.html")
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     page = view_report(run_dir, images, seed, banner)
+    if "://" in path:  # beside a run on object storage
+        from oval.rundir import RunStore
+
+        folder, name = path.rsplit("/", 1)
+        RunStore.open(folder).write_bytes_atomic(name, page.encode("utf-8"))
+        return path
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with open(path, "w", encoding="utf-8") as f:
         f.write(page)
     return path

@@ -163,3 +163,13 @@ def test_a_mixture_from_a_run_on_s3_is_written_to_s3(s3_run):
     assert stats.exit_code == 0, stats.output
     again = runner.invoke(app, ["mix", s3_run, "--out", out])
     assert again.exit_code == 0 and "(0 computed" in again.output
+
+
+def test_the_html_view_of_a_run_on_s3_draws_its_images_and_is_written_beside_it(s3_run, tmp_path, monkeypatch):
+    monkeypatch.setenv("OVAL_CACHE", str(tmp_path / "cache"))
+    result = runner.invoke(app, ["report", "view", s3_run, "--images", "4"])
+    assert result.exit_code == 0, result.output
+    fs, base = filesystem_for(s3_run)
+    with fs.open_input_stream(f"{base}/reports/view.html") as f:
+        page = f.read().decode()
+    assert page.count("data:image/") >= 4 and "4 sample images" in page
