@@ -114,8 +114,10 @@ def fault_lines(faults: list[str], run_dir: str) -> list[str]:
 def _machine_fault(exc: OSError, run_dir: str) -> None:
     """A fault of the machine met by the driver itself: one line for the user, the traceback in logs/."""
     fault = machine_fault(exc)
-    if fault is None:
-        raise exc
+    if fault is None:  # storage the run cannot reach at all (no such bucket, endpoint down): one line too
+        log = _log_traceback(exc, run_dir) if "://" not in run_dir else None
+        typer.echo(f"error: {run_dir}: {exc}" + (f" (traceback in {log})" if log else ""), err=True)
+        raise typer.Exit(2) from exc
     what = MACHINE_ERRNOS[fault.errno]
     log = _log_traceback(exc, run_dir)
     typer.echo(

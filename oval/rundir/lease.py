@@ -70,13 +70,23 @@ class S3Lease:
         return self.s3.put_object(Bucket=self.bucket, Key=self.key, Body=self._body(), **condition)["ETag"]
 
     def acquire(self) -> None:
-        try:
-            self.etag = self._put(IfNoneMatch="*")
+        for _ in range(3):  # the holder may release between our PUT and our GET: then simply try again
+            try:
+                self.etag = self._put(IfNoneMatch="*")
+                return
+            except Exception as exc:
+                if not _precondition_failed(exc):
+                    raise
+            try:
+                current = self.s3.get_object(Bucket=self.bucket, Key=self.key)
+            except self.s3.exceptions.NoSuchKey:
+                continue
+            self._take_over(current)
             return
-        except Exception as exc:
-            if not _precondition_failed(exc):
-                raise
-        current = self.s3.get_object(Bucket=self.bucket, Key=self.key)
+        raise RunConflict(f"{self.uri}: the lease changed hands three times while this driver started; run again")
+
+    def _take_over(self, current: dict[str, Any]) -> None:
+        """Take the lease `current` (as read) if it has expired, else refuse naming its holder."""
         try:
             holder = json.loads(current["Body"].read())
             expires = float(holder["expires_at"])
@@ -106,7 +116,12 @@ class S3Lease:
                 # A transient error: the lease still has two thirds of its time; try again next round.
 
     def __enter__(self) -> S3Lease:
-        self.acquire()
+        from botocore.exceptions import BotoCoreError, ClientError
+
+        try:
+            self.acquire()
+        except (BotoCoreError, ClientError) as exc:  # no credentials, no such bucket, endpoint unreachable
+            raise RunConflict(f"{self.uri}: cannot take the run directory's lease: {exc}") from exc
         self._thread = threading.Thread(target=self._renew, daemon=True, name="oval-lease")
         self._thread.start()
         return self

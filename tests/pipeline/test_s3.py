@@ -173,3 +173,9 @@ def test_the_html_view_of_a_run_on_s3_draws_its_images_and_is_written_beside_it(
     with fs.open_input_stream(f"{base}/reports/view.html") as f:
         page = f.read().decode()
     assert page.count("data:image/") >= 4 and "4 sample images" in page
+
+
+def test_a_missing_bucket_is_one_line_not_a_traceback(ray_session, s3_images):
+    result = _label(s3_images, "s3://no-such-bucket/runs/x")
+    assert result.exit_code == 2, result.output
+    assert result.output.startswith("error: s3://no-such-bucket/runs/x: ") and "Traceback" not in result.output
