@@ -104,6 +104,11 @@ def agreement_report(
 
 def golden_report(run_dirs: list[str], golden_dir: str) -> AgreementReport:
     golden = load_golden(golden_dir)
+    if golden and all(r.human_correct is None for r in golden):
+        raise ReportError(
+            f"{golden_dir}: none of its {len(golden)} objects has a human verdict yet; fill human_correct in "
+            f"golden.csv with true or false (see {os.path.join(golden_dir, 'HOWTO.txt')})"
+        )
     con = report_connection(golden_dir, *run_dirs)
     judged_table(con, run_dirs)
     report = agreement_report(

@@ -99,6 +99,8 @@ def _accept_bars(rates: list[tuple[str, float, int]]) -> str:
 def view_report(run_dir: str, images: int = 24, seed: int = 0, banner: str | None = None) -> str:
     """The HTML page as a string."""
     meta = run_meta(run_dir)
+    if not meta:
+        raise ReportError(f"{run_dir}: not an OVAL run directory (no run.json); `oval label` makes one")
     root = meta.get("config", {}).get("root")
     if not root:
         raise ReportError(f"{run_dir}/run.json: no dataset root recorded; cannot draw its images")

@@ -101,3 +101,12 @@ def test_a_golden_set_from_other_runs_is_a_clear_error(golden, tmp_path, demo_ru
     (other / "golden.csv").write_text(text)
     result = runner.invoke(app, ["report", "golden", str(demo_run), "--golden", str(other)])
     assert result.exit_code == 2 and "none of its" in result.output
+
+
+def test_an_unfilled_golden_set_says_to_fill_it_not_that_the_runs_are_wrong(demo_run, tmp_path):
+    out = tmp_path / "unfilled"
+    export_golden([str(demo_run)], str(out), 3, 0)
+    result = CliRunner().invoke(app, ["report", "golden", str(demo_run), "--golden", str(out)])
+    assert result.exit_code == 2
+    assert "has a human verdict yet; fill human_correct in golden.csv" in result.output
+    assert str(out / "HOWTO.txt") in result.output

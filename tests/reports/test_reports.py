@@ -77,3 +77,9 @@ def test_view_is_self_contained_and_escapes_model_text(demo_run, tmp_path):
     assert "<script" not in page and "onerror=alert(1)>" not in page
     assert "&lt;script&gt;" in page and "http" not in page.replace("http-equiv", "")  # nothing fetched from a network
     assert page.count('<div class="card">') == 24 and page.count("data:image/jpeg;base64,") == 24
+
+
+def test_the_view_of_a_folder_that_is_not_a_run_says_so(tmp_path):
+    result = runner.invoke(app, ["report", "view", str(tmp_path)])
+    assert result.exit_code == 2
+    assert result.output == f"error: {tmp_path}: not an OVAL run directory (no run.json); `oval label` makes one\n"
