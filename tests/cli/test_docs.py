@@ -66,7 +66,8 @@ def test_links_in_the_readme_and_docs_point_inside_the_repository():
     broken = []
     for page in [root / "README.md", *sorted((root / "docs").rglob("*.md"))]:
         text = page.read_text()
-        assert "../shared" not in text and "/work/" not in text, page
+        for machine_path in ("../shared", "/work/", "/tmp/", "/root/"):
+            assert machine_path not in text, (page, machine_path)
         for target in re.findall(r"\]\(([^)#]+)(?:#[^)]*)?\)", text):
             if "://" not in target and not (page.parent / target).exists():
                 broken.append(f"{page.relative_to(root)} -> {target}")
