@@ -12,8 +12,8 @@ from oval.config import RunConfig, build_config, load_models_config
 from oval.datasets import DatasetError, resolve_root
 from oval.pipeline.run import label, load_run
 from oval.pipeline.summary import RunSummary
-from oval.pipeline.worker import MACHINE_ERRNOS, machine_fault
-from oval.rundir import RunConflict
+from oval.pipeline.worker import MACHINE_ERRNOS, machine_fault, parse_fault
+from oval.rundir import RunConflict, shard_name
 
 
 def print_summary(s: RunSummary, console: Console) -> None:
@@ -96,8 +96,8 @@ def fault_lines(faults: list[str], run_dir: str) -> list[str]:
     """One line per kind of machine fault ('what<TAB>table/shard<TAB>file' each), with what to do about it."""
     by_kind: dict[str, list[tuple[str, str]]] = {}
     for fault in faults:
-        what, shard, where = (fault.split("\t") + ["", ""])[:3]
-        by_kind.setdefault(what, []).append((shard, where))
+        what, table, shard_id, where = parse_fault(fault)
+        by_kind.setdefault(what, []).append((f"{table}/{shard_name(shard_id)}", where))
     lines = []
     for what, shards in sorted(by_kind.items()):
         first, where = sorted(shards)[0]

@@ -45,7 +45,6 @@ from oval.rundir import (
     data_file,
     drop_shard,
     errors_file,
-    file_shard,
     marked_shards,
     marker_file,
     migrate,
@@ -328,11 +327,11 @@ def _tidy(store: RunStore, console: Console) -> None:
 def _record_faults(store: RunStore, faults: list[str], fingerprints: dict[str, str], epoch: int) -> None:
     """A worker that could not write its shard's failure record left it to the driver: try once more here
     (the driver may sit on another disk); a fault the disk still refuses is only reported."""
+    from oval.pipeline.worker import parse_fault
+
     for fault in faults:
-        what, shard, _ = (fault.split("\t") + ["", ""])[:3]
-        table, _, name = shard.partition("/")
-        shard_id = file_shard(name + ".")
-        if table not in fingerprints or shard_id is None or read_failure(store, table, shard_id):
+        what, table, shard_id, _ = parse_fault(fault)
+        if table not in fingerprints or read_failure(store, table, shard_id):
             continue
         try:
             record_failure(store, table, shard_id, fingerprints[table], what, epoch)

@@ -56,6 +56,17 @@ MACHINE_ERRNOS = {
 }
 
 
+def fault_line(what: str, table: str, shard_id: int, where: str) -> str:
+    """One machine fault as a worker reports it to the driver (a tab-separated line; see `parse_fault`)."""
+    return "\t".join((what, table, str(shard_id), where))
+
+
+def parse_fault(line: str) -> tuple[str, str, int, str]:
+    """(what, table, shard id, file) of a `fault_line`."""
+    what, table, shard_id, where = line.split("\t", 3)
+    return what, table, int(shard_id), where
+
+
 def machine_fault(exc: BaseException) -> OSError | None:
     """The OSError behind `exc` if it is a fault of the machine (full disk, read-only, no permission)."""
     while exc is not None:
@@ -180,7 +191,7 @@ class ShardWorker:
             )
         except Exception:
             pass
-        fault = f"{what}\t{table}/{shard_name(shard_id)}\t{where}"  # grouped by kind by the driver
+        fault = fault_line(what, table, shard_id, str(where))
         return {"shard_id": shard_id, "stage": self.stage.name, "action": "fault", "reason": what, "fault": fault}
 
     def _restrict(self, batch: ShardBatch, todo: set[str]) -> tuple[ShardBatch, set[str]]:
@@ -291,4 +302,4 @@ class ShardWorker:
         return stats
 
 
-__all__ = ["MACHINE_ERRNOS", "MissingInput", "ShardWorker", "load_table", "machine_fault"]
+__all__ = ["MACHINE_ERRNOS", "MissingInput", "ShardWorker", "fault_line", "load_table", "machine_fault", "parse_fault"]

@@ -122,36 +122,20 @@ def golden_report(run_dirs: list[str], golden_dir: str) -> AgreementReport:
     return report
 
 
-def write_json_report(out_dir: str, name: str, data: dict[str, Any]) -> str:
-    """`out_dir/name.json`, locally or beside a run on object storage."""
-    text = json.dumps(data, indent=1)
-    if "://" in out_dir:
-        from oval.rundir import RunStore
+def write_output(out_dir: str, name: str, data: bytes) -> str:
+    """Write `out_dir/name` atomically, on local disk or beside a run on object storage; returns its path."""
+    from oval.rundir import RunStore
 
-        RunStore.open(out_dir).write_bytes_atomic(f"{name}.json", text.encode())
-        return f"{out_dir}/{name}.json"
-    os.makedirs(out_dir, exist_ok=True)
-    path = os.path.join(out_dir, f"{name}.json")
-    with open(path, "w") as f:
-        f.write(text)
-    return path
+    RunStore.open(out_dir).write_bytes_atomic(name, data)
+    return f"{out_dir.rstrip('/')}/{name}" if "://" in out_dir else os.path.join(out_dir, name)
+
+
+def write_json_report(out_dir: str, name: str, data: dict[str, Any]) -> str:
+    return write_output(out_dir, f"{name}.json", json.dumps(data, indent=1).encode())
 
 
 def write_report(out_dir: str, name: str, markdown: str, data: dict[str, Any]) -> tuple[str, str]:
-    if "://" in out_dir:  # a run on object storage keeps its reports beside it
-        from oval.rundir import RunStore
-
-        store = RunStore.open(out_dir)
-        store.write_bytes_atomic(f"{name}.md", markdown.encode())
-        store.write_bytes_atomic(f"{name}.json", json.dumps(data, indent=1).encode())
-        return f"{out_dir}/{name}.md", f"{out_dir}/{name}.json"
-    os.makedirs(out_dir, exist_ok=True)
-    md, js = os.path.join(out_dir, f"{name}.md"), os.path.join(out_dir, f"{name}.json")
-    with open(md, "w") as f:
-        f.write(markdown)
-    with open(js, "w") as f:
-        json.dump(data, f, indent=1)
-    return md, js
+    return write_output(out_dir, f"{name}.md", markdown.encode()), write_json_report(out_dir, name, data)
 
 
 __all__ = [
@@ -161,5 +145,6 @@ __all__ = [
     "golden_report",
     "golden_table",
     "write_json_report",
+    "write_output",
     "write_report",
 ]

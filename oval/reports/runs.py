@@ -84,17 +84,7 @@ def table_files(run_dir: str, table: str, folder: str | None = None, with_table:
         if table not in rd.tables:
             raise ReportError(f"{run_dir}/run.json: the run has no table {table!r}")
         cache = _cache(rd)
-        keep = set(rd.coverage(with_table, cache).complete) if with_table else None
-        files = []
-        for s in rd.coverage(table, cache).complete:
-            if keep is None or s in keep:
-                marker = rd.current(table, s)
-                for rel, entry in marker.files.items():
-                    if rel.startswith(folder + "/"):
-                        # DuckDB reads local files only (its S3 support is an extension): a remote run's
-                        # verified objects are read from local, content-addressed copies.
-                        local = rd.store.is_local
-                        files.append(rd.store.path(rel) if local else cache.local_copy(rel, entry.sha256))
+        files = rd.files(table, cache, folder, with_table)
         cache.save()
     if not files:
         raise ReportError(f"{os.path.join(run_dir, folder)}: no complete shards (has the run finished?)")

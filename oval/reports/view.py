@@ -173,17 +173,11 @@ hover a marker for its reason.</p>
 def write_view(
     run_dir: str, out: str | None = None, images: int = 24, seed: int = 0, banner: str | None = None
 ) -> str:
-    path = out or os.path.join(run_dir, "reports", "view.html")
-    page = view_report(run_dir, images, seed, banner)
-    if "://" in path:  # beside a run on object storage
-        from oval.rundir import RunStore
+    from oval.reports.agreement import write_output
 
-        folder, name = path.rsplit("/", 1)
-        RunStore.open(folder).write_bytes_atomic(name, page.encode("utf-8"))
-        return path
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path, "w", encoding="utf-8") as f:
-        f.write(page)
+    path = out or os.path.join(run_dir, "reports", "view.html")
+    folder, name = os.path.split(path) if "://" not in path else path.rsplit("/", 1)
+    write_output(folder or ".", name, view_report(run_dir, images, seed, banner).encode("utf-8"))
     return path
 
 

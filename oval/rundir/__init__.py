@@ -19,7 +19,6 @@ from oval.rundir.commit import (
     read_marker,
     record_failure,
     remove_temp_files,
-    write_json,
 )
 from oval.rundir.fence import Fenced, RunConflict, begin_epoch, check_epoch, current_epoch, run_lock
 from oval.rundir.layout import (
@@ -89,5 +88,4 @@ __all__ = [
     "set_aside",
     "shard_name",
     "unnamed_files",
-    "write_json",
 ]

@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import hashlib
 import io
-import json
 import os
 import time
 from collections.abc import Iterable
 from typing import Any
 
 import pyarrow as pa
+import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 from pydantic import ValidationError
 
@@ -109,16 +109,27 @@ def read_marker(store: RunStore, table: str, shard_id: int) -> Marker | None:
     return parse_marker(store, marker_file(table, shard_id))
 
 
+def size_problem(rel: str, info: pafs.FileInfo, entry: FileEntry) -> str | None:
+    """Why a file's listing does not match its marker entry (missing, another size); None when it does."""
+    if info.type != pafs.FileType.File:
+        return f"{rel} is missing"
+    if info.size != entry.bytes:
+        return f"{rel} has {info.size} bytes, its marker says {entry.bytes} (truncated or rewritten)"
+    return None
+
+
+def sha_problem(rel: str) -> str:
+    return f"{rel} does not match its sha256 (changed or corrupt on disk)"
+
+
 def check_files(store: RunStore, marker: Marker, deep: bool = True) -> str | None:
     """Why the files a marker lists no longer match it (None when they all do). sha256 only when `deep`."""
     for rel, entry in marker.files.items():
-        info = store.info(rel)
-        if info.type.name != "File":
-            return f"{rel} is missing"
-        if info.size != entry.bytes:
-            return f"{rel} has {info.size} bytes, its marker says {entry.bytes} (truncated or rewritten)"
+        problem = size_problem(rel, store.info(rel), entry)
+        if problem:
+            return problem
         if deep and hashlib.sha256(store.read_bytes(rel)).hexdigest() != entry.sha256:
-            return f"{rel} does not match its sha256 (changed or corrupt on disk)"
+            return sha_problem(rel)
     return None
 
 
@@ -197,10 +208,6 @@ def remove_temp_files(store: RunStore) -> int:
     return removed
 
 
-def write_json(store: RunStore, rel: str, value: Any) -> None:
-    store.write_bytes_atomic(rel, json.dumps(value, indent=1).encode())
-
-
 __all__ = [
     "BadMarker",
     "ShardCorrupt",
@@ -217,5 +224,6 @@ __all__ = [
     "record_failure",
     "remove_temp_files",
     "schema_hash",
-    "write_json",
+    "sha_problem",
+    "size_problem",
 ]

@@ -14,6 +14,7 @@ import json
 import os
 from typing import Any
 
+from oval.rundir.commit import ShardCorrupt, sha_problem, size_problem
 from oval.rundir.layout import VERIFIED_FILE
 from oval.rundir.marker import Marker
 from oval.rundir.store import RunStore
@@ -34,20 +35,28 @@ class VerifyCache:
         """Why a file of `marker` does not match it (None when all do), hashing only what changed."""
         for rel, entry in marker.files.items():
             info = self.store.info(rel)
-            if info.type.name != "File":
-                return f"{rel} is missing"
-            if info.size != entry.bytes:
-                return f"{rel} has {info.size} bytes, its marker says {entry.bytes} (truncated or rewritten)"
+            problem = size_problem(rel, info, entry)
+            if problem:
+                return problem
             stamp = [info.size, info.mtime_ns, entry.sha256]
             if self._known.get(rel) == stamp:
                 continue
-            self.hashed += 1
-            if hashlib.sha256(self.store.read_bytes(rel)).hexdigest() != entry.sha256:
+            if not self._hash_matches(rel, entry.sha256):
                 self._known.pop(rel, None)
-                return f"{rel} does not match its sha256 (changed or corrupt on disk)"
+                return sha_problem(rel)
             self._known[rel] = stamp
             self._dirty = True
         return None
+
+    def _hash_matches(self, rel: str, sha256: str) -> bool:
+        if self.store.is_local:
+            self.hashed += 1
+            return hashlib.sha256(self.store.read_bytes(rel)).hexdigest() == sha256
+        try:  # a remote object is downloaded once: the verified bytes become its local copy for the readers
+            self.local_copy(rel, sha256)
+        except ShardCorrupt:
+            return False
+        return True
 
     def local_copy(self, rel: str, sha256: str) -> str:
         """A local file with the verified bytes of remote object `rel`, for readers (DuckDB) that cannot
@@ -59,7 +68,7 @@ class VerifyCache:
         data = self.store.read_bytes(rel)
         self.hashed += 1
         if hashlib.sha256(data).hexdigest() != sha256:
-            raise ValueError(f"{self.store.path(rel)}: does not match its sha256 (changed or corrupt)")
+            raise ShardCorrupt(f"{self.store.path(rel)}: {sha_problem(rel)}")
         os.makedirs(os.path.dirname(path), exist_ok=True)
         tmp = f"{path}.tmp-{os.getpid()}"
         with open(tmp, "wb") as f:

@@ -159,20 +159,30 @@ class RunDir:
                 cov.missing["not committed"] = cov.missing.get("not committed", 0) + 1
             elif not self.inputs_match(marker):
                 cov.missing["stale (inputs changed)"] = cov.missing.get("stale (inputs changed)", 0) + 1
-            elif (why := check_files(self.store, marker, deep=False)) or (cache and (why := cache.check(marker))):
+            elif why := (cache.check(marker) if cache else check_files(self.store, marker, deep=False)):
                 cov.corrupt.append(f"{table}/{shard_name(s)}: {why}")
             else:
                 cov.complete.append(s)
         self._coverage[key] = cov
         return cov
 
-    def files(self, table: str, folder: str | None = None, cache: VerifyCache | None = None) -> list[str]:
-        """Full paths of the files under `folder` (default: the table's own) of the complete shards."""
+    def files(
+        self, table: str, cache: VerifyCache, folder: str | None = None, with_table: str | None = None
+    ) -> list[str]:
+        """Local paths of the verified files under `folder` (default: the table's own) of `table`'s complete
+        shards; `with_table` keeps only the shards where that table is complete too.
+
+        A remote run's objects come as verified, content-addressed local copies (`VerifyCache.local_copy`):
+        the readers are DuckDB queries, and DuckDB's own object-storage support is an extension."""
         folder = folder or table
+        keep = set(self.coverage(with_table, cache).complete) if with_table else None
         out = []
         for s in self.coverage(table, cache).complete:
-            marker = self.current(table, s)
-            out += [self.store.path(rel) for rel in marker.files if rel.startswith(folder + "/")]
+            if keep is not None and s not in keep:
+                continue
+            for rel, entry in self.current(table, s).files.items():
+                if rel.startswith(folder + "/"):
+                    out.append(self.store.path(rel) if self.store.is_local else cache.local_copy(rel, entry.sha256))
         return out
 
 

@@ -51,10 +51,14 @@ def test_a_same_size_file_with_a_flipped_verdict_is_never_counted(run_dir):
     assert before.exit_code == 0, before.output
     accepted = json.loads((run_dir / "out" / "stats.json").read_text())["rows"][0]["accepted"]
     target = run_dir / "annotations" / "shard-00001.parquet"
+
+    def accepted_in_file() -> int:
+        return duckdb.sql(f"select count(*) from '{target}' where verdict = 'accept'").fetchall()[0][0]
+
+    before_flip = accepted_in_file()
     _same_size_flip(target)
-    flipped = duckdb.sql(f"select count(*) from '{target}' where verdict = 'accept'").fetchall()[0][0]
-    assert flipped == pq.read_table(target).column("verdict").to_pylist().count("accept")
-    assert flipped >= 0  # duckdb reads the forged file happily: only the marker's sha256 can tell
+    # DuckDB reads the forged file happily, one verdict short: only the marker's sha256 can tell.
+    assert accepted_in_file() == before_flip - 1
     _CACHES.clear()
     result = _stats(run_dir)
     assert result.exit_code == 1
