@@ -22,8 +22,10 @@ LABEL_ARGS := --proposer $(PROPOSER) $(if $(LIMIT),--limit $(LIMIT)) $(if $(DATA
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --upgrade pip
-	# The CPU build of torch kept on these machines; any other spec pulls a multi-GB CUDA build.
-	$(BIN)/pip install torch==2.13.0
+	# torch and torchvision as a matching pair from this machine's disk (no download). PyPI's torchvision is built
+	# against the CUDA build of torch, and segment-anything and ultralytics import it, so the CPU-only torch
+	# 2.13.0 kept here cannot serve the export extra; this CUDA build runs on the CPU.
+	$(BIN)/pip install torch==2.14.1 torchvision==0.29.1
 	$(BIN)/pip install -e '.[test]'
 	touch $@
 

@@ -162,8 +162,15 @@ class OnnxModelConfig(_Config):
 
 class DetectorModelConfig(OnnxModelConfig):
     conf: float = Field(default=0.25, ge=0, le=1, description="Smallest class score kept.")
-    iou: float = Field(default=0.7, gt=0, le=1, description="IoU above which class-aware NMS drops a box.")
+    iou: float = Field(default=0.7, gt=0, le=1, description="IoU above which NMS drops the weaker box.")
     max_det: int = Field(default=300, ge=1, description="Most detections per image after NMS.")
+    agnostic_nms: bool = Field(
+        default=True,
+        description=(
+            "NMS across classes, as ultralytics' YOLOE predict does by default (overlapping open-vocabulary "
+            "classes such as 'chair' and 'armchair' would otherwise both keep the same object); false: per class."
+        ),
+    )
 
 
 class SegmentorModelConfig(_Config):

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import logging
 import os
+import tempfile
 
 import pytest
 
 from oval.datasets.demo import ensure_demo_dataset
 
 TINY_DEMO_IMAGES = 24
+# ultralytics keeps a settings file in the user's config folder; tests leave the user's home alone.
+os.environ.setdefault("YOLO_CONFIG_DIR", tempfile.mkdtemp(prefix="oval-tests-ultralytics-"))
 
 
 def _free_port() -> int:
@@ -93,3 +96,21 @@ def demo_images(demo_root: str):
     from oval.datasets.demo.generate import generate_image
 
     return [generate_image(i)[1] for i in range(6)]
+
+
+@pytest.fixture(scope="session")
+def reference_exports(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """The random-weight YOLOE and SAM of tests/reference_models.py and their ONNX exports by OVAL's own export
+    code, built once per session (about 5 s): {"yoloe": (model, path), "sam": (model, encoder, decoder)}."""
+    pytest.importorskip("ultralytics", reason="the export extra: pip install -e '.[export]'")
+    pytest.importorskip("segment_anything", reason="the export extra: pip install -e '.[export]'")
+    from oval.export.sam import export_sam
+    from oval.export.yoloe import export_yoloe
+    from tests.reference_models import NAMES, random_yoloe, small_sam
+
+    out = tmp_path_factory.mktemp("reference-exports")
+    yoloe = random_yoloe()
+    path = export_yoloe(yoloe, NAMES, out, name="yoloe-11n-seg-random")
+    sam = small_sam()
+    encoder, decoder = export_sam(sam, out, name="sam-small-random")
+    return {"yoloe": (yoloe, path), "sam": (sam, encoder, decoder)}

@@ -30,6 +30,7 @@ class Detection:
     mask: np.ndarray  # bool HxW in the upright image
     score: float
     label: str | None
+    box: tuple[float, float, float, float] | None = None  # x1 y1 x2 y2 in image pixels, when the model gives one
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,7 @@ import typer
 
 from oval.cli.label import label_command, resume_command
 from oval.cli.mix import mix_command, score_command
+from oval.cli.models import models_app
 from oval.cli.reports import golden_app, report_app
 from oval.cli.status import status_command
 
@@ -34,6 +35,7 @@ app.command("mix")(mix_command)
 app.command("score")(score_command)
 app.add_typer(golden_app, name="golden")
 app.add_typer(report_app, name="report")
+app.add_typer(models_app, name="models")
 
 
 @app.command("datasets")

@@ -42,12 +42,23 @@ def test_sam_decodes_points_with_the_cached_embedding(tmp_path):
         )
     )
     prepared = sam.prepare(np.zeros((48, 64, 3), np.uint8))
-    assert prepared["embedding"].shape == (1, 256, 64, 64) and prepared["scale"] == (16.0, 1024 * 48 / 64 / 48)
+    assert prepared["embedding"].shape == (1, 256, 64, 64) and prepared["input_size"] == (768, 1024)
     masks = sam.segment(prepared, [(5, 5), (40, 20)])
     assert all(isinstance(m, Mask) and m.score == pytest.approx(0.9) for m in masks)
+    # Upscaled from low_res_masks: the left half of the low-resolution content is the left half of the image.
     assert masks[0].mask[:, :32].all() and not masks[0].mask[:, 32:].any()
-    wrong = sam.segment(sam.prepare(np.zeros((30, 40, 3), np.uint8)), [(1, 1)])
-    assert isinstance(wrong[0], ModelError) and wrong[0].kind == "parse"
+
+
+def test_sam_decoder_answer_of_the_wrong_shape_is_a_parse_error(tmp_path):
+    (tmp_path / "enc.onnx").write_bytes(sam_encoder())
+    (tmp_path / "dec.onnx").write_bytes(sam_decoder(48, 64, low_res=64))
+    sam = SamSegmentor(
+        SegmentorModelConfig(
+            encoder=str(tmp_path / "enc.onnx"), decoder=str(tmp_path / "dec.onnx"), providers=["CPUExecutionProvider"]
+        )
+    )
+    (wrong,) = sam.segment(sam.prepare(np.zeros((48, 64, 3), np.uint8)), [(1, 1)])
+    assert isinstance(wrong, ModelError) and wrong.kind == "parse" and "low_res_masks" in wrong.message
 
 
 def test_the_dense_loop_runs_on_sam_and_stops_when_prompts_give_nothing_new(tmp_path):

@@ -62,10 +62,14 @@ def sam_encoder() -> bytes:
     return constant_model([("images", [1, 3, 1024, 1024])], [("image_embeddings", np.zeros((1, 256, 64, 64)))])
 
 
-def sam_decoder(height: int, width: int) -> bytes:
-    """Answers one mask: the left half of an image of the given size, with predicted IoU 0.9."""
-    masks = np.full((1, 1, height, width), -2.0, np.float32)
-    masks[0, 0, :, : width // 2] = 3.0
+def sam_decoder(height: int, width: int, low_res: int = 256) -> bytes:
+    """Answers one mask, the left half of an image of the given size, with predicted IoU 0.9: strong logits in
+    the left half of the low-resolution grid's content (SAM's 256x256 view of the padded 1024 input)."""
+    scale = 1024 / max(height, width)
+    content_w = int(width * scale + 0.5) * low_res // 1024
+    low = np.full((1, 1, low_res, low_res), -20.0, np.float32)
+    low[0, 0, :, : content_w // 2] = 20.0
+    masks = np.where(np.arange(width) < width // 2, 20.0, -20.0) * np.ones((1, 1, height, 1), np.float32)
     inputs = [
         ("image_embeddings", [1, 256, 64, 64]),
         ("point_coords", [1, "num_points", 2]),
@@ -74,7 +78,4 @@ def sam_decoder(height: int, width: int) -> bytes:
         ("has_mask_input", [1]),
         ("orig_im_size", [2]),
     ]
-    return constant_model(
-        inputs,
-        [("masks", masks), ("iou_predictions", np.array([[0.9]])), ("low_res_masks", np.zeros((1, 1, 256, 256)))],
-    )
+    return constant_model(inputs, [("masks", masks), ("iou_predictions", np.array([[0.9]])), ("low_res_masks", low)])

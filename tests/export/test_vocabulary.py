@@ -1,0 +1,39 @@
+"""The vocabulary an export bakes in: a user's file, checked line by line, or LVIS by default."""
+
+import pytest
+
+from oval.export.vocabulary import VocabularyError, read_vocabulary, vocabulary
+
+
+def test_a_vocabulary_file_is_one_class_per_line(tmp_path):
+    path = tmp_path / "vocab.txt"
+    path.write_text("# indoor objects\nchair\n\n  coffee   table \nlamp\n")
+    assert read_vocabulary(path) == ["chair", "coffee table", "lamp"]
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [("chair\nlamp\nchair\n", "vocab.txt:3: 'chair' repeats line 1"), ("# nothing\n\n", "no class names")],
+)
+def test_a_bad_vocabulary_names_the_file_and_line(tmp_path, text, message):
+    path = tmp_path / "vocab.txt"
+    path.write_text(text)
+    with pytest.raises(VocabularyError, match=message):
+        read_vocabulary(path)
+
+
+def test_a_missing_or_binary_vocabulary_is_a_clear_error(tmp_path):
+    with pytest.raises(VocabularyError, match="cannot read the vocabulary"):
+        read_vocabulary(tmp_path / "absent.txt")
+    (tmp_path / "bin.txt").write_bytes(b"\xff\xfe\x00chair")
+    with pytest.raises(VocabularyError, match="not UTF-8"):
+        read_vocabulary(tmp_path / "bin.txt")
+
+
+def test_the_default_is_lvis_with_unique_names():
+    pytest.importorskip("ultralytics", reason="the export extra")
+    names = vocabulary(None)
+    assert len(names) == 1203 and len(set(names)) == 1203
+    assert names[:2] == ["aerosol can", "air conditioner"]
+    assert "bow weapon" in names and "bow decorative ribbons" in names  # both 'bow/...' kept apart
+    assert vocabulary("lvis") == names
