@@ -1,10 +1,10 @@
 # Models for `oval label DATASET --adapters real --models-config configs/models.example.yaml`.
 # Paths are relative to this file. API keys are never written here: name an environment variable.
-detector:                       # YOLOE segmentation export with the vocabulary baked in
+detector:                       # YOLOE with the vocabulary baked in: oval models export yoloe --checkpoint ...
   path: ../models/yoloe-11l-seg.onnx
   conf: 0.25
   iou: 0.7
-segmentor:                      # SAM: encoder (samexporter) + decoder (segment-anything export_onnx_model.py)
+segmentor:                      # SAM: oval models export sam --checkpoint sam_vit_h_4b8939.pth --model-type vit_h
   encoder: ../models/sam_vit_h_encoder.onnx
   decoder: ../models/sam_vit_h_decoder.onnx
 captioner:                      # python dam_server.py --model-path nvidia/DAM-3B ... (no /v1 in the URL)

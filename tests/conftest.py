@@ -102,11 +102,11 @@ def demo_images(demo_root: str):
 def reference_exports(tmp_path_factory: pytest.TempPathFactory) -> dict:
     """The random-weight YOLOE and SAM of tests/reference_models.py and their ONNX exports by OVAL's own export
     code, built once per session (about 5 s): {"yoloe": (model, path), "sam": (model, encoder, decoder)}."""
-    pytest.importorskip("ultralytics", reason="the export extra: pip install -e '.[export]'")
-    pytest.importorskip("segment_anything", reason="the export extra: pip install -e '.[export]'")
+    from tests.reference_models import NAMES, need_export_extra, random_yoloe, small_sam
+
+    need_export_extra()
     from oval.export.sam import export_sam
     from oval.export.yoloe import export_yoloe
-    from tests.reference_models import NAMES, random_yoloe, small_sam
 
     out = tmp_path_factory.mktemp("reference-exports")
     yoloe = random_yoloe()

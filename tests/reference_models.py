@@ -21,6 +21,17 @@ CONF, IOU = 0.25, 0.7
 SHAPES = [(968, 1296), (480, 640), (1200, 700), (333, 500)]
 
 
+def need_export_extra() -> None:
+    """Skip unless the export extra is installed; checked without importing ultralytics (which patches PIL)."""
+    import importlib.util
+
+    import pytest
+
+    for module in ("ultralytics", "segment_anything", "onnx"):
+        if importlib.util.find_spec(module) is None:
+            pytest.skip(f"{module} is not installed: the export extra, pip install -e '.[export]'")
+
+
 def scene(shape: tuple[int, int], seed: int) -> np.ndarray:
     """An RGB image of flat-coloured boxes and discs on a plain wall: edges and regions a network responds to."""
     rng = np.random.default_rng(seed)
@@ -161,3 +172,18 @@ def match_detections(reference: list[dict], ours: list) -> tuple[list[tuple[dict
             del left[best[0]]
     matched = {id(r) for r, _ in pairs}
     return pairs, [r for r in reference if id(r) not in matched], list(left.values())
+
+
+def explained(unmatched: dict | Any, same_side: list, conf: float, iou: float, agnostic: bool) -> bool:
+    """Whether a detection only one side has sits on a decision boundary that float noise can flip (torch and
+    ONNX Runtime differ by ~1e-5 in scores and ~0.02 px in boxes): its score at the confidence threshold, or
+    its IoU with a better detection of the same side at the NMS threshold."""
+    get = (lambda d, k: d[k]) if isinstance(unmatched, dict) else (lambda d, k: getattr(d, k))  # noqa: E731
+    if abs(get(unmatched, "score") - conf) < 1e-4:
+        return True
+    better = [
+        d
+        for d in same_side
+        if get(d, "score") > get(unmatched, "score") and (agnostic or get(d, "label") == get(unmatched, "label"))
+    ]
+    return any(abs(box_iou(get(d, "box"), get(unmatched, "box")) - iou) < 5e-3 for d in better)

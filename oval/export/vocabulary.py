@@ -42,7 +42,10 @@ def lvis_vocabulary() -> list[str]:
     can'), or its second where two categories share the first ('bow weapon', 'bow decorative ribbons')."""
     from collections import Counter
 
-    from ultralytics.utils import ROOT, YAML
+    from oval.export._ultralytics import ultralytics
+
+    utils = ultralytics().utils
+    ROOT, YAML = utils.ROOT, utils.YAML  # noqa: N806
 
     spellings = [
         [s.strip() for s in n.split("/")]

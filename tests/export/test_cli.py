@@ -11,7 +11,15 @@ import pytest
 from oval.adapters.real.vision import SamSegmentor, YoloeDetector
 from oval.config import ModelsConfig, load_models_config
 from oval.export.onnx_meta import read_metadata
-from tests.reference_models import CONF, NAMES, match_detections, random_yoloe, scene, ultralytics_detections
+from tests.reference_models import (
+    CONF,
+    NAMES,
+    match_detections,
+    need_export_extra,
+    random_yoloe,
+    scene,
+    ultralytics_detections,
+)
 
 pytestmark = pytest.mark.reference
 
@@ -25,7 +33,7 @@ def _oval(*args: str, cwd=None) -> subprocess.CompletedProcess:
 @pytest.fixture(scope="module")
 def yoloe_checkpoint(tmp_path_factory):
     """A random YOLOE saved as a checkpoint (as ultralytics saves one), with its text embeddings as .npz."""
-    pytest.importorskip("ultralytics", reason="the export extra: pip install -e '.[export]'")
+    need_export_extra()
     model = random_yoloe(seed=1)
     folder = tmp_path_factory.mktemp("yoloe-checkpoint")
     checkpoint = folder / "yoloe-11n-seg.pt"
@@ -107,7 +115,7 @@ def test_export_errors_name_the_file_and_the_problem(tmp_path, args, message):
 
 def test_export_sam_writes_both_graphs_and_joins_the_fragment(tmp_path):
     """A vit_b-shaped checkpoint with random weights, through the command; the fragment keeps the detector."""
-    pytest.importorskip("segment_anything", reason="the export extra: pip install -e '.[export]'")
+    need_export_extra()
     import torch
     from segment_anything import sam_model_registry
 

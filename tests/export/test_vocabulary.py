@@ -3,6 +3,7 @@
 import pytest
 
 from oval.export.vocabulary import VocabularyError, read_vocabulary, vocabulary
+from tests.reference_models import need_export_extra
 
 
 def test_a_vocabulary_file_is_one_class_per_line(tmp_path):
@@ -31,7 +32,7 @@ def test_a_missing_or_binary_vocabulary_is_a_clear_error(tmp_path):
 
 
 def test_the_default_is_lvis_with_unique_names():
-    pytest.importorskip("ultralytics", reason="the export extra")
+    need_export_extra()
     names = vocabulary(None)
     assert len(names) == 1203 and len(set(names)) == 1203
     assert names[:2] == ["aerosol can", "air conditioner"]
