@@ -75,6 +75,15 @@ class Adapter(Protocol):
     def identity(self) -> dict[str, Any]: ...
 
 
+@runtime_checkable
+class ReportsRuntime(Protocol):
+    """An adapter that can say how it actually ran (e.g. the ONNX Runtime provider in use, which can differ
+    from the one asked for). Recorded per shard in the marker's stats, never in a fingerprint: the same model
+    on a GPU or a CPU is the same model."""
+
+    def runtime(self) -> dict[str, str]: ...
+
+
 class Detector(Adapter, Protocol):
     def detect(self, images: list[np.ndarray]) -> list[list[Detection] | ModelError]: ...
 

@@ -22,6 +22,9 @@ def print_status(status: RunStatus, console: Console) -> None:
         why = ", ".join(f"{r} ({n})" for r, n in s.pending_reasons.items()) or "-"
         table.add_row(s.stage, f"{s.done}/{s.shards}", str(s.failed), str(s.pending), str(s.rows), kinds, why)
     console.print(table)
+    for s in status.stages:
+        for fact, shards in sorted(s.runtime.items()):  # how the models actually ran, e.g. on which provider
+            console.print(f"{s.stage} ran {fact} ({shards} shard(s))", highlight=False)
     for line in status.failed_shards:
         console.print(f"[red]failed[/red] {line}", highlight=False)
     for line in status.corrupt:

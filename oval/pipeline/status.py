@@ -28,6 +28,7 @@ class StageStatus:
     rows: int = 0
     records_failed: dict[str, int] = field(default_factory=dict)  # error kind -> records
     pending_reasons: dict[str, int] = field(default_factory=dict)
+    runtime: dict[str, int] = field(default_factory=dict)  # "detector provider CUDAExecutionProvider" -> shards
 
 
 @dataclass
@@ -85,6 +86,7 @@ def run_status(run_dir: str, verify: bool = False) -> RunStatus:
         st = StageStatus(stage=stage.name, shards=len(shard_ids))
         kinds: Counter[str] = Counter()
         reasons: Counter[str] = Counter()
+        runtime: Counter[str] = Counter()
         for s in shard_ids:
             state = shard_state(markers, stage, s, fingerprints, deep=verify)
             failure = read_failure(store, table, s)
@@ -92,6 +94,8 @@ def run_status(run_dir: str, verify: bool = False) -> RunStatus:
                 st.done += 1
                 st.rows += state.marker.rows
                 kinds.update(state.marker.stats.get("errors_by_kind", {}))
+                for role, facts in (state.marker.stats.get("runtime") or {}).items():
+                    runtime.update(f"{role} {key} {value}" for key, value in sorted(facts.items()))
             elif failure and failure.fingerprint == fingerprints[table]:
                 st.failed += 1
                 failed.append(f"{stage.name} {shard_name(s)}: {failure.first_line}")
@@ -100,7 +104,7 @@ def run_status(run_dir: str, verify: bool = False) -> RunStatus:
                 reasons["marker unreadable" if state.corrupt and not state.marker else state.reason] += 1
                 if state.corrupt:
                     corrupt.append(f"{table}/{shard_name(s)}: {state.reason}")
-        st.records_failed, st.pending_reasons = dict(kinds), dict(reasons)
+        st.records_failed, st.pending_reasons, st.runtime = dict(kinds), dict(reasons), dict(runtime)
         stages.append(st)
     unnamed = unnamed_files(store, TABLE_FOLDERS, markers.readable(["frames", *TABLES]))
     return RunStatus(

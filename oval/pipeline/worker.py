@@ -20,6 +20,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from oval.adapters import build_adapters
+from oval.adapters.base import ReportsRuntime
 from oval.config import RunConfig
 from oval.datasets import image_root
 from oval.imaging import ImageDecodeError, read_image
@@ -125,7 +126,8 @@ class ShardWorker:
         self.image_root = image_root(run.dataset, run.root)
         self.check_paths = "://" not in self.image_root and not run.allow_outside_root
         self.stage: Stage = STAGES_BY_NAME[stage_name](run)
-        self.stage.setup(build_adapters(self.stage.adapter_kinds, run))
+        self.adapters = build_adapters(self.stage.adapter_kinds, run)
+        self.stage.setup(self.adapters)
 
     def _images(
         self, frames: list[dict[str, Any]], wanted: set[str] | None
@@ -271,6 +273,9 @@ class ShardWorker:
         # CPU time of this worker process (its Ray threads included, so an upper bound): what the benchmark's
         # projection to 1.3M images charges each stage, independent of how many actors shared the cores.
         stats["cpu_seconds"] = round(before.get("cpu_seconds", 0.0) + time.process_time() - cpu_started, 4)
+        runtime = {k: a.runtime() for k, a in sorted(self.adapters.items()) if isinstance(a, ReportsRuntime)}
+        if any(runtime.values()):  # e.g. {"detector": {"provider": "CUDAExecutionProvider"}}
+            stats["runtime"] = {k: v for k, v in runtime.items() if v}
         lineage = [*old.lineage, old.data_sha][-MAX_LINEAGE:] if old else []
         commit_shard(
             store,

@@ -31,9 +31,41 @@ pytestmark = pytest.mark.reference
 CPU = ["CPUExecutionProvider"]
 
 
+@pytest.fixture(scope="module")
+def yoloe_on_onnx(reference_exports):
+    """ultralytics' own predictor running the exported graph (its AutoBackend on ONNX Runtime)."""
+    from oval.export._ultralytics import ultralytics
+
+    _, path = reference_exports["yoloe"]
+    return ultralytics().YOLO(str(path), task="segment")
+
+
 @pytest.mark.parametrize("agnostic", [True, False], ids=["agnostic-nms", "per-class-nms"])
 @pytest.mark.parametrize("shape", SHAPES, ids=lambda s: f"{s[1]}x{s[0]}")
-def test_yoloe_detections_equal_ultralytics_predictor(reference_exports, shape, agnostic):
+def test_yoloe_detections_equal_ultralytics_on_the_exported_graph(reference_exports, yoloe_on_onnx, shape, agnostic):
+    """Decoding alone: the same raw outputs, so exactly the same detections, scores and boxes."""
+    _, path = reference_exports["yoloe"]
+    cfg = DetectorModelConfig(path=str(path), providers=CPU, conf=CONF, iou=IOU, agnostic_nms=agnostic)
+    total = 0
+    for seed in range(2):
+        image = scene(shape, seed)
+        reference = ultralytics_detections(yoloe_on_onnx, image, agnostic)
+        (ours,) = YoloeDetector(cfg).detect([image])
+        pairs, missing, extra = match_detections(reference, ours)
+        assert missing == [] and extra == [] and len(ours) == len(reference)
+        for ref, det in pairs:
+            assert np.abs(np.array(det.box) - ref["box"]).max() <= 1e-3
+            assert det.score == pytest.approx(ref["score"], abs=1e-6)
+            assert mask_iou(det.mask, ref["mask"]) >= 0.995
+            assert det.mask.shape == shape
+        total += len(pairs)
+    assert total >= 3, "the random-weight model must give detections, or the comparison proves nothing"
+
+
+@pytest.mark.parametrize("agnostic", [True, False], ids=["agnostic-nms", "per-class-nms"])
+@pytest.mark.parametrize("shape", SHAPES, ids=lambda s: f"{s[1]}x{s[0]}")
+def test_yoloe_detections_equal_ultralytics_on_the_torch_model(reference_exports, shape, agnostic):
+    """Export and decoding together, against the PyTorch model the checkpoint holds."""
     model, path = reference_exports["yoloe"]
     cfg = DetectorModelConfig(path=str(path), providers=CPU, conf=CONF, iou=IOU, agnostic_nms=agnostic)
     total = 0
@@ -42,9 +74,11 @@ def test_yoloe_detections_equal_ultralytics_predictor(reference_exports, shape, 
         reference = ultralytics_detections(model, image, agnostic)
         (ours,) = YoloeDetector(cfg).detect([image])
         pairs, missing, extra = match_detections(reference, ours)
-        # The same set: a detection only one side has must sit within float noise of a threshold. One in a
-        # hundred more is tolerated: with per-class NMS, one of 181 detections of one frame (score 0.51, no
-        # threshold near) differed only when other tests ran first in the process; not explained yet.
+        # PyTorch and ONNX Runtime differ by ~1e-5 in scores and ~0.002 px in boxes, and the two orders of
+        # summation change with the thread count. A detection one side lacks must sit at a threshold (score at
+        # conf, IoU at the NMS threshold), except for chains: NMS drops a box A because it overlaps B, so when
+        # B flips at the threshold, A flips far from it. One such flip in a hundred is allowed; the exact
+        # comparison of the decoding is the test above, on identical raw outputs.
         unexplained = [r["score"] for r in missing if not explained(r, reference, CONF, IOU, agnostic)]
         unexplained += [d.score for d in extra if not explained(d, ours, CONF, IOU, agnostic)]
         assert len(unexplained) <= len(reference) // 100, (len(reference), len(ours), unexplained)
@@ -52,9 +86,30 @@ def test_yoloe_detections_equal_ultralytics_predictor(reference_exports, shape, 
             assert np.abs(np.array(det.box) - ref["box"]).max() <= 1.0
             assert det.score == pytest.approx(ref["score"], abs=1e-4)
             assert mask_iou(det.mask, ref["mask"]) >= 0.98
-            assert det.mask.shape == shape
         total += len(pairs)
     assert total >= 3, "the random-weight model must give detections, or the comparison proves nothing"
+
+
+def test_yoloe_export_equals_the_torch_model(reference_exports):
+    """The exported graph computes what the torch model computes, on a letterboxed ScanNet frame."""
+    import onnxruntime as ort
+    import torch
+
+    from oval.adapters.real.vision import letterbox
+
+    model, path = reference_exports["yoloe"]
+    boxed, _, _ = letterbox(scene((968, 1296), 0), 640)
+    x = (boxed.astype(np.float32) / 255).transpose(2, 0, 1)[None]
+    out0, protos = ort.InferenceSession(str(path), providers=CPU).run(None, {"images": x})
+    ultralytics_detections(model, scene((480, 640), 0))  # the predictor's own (fused) network, set up
+    with torch.no_grad():
+        out = model.predictor.model(torch.from_numpy(x))
+    # A segmentation model answers (predictions, prototypes), possibly nested one level for the export head.
+    pred, ref_protos = out[0] if isinstance(out[0], (list, tuple)) else out[:2]
+    pred, ref_protos = pred.numpy(), ref_protos.numpy()
+    assert np.abs(pred[:, :4] - out0[:, :4]).max() < 0.05  # boxes, letterboxed px
+    assert np.abs(pred[:, 4 : 4 + len(NAMES)] - out0[:, 4 : 4 + len(NAMES)]).max() < 1e-4  # class scores
+    assert np.abs(ref_protos - protos).max() < 1e-3
 
 
 def test_yoloe_export_carries_its_vocabulary_and_settings(reference_exports):

@@ -74,3 +74,8 @@ def test_label_with_real_adapters_through_ray(ray_session, demo_root, tmp_path, 
     assert leaked.stdout == ""  # the key is in no file the run wrote
     identities = json.loads((run_dir / "run.json").read_text())
     assert identities["config"]["models"]["judge"]["api_key_env"] == "OVAL_E2E_KEY"
+    # How the detector actually ran is recorded per shard and shown by `oval status`, outside the fingerprint.
+    marker = json.loads(next((run_dir / "_commits" / "proposals").glob("shard-*.json")).read_text())
+    assert marker["stats"]["runtime"] == {"detector": {"provider": "CPUExecutionProvider"}}
+    status = runner.invoke(app, ["status", str(run_dir)])
+    assert "propose ran detector provider CPUExecutionProvider (1 shard(s))" in status.output, status.output

@@ -162,6 +162,9 @@ class YoloeDetector:
             "agnostic_nms": self.cfg.agnostic_nms,
         }
 
+    def runtime(self) -> dict[str, str]:
+        return {"provider": self._session.get_providers()[0]} if self._session is not None else {}
+
     def _load(self) -> Any:
         if self._session is None:
             self._session = open_session(self.cfg.path, self.cfg.providers, self.cfg.intra_op_threads)
@@ -264,6 +267,11 @@ class SamSegmentor:
             "encoder": model_identity(self.cfg.encoder),
             "decoder": model_identity(self.cfg.decoder),
         }
+
+    def runtime(self) -> dict[str, str]:
+        if self._encoder is None:
+            return {}
+        return {"encoder": self._encoder.get_providers()[0], "decoder": self._decoder.get_providers()[0]}
 
     def _load(self) -> None:
         if self._encoder is None:
