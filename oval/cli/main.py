@@ -5,7 +5,7 @@ from __future__ import annotations
 import typer
 
 from oval.cli.label import label_command, resume_command
-from oval.cli.mix import mix_command, score_command
+from oval.cli.mix import mix_app, score_command
 from oval.cli.models import models_app
 from oval.cli.reports import golden_app, report_app
 from oval.cli.status import status_command
@@ -31,7 +31,7 @@ def main(
 app.command("label")(label_command)
 app.command("resume")(resume_command)
 app.command("status")(status_command)
-app.command("mix")(mix_command)
+app.add_typer(mix_app, name="mix")
 app.command("score")(score_command)
 app.add_typer(golden_app, name="golden")
 app.add_typer(report_app, name="report")

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import json
 import os
-from typing import Annotated, Any
+from typing import Annotated, Any, NoReturn
 
+import click
 import typer
 from pydantic import ValidationError
 from rich.console import Console
 from rich.table import Table
+from typer.core import TyperGroup
 
 from oval.config import load_config_file
 from oval.reports.agreement import fmt
@@ -17,7 +19,7 @@ from oval.reports.runs import ReportError
 from oval.rundir import RunConflict
 
 
-def fail(exc: Exception) -> None:
+def fail(exc: Exception) -> NoReturn:
     typer.echo(f"error: {exc}", err=True)
     raise typer.Exit(2) from exc
 
@@ -80,8 +82,46 @@ def print_stats(stats: dict[str, Any], console: Console) -> None:
     console.print(table)
 
 
+class _BuildByDefault(TyperGroup):
+    """`oval mix RUN... --out DIR` builds (the `build` subcommand); `oval mix stats DIR` is its own command,
+    with its own help. A run directory that happens to be named like a subcommand still builds."""
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        first = args[0] if args else None
+        is_run = first is not None and os.path.exists(os.path.join(first, "run.json"))
+        if first is not None and not first.startswith("-") and (first not in self.commands or is_run):
+            args = ["build", *args]
+        return super().parse_args(ctx, args)
+
+
+mix_app = typer.Typer(
+    cls=_BuildByDefault,
+    help="Training-task mixtures: `oval mix RUN... --out DIR` builds one, `oval mix stats DIR` checks it.",
+    no_args_is_help=True,
+)
+
+
+@mix_app.command("stats")
+def mix_stats_command(
+    mixture: Annotated[str, typer.Argument(metavar="MIXTURE", help="A mixture folder made by `oval mix`.")],
+) -> None:
+    """The realised recipe beside the configured one (proportions, q, corruption rates), and the invariants."""
+    try:
+        manifest = _manifest(mixture)
+    except ReportError as exc:
+        fail(exc)
+    from oval.mixtures.stats import mixture_stats
+
+    try:
+        stats = mixture_stats(mixture, manifest)
+    except RunConflict as exc:
+        fail(exc)
+    print_stats(stats, Console(width=160))
+
+
+@mix_app.command("build")
 def mix_command(
-    runs: Annotated[list[str], typer.Argument(help="Run directories (or: `oval mix stats MIXTURE`).")],
+    runs: Annotated[list[str], typer.Argument(metavar="RUN...", help="Run directories made by `oval label`.")],
     out: Annotated[str | None, typer.Option(help="Mixture folder to write.")] = None,
     weighting: Annotated[str | None, typer.Option(help="Dataset weighting: default, sqrt or uniform.")] = None,
     seed: Annotated[int | None, typer.Option(help="Mixture seed.")] = None,
@@ -93,24 +133,10 @@ def mix_command(
         bool, typer.Option("--allow-partial", help="Build from the complete shards of unfinished runs.")
     ] = False,
 ) -> None:
-    """Build ADD and EDIT-REMOVE training examples from labeled runs into a mixture folder."""
+    """Build ADD and EDIT-REMOVE training examples from labeled runs into a mixture folder (the default:
+    `oval mix RUN... --out DIR` is `oval mix build RUN... --out DIR`)."""
     from oval.mixtures.config import MixConfig
 
-    if runs[0] == "stats" and not os.path.exists(os.path.join(runs[0], "run.json")):  # a run named "stats" wins
-        if len(runs) != 2:
-            fail(ValueError("usage: oval mix stats MIXTURE"))
-        try:
-            manifest = _manifest(runs[1])
-        except ReportError as exc:
-            fail(exc)
-        from oval.mixtures.stats import mixture_stats
-
-        try:
-            stats = mixture_stats(runs[1], manifest)
-        except RunConflict as exc:
-            fail(exc)
-        print_stats(stats, Console(width=160))
-        return
     if out is None:
         fail(ValueError("--out is required: the mixture folder to write"))
     from oval.cli.reports import check_complete

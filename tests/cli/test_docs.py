@@ -33,13 +33,25 @@ def test_configs_are_frozen_and_forbid_unknown_keys():
 
 
 def test_every_command_has_help():
+    """Every command and subcommand, however deep, has help text, and `--help` prints its own usage (so
+    `oval mix stats --help` is about `mix stats`, not `mix`)."""
+    import click
     import typer.main
 
-    group = typer.main.get_command(app)
-    for name, command in group.commands.items():
-        assert command.help, name
-        result = runner.invoke(app, [name, "--help"])
-        assert result.exit_code == 0 and "Usage" in result.output, name
+    def walk(command: click.Command, path: list[str]):
+        yield path, command
+        for name, sub in getattr(command, "commands", {}).items():
+            yield from walk(sub, [*path, name])
+
+    seen = []
+    for path, command in walk(typer.main.get_command(app), []):
+        if not path:
+            continue
+        assert command.help, path
+        result = runner.invoke(app, [*path, "--help"], prog_name="oval", terminal_width=200)
+        assert result.exit_code == 0 and f"Usage: oval {' '.join(path)} " in result.output, (path, result.output)
+        seen.append(" ".join(path))
+    assert {"mix stats", "mix build", "models export yoloe", "models export sam", "report golden"} <= set(seen)
 
 
 def test_the_docs_document_every_column_and_config_key():

@@ -1,3 +1,5 @@
+from typing import Literal
+
 import pyarrow as pa
 import pytest
 from pydantic import BaseModel, Field
@@ -45,3 +47,22 @@ def test_annotations_have_the_documented_columns():
     assert required <= set(arrow_schema(AnnotationRow).names)
     assert "mask_rle" not in arrow_schema(AnnotationRow).names  # masks never leave the pipeline
     assert all(info.description for model in TABLES.values() for info in model.model_fields.values())
+
+
+class _Verdict(BaseModel):
+    verdict: Literal["accept", "reject"]
+    vote: Literal["accept", "reject"] | None = None
+
+
+def test_to_table_refuses_unknown_and_missing_columns_and_bad_literals():
+    from oval.schemas.arrow import RowError
+
+    with pytest.raises(RowError, match=r"_Row row 1: unknown column\(s\) \['colour'\]"):
+        to_table(_Row, [{"name": "x", "count": 1, "tags": []}, {"name": "y", "count": 2, "tags": [], "colour": "red"}])
+    with pytest.raises(RowError, match=r"_Row row 0: missing column\(s\) \['count'\]"):
+        to_table(_Row, [{"name": "x", "tags": []}])
+    with pytest.raises(RowError, match=r"_Verdict row 1: verdict='maybe' is not one of 'accept', 'reject'"):
+        to_table(_Verdict, [{"verdict": "accept"}, {"verdict": "maybe"}])
+    with pytest.raises(RowError, match="vote='skip'"):
+        to_table(_Verdict, [{"verdict": "accept", "vote": "skip"}])
+    assert to_table(_Verdict, [{"verdict": "reject", "vote": None}]).num_rows == 1
