@@ -98,6 +98,11 @@ class Segmentor(Adapter, Protocol):
 class Captioner(Adapter, Protocol):
     def describe(self, image: np.ndarray, masks: list[np.ndarray]) -> list[str | ModelError]: ...
 
+    def describe_many(self, items: list[tuple[np.ndarray, list[np.ndarray]]]) -> list[list[str | ModelError]]:
+        """Every (image, masks) of a shard in one call. The default asks one image at a time; a server-backed
+        captioner overrides it to keep many requests in flight."""
+        return [self.describe(image, masks) for image, masks in items]
+
 
 class Condenser(Adapter, Protocol):
     def condense(self, texts: list[str]) -> list[Condensed | ModelError]: ...
@@ -105,6 +110,10 @@ class Condenser(Adapter, Protocol):
 
 class Judge(Adapter, Protocol):
     def judge(self, image: np.ndarray, requests: list[JudgeRequest]) -> list[Verdict | ModelError]: ...
+
+    def judge_many(self, work: list[tuple[np.ndarray, list[JudgeRequest]]]) -> list[list[Verdict | ModelError]]:
+        """Every (image, requests) of a shard in one call; the default judges one image at a time."""
+        return [self.judge(image, requests) for image, requests in work]
 
 
 class PoolSource(Adapter, Protocol):

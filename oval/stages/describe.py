@@ -44,28 +44,17 @@ def check_condensed(c: Condensed, cfg: DescribeConfig) -> tuple[str, str] | Mode
 
 
 def caption_items(captioner: Captioner, items: list[tuple[dict, np.ndarray, np.ndarray]]) -> list:
-    """Captions for (proposal, image, mask) items, grouped per image for `describe`, or all at once."""
-    if hasattr(captioner, "describe_many"):
-        groups: dict[int, list[int]] = defaultdict(list)
-        for k, (_, image, _) in enumerate(items):
-            groups[id(image)].append(k)
-        order = list(groups.values())
-        answers = captioner.describe_many([(items[ks[0]][1], [items[k][2] for k in ks]) for ks in order])
-        flat: list = [None] * len(items)
-        for ks, group in zip(order, answers, strict=True):
-            for k, a in zip(ks, group, strict=True):
-                flat[k] = a
-        return flat
-    out: list = []
-    k = 0
-    while k < len(items):
-        image = items[k][1]
-        j = k
-        while j < len(items) and items[j][1] is image:
-            j += 1
-        out += captioner.describe(image, [m for _, _, m in items[k:j]])
-        k = j
-    return out
+    """Captions for (proposal, image, mask) items, in item order: one `describe_many` call, grouped per image."""
+    groups: dict[int, list[int]] = defaultdict(list)
+    for k, (_, image, _) in enumerate(items):
+        groups[id(image)].append(k)
+    order = list(groups.values())
+    answers = captioner.describe_many([(items[ks[0]][1], [items[k][2] for k in ks]) for ks in order])
+    flat: list = [None] * len(items)
+    for ks, group in zip(order, answers, strict=True):
+        for k, a in zip(ks, group, strict=True):
+            flat[k] = a
+    return flat
 
 
 class DescribeStage(Stage):

@@ -102,11 +102,8 @@ class JudgeStage(Stage):
                 for o in todo
             ]
             work.append((image, requests))
-        # One batch for the whole shard when the adapter can (the real judge keeps many requests in flight).
-        if hasattr(judge, "judge_many"):
-            answers = judge.judge_many(work)
-        else:
-            answers = [judge.judge(image, requests) for image, requests in work]
+        # One batch for the whole shard (the real judge keeps many requests in flight).
+        answers = judge.judge_many(work)
         for (_, requests), verdicts in zip(work, answers, strict=True):
             for req, verdict in zip(requests, verdicts, strict=True):
                 if isinstance(verdict, ModelError):

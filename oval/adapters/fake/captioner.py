@@ -10,14 +10,14 @@ from typing import Any
 
 import numpy as np
 
-from oval.adapters.base import ModelError
+from oval.adapters.base import Captioner, ModelError
 from oval.adapters.fake.vision import COLOUR_NAMES, category_scores, features
 from oval.ids import stable_hash, unit_float
 
 _OUTLINE = {"rect": "rectangular", "circle": "round", "ellipse": "oval", "irregular": "irregular"}
 
 
-class FakeCaptioner:
+class FakeCaptioner(Captioner):
     def __init__(self, category_error_rate: float = 0.12, colour_error_rate: float = 0.06) -> None:
         self.category_error_rate = category_error_rate
         self.colour_error_rate = colour_error_rate

@@ -14,7 +14,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from oval.adapters.base import Adapter, Condensed, ModelError
+from oval.adapters.base import Adapter, Captioner, Condensed, Judge, ModelError
 from oval.adapters.retry import PermanentModelError, TransientModelError, call_with_retries
 from oval.config import FakeConfig, RetryConfig
 from oval.ids import unit_float
@@ -28,7 +28,7 @@ def _digest(value: Any) -> str:
     return hashlib.blake2b(repr(value).encode(), digest_size=8).hexdigest()
 
 
-class FaultyAdapter:
+class FaultyAdapter(Captioner, Judge):
     """Wraps one adapter; calls it one item at a time so each item fails or succeeds on its own."""
 
     def __init__(self, inner: Adapter, kind: str, faults: FakeConfig, retry: RetryConfig, seed: int) -> None:

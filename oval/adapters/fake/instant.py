@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from oval.adapters.base import Condensed, Detection, JudgeRequest, Mask, Pools, Verdict
+from oval.adapters.base import Captioner, Condensed, Detection, Judge, JudgeRequest, Mask, Pools, Verdict
 from oval.adapters.real.chat import jpeg_data_url, png_data_url
 
 BOXES = [
@@ -56,7 +56,7 @@ class InstantSegmentor:
         return out
 
 
-class InstantCaptioner:
+class InstantCaptioner(Captioner):
     def identity(self) -> dict[str, Any]:
         return {"kind": "instant-captioner", "version": 1}
 
@@ -74,7 +74,7 @@ class InstantCondenser:
         return [Condensed(label="gray box", description="A gray box.") for _ in texts]
 
 
-class InstantJudge:
+class InstantJudge(Judge):
     def identity(self) -> dict[str, Any]:
         return {"kind": "instant-judge", "version": 1}
 

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from oval.adapters.base import JudgeRequest, ModelError, Verdict
+from oval.adapters.base import Judge, JudgeRequest, ModelError, Verdict
 from oval.adapters.fake.vision import category_scores, colour_name, features, grow_region, known_category
 from oval.config import JudgeConfig
 from oval.ids import unit_float
@@ -19,7 +19,7 @@ from oval.ids import unit_float
 MIN_AREA_FRACTION = 0.0012  # below this the region is clutter too small to name
 
 
-class FakeJudge:
+class FakeJudge(Judge):
     def __init__(self, config: JudgeConfig, noise: float = 0.06, tolerance: int = 14) -> None:
         self.config = config
         self.noise = noise

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
-from oval.adapters.base import Condensed, JudgeRequest, ModelError, Pools, Verdict
+from oval.adapters.base import Captioner, Condensed, Judge, JudgeRequest, ModelError, Pools, Verdict
 from oval.adapters.real.chat import ChatClient, jpeg_data_url, png_data_url, user_message
 from oval.config import EndpointConfig, JudgeConfig, RetryConfig
 from oval.prompts import prompt_hash, render
@@ -18,7 +18,7 @@ NO_THINKING = {"chat_template_kwargs": {"enable_thinking": False}}  # Qwen3 hybr
 SMALL_CROP = 448  # a zoomed crop smaller than this (long side) is upscaled 2x when super-resolution is on
 
 
-class DamCaptioner:
+class DamCaptioner(Captioner):
     """DAM's dam_server.py: the image with the mask in its alpha channel, one image per request."""
 
     def __init__(self, endpoint: EndpointConfig, retry: RetryConfig) -> None:
@@ -111,7 +111,7 @@ def verdict_model(cfg: JudgeConfig) -> type[BaseModel]:
     return create_model("JudgeAnswer", __config__=ConfigDict(extra="forbid"), **fields)  # type: ignore[call-overload]
 
 
-class QwenJudge:
+class QwenJudge(Judge):
     """Qwen3-VL as the quality gate; every JudgeConfig switch changes the request, as in the paper's ablation."""
 
     def __init__(self, endpoint: EndpointConfig, retry: RetryConfig, config: JudgeConfig) -> None:
