@@ -29,18 +29,15 @@ def run_ablation(
     results = {name: pq.read_table(p).to_pylist() for name, p in paths.items() if os.path.exists(p)}
     missing = [name for name in names if name not in results]
     if missing:
-        import ray
-
-        from oval.pipeline.execute import init_ray
+        from oval.pipeline.execute import init_ray, run_tasks
 
         os.makedirs(os.path.join(golden_dir, "ablation"), exist_ok=True)
         with native_stderr_to(os.path.join(golden_dir, "ablation", "ray.log")):
             init_ray(ray_address)
-            task = ray.remote(num_cpus=0.5)(_judge_task)
-            refs = {name: task.remote(golden_dir, configs[name].model_dump_json()) for name in missing}
-            for name, ref in refs.items():
-                results[name] = ray.get(ref)
-                write_cache(paths[name], results[name])
+            calls = {name: (golden_dir, configs[name].model_dump_json()) for name in missing}
+            for name, result in run_tasks(_judge_task, calls, num_cpus=0.5):
+                results[name] = result
+                write_cache(paths[name], result)
     return {name: results[name] for name in names}, missing
 
 

@@ -1,4 +1,5 @@
-"""The only module that imports Ray: stages become Ray Data actor pools chained over shard ids.
+"""The only module that imports Ray: stages become Ray Data actor pools chained over shard ids, mixture
+shards a Ray Data map over work items (`map_items`), the judge ablation's variants Ray tasks (`run_tasks`).
 
 Ray Data's streaming executor overlaps stages across shards (shard 7 in describe while shard 9 is in
 propose), applies backpressure so memory stays flat, retries tasks lost with a worker, and places actors
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -69,6 +71,40 @@ class _StageActor:
         return {"shard_id": batch["shard_id"], "problems": np.array(problems, dtype=object)}
 
 
+def quiet_data_context() -> None:
+    """Ray Data draws no progress bars and prints no plans: OVAL draws its own progress from the markers."""
+    import ray.data
+
+    ctx = ray.data.DataContext.get_current()
+    ctx.enable_progress_bars = False
+    ctx.print_on_execution_start = False
+    ctx.verbose_stats_logs = False
+
+
+def map_items(
+    fn: Callable[..., dict[str, Any]], items: list[dict[str, Any]], num_cpus: float, fn_kwargs: dict[str, Any]
+) -> list[dict[str, Any]]:
+    """`fn(batch, **fn_kwargs)` over `items`, one item per batch, on Ray Data (each item its own block, so
+    they spread over the cluster); returns the output rows. Ray must be initialised (`init_ray`)."""
+    import ray.data
+
+    quiet_data_context()
+    ds = ray.data.from_items(items, override_num_blocks=max(1, len(items)))
+    ds = ds.map_batches(fn, batch_size=1, num_cpus=num_cpus, fn_kwargs=fn_kwargs)
+    return list(ds.iter_rows())
+
+
+def run_tasks(fn: Callable[..., Any], calls: dict[str, tuple[Any, ...]], num_cpus: float) -> Iterator[tuple[str, Any]]:
+    """`fn(*args)` for each named call as a Ray task, all submitted at once; yields (name, result) in the
+    order of `calls`. Ray must be initialised (`init_ray`)."""
+    import ray
+
+    task = ray.remote(num_cpus=num_cpus)(fn)
+    refs = {name: task.remote(*args) for name, args in calls.items()}
+    for name, ref in refs.items():
+        yield name, ray.get(ref)
+
+
 def run_stages(
     run: RunConfig,
     fingerprints: dict[str, str],
@@ -88,10 +124,7 @@ def run_stages(
     import ray.data
 
     init_ray(run.ray_address)
-    ctx = ray.data.DataContext.get_current()
-    ctx.enable_progress_bars = False  # OVAL draws its own funnel from the commit markers
-    ctx.print_on_execution_start = False
-    ctx.verbose_stats_logs = False
+    quiet_data_context()
     rows = [{"shard_id": s, "problems": ""} for s in shard_ids]
     ds = ray.data.from_items(rows, override_num_blocks=max(1, len(shard_ids)))
     run_json = run.model_dump_json()

@@ -81,9 +81,7 @@ def build_mixture(
     run_dirs: list[str], out: str, cfg: MixConfig, console: Console | None = None, ray_address: str | None = None
 ) -> dict[str, Any]:
     """Build (or finish) the mixture in `out`; returns the manifest written to `out/manifest.json`."""
-    import ray.data
-
-    from oval.pipeline.execute import init_ray
+    from oval.pipeline.execute import init_ray, map_items
 
     console = console or Console(stderr=True)
     started = time.perf_counter()
@@ -115,19 +113,13 @@ def build_mixture(
             log_dir = os.path.join(store.root, LOGS) if store.is_local else tempfile.gettempdir()
             with native_stderr_to(os.path.join(log_dir, "ray.log")) as terminal:
                 init_ray(ray_address)
-                ctx = ray.data.DataContext.get_current()
-                ctx.enable_progress_bars = False
-                ctx.print_on_execution_start = False
                 live = Console(file=terminal, force_terminal=interactive, width=width)
                 with MarkerProgress(
                     store, {EXAMPLES: "mix"}, {EXAMPLES: fingerprint}, [u["index"] for u in units], live
                 ):
-                    ds = ray.data.from_items(
-                        [{"unit": json.dumps(u)} for u in pending], override_num_blocks=len(pending)
-                    )
-                    ds = ds.map_batches(
+                    map_items(
                         _mix_batch,
-                        batch_size=1,
+                        [{"unit": json.dumps(u)} for u in pending],
                         num_cpus=0.5,
                         fn_kwargs={
                             "cfg_json": cfg.model_dump_json(),
@@ -137,8 +129,6 @@ def build_mixture(
                             "epoch": epoch,
                         },
                     )
-                    for _ in ds.iter_rows():
-                        pass
         from oval.mixtures.stats import mixture_stats
 
         manifest = {
