@@ -6,7 +6,7 @@ from typing import Any
 
 from oval.adapters.base import ModelError, Pools
 from oval.adapters.fake.vision import known_category
-from oval.datasets.demo.catalog import ALL_CATEGORIES
+from oval.catalog import ALL_CATEGORIES
 
 
 class FakePoolSource:

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from oval.datasets.demo.catalog import ALL_CATEGORIES, CATEGORIES, COLOURS, FLOOR, WALL
+from oval.catalog import ALL_CATEGORIES, CATEGORIES, COLOURS, FLOOR, WALL
 
 COLOUR_NAMES = list(COLOURS)
 _PALETTE = np.array([COLOURS[n] for n in COLOUR_NAMES], np.float32)

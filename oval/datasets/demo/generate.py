@@ -18,7 +18,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from oval.datasets.demo.catalog import CATEGORIES, COLOURS, FLOOR, WALL, Category
+from oval.catalog import CATEGORIES, COLOURS, FLOOR, WALL, Category
 from oval.ids import rng_for
 from oval.masks import bbox, encode_rle
 

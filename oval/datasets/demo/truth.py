@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pyarrow.parquet as pq
 
-from oval.datasets.demo.catalog import ALL_CATEGORIES
+from oval.catalog import ALL_CATEGORIES
 from oval.masks import decode_rle
 
 

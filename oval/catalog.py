@@ -1,8 +1,10 @@
 """The demo world: named colours and object categories with their appearance.
 
-The generator draws from it; the fake adapters use it as their "world knowledge" (what a chair tends to
-look like), never the ground truth of a particular image. Categories deliberately share looks (a plate
-and a clock are both round and white) so that pixel-based recognition is sometimes wrong.
+Shared knowledge, owned by neither room that uses it: the demo generator (`oval/datasets/demo/`) draws from
+it, and the fake adapters (`oval/adapters/fake/`) use it as their "world knowledge" (what a chair tends to
+look like), never the ground truth of a particular image; so the fakes do not import the demo dataset.
+Categories deliberately share looks (a plate and a clock are both round and white) so that pixel-based
+recognition is sometimes wrong.
 """
 
 from __future__ import annotations
