@@ -8,9 +8,10 @@ stage stores in the errors table; nothing is raised past the adapter.
 
 from __future__ import annotations
 
+import asyncio
 import random
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from typing import TypeVar
 
 from oval.adapters.base import ModelError
@@ -41,10 +42,8 @@ def is_transient(exc: BaseException) -> bool:
     """Transient by type: our own marker, timeouts and connection errors, or an HTTP status worth retrying."""
     if isinstance(exc, TransientModelError | TimeoutError | ConnectionError):
         return True
-    status = getattr(exc, "status_code", None)
-    if status is None:
-        status = getattr(getattr(exc, "response", None), "status_code", None)
-    if isinstance(status, int):
+    status = http_status(exc)
+    if status is not None:
         return status in TRANSIENT_HTTP_STATUS
     # The openai client's timeout and connection errors carry no status; match them by name to avoid importing it.
     return type(exc).__name__ in {"APITimeoutError", "APIConnectionError", "ReadTimeout", "ConnectTimeout"}
@@ -56,28 +55,64 @@ def backoff_seconds(policy: RetryConfig, attempt: int, rng: random.Random) -> fl
     return wait * (1.0 - policy.jitter * rng.random())
 
 
+def http_status(exc: BaseException) -> int | None:
+    status = getattr(exc, "status_code", None)
+    if status is None:
+        status = getattr(getattr(exc, "response", None), "status_code", None)
+    return status if isinstance(status, int) else None
+
+
+def settle(exc: Exception, attempt: int, policy: RetryConfig) -> ModelError | None:
+    """The one rule for a failed attempt: None to try again (after `backoff_seconds`), or the `ModelError` the
+    item ends as. Permanent errors and HTTP errors the server will repeat (400, 404, 413, ...) end at once;
+    transient ones end after `policy.max_attempts`; anything else is a bug and is raised."""
+    if isinstance(exc, PermanentModelError):
+        return ModelError(exc.kind, str(exc), attempt)
+    if not is_transient(exc):
+        status = http_status(exc)
+        if status is not None:
+            return ModelError("model", f"HTTP {status}: {str(exc)[:300]}", attempt)
+        raise exc
+    if attempt < policy.max_attempts:
+        return None
+    timeout = "timeout" in type(exc).__name__.lower()
+    kind = getattr(exc, "kind", None) or ("timeout" if timeout else "unavailable")
+    return ModelError(kind, f"gave up after {attempt} attempts: {str(exc)[:300]}", attempt)
+
+
 def call_with_retries(
     fn: Callable[[int], T],
     policy: RetryConfig,
     sleep: Callable[[float], None] = time.sleep,
     rng: random.Random | None = None,
 ) -> T | ModelError:
-    """Call `fn(attempt)` until it returns, a permanent error occurs, or `policy.max_attempts` is reached."""
+    """Call `fn(attempt)` until it returns or `settle` ends the item."""
     rng = rng or random.Random()
     for attempt in range(1, policy.max_attempts + 1):
         try:
             return fn(attempt)
-        except PermanentModelError as exc:
-            return ModelError(exc.kind, str(exc), attempt)
         except Exception as exc:
-            if not is_transient(exc):
-                raise
-            if attempt == policy.max_attempts:
-                timeout = "timeout" in type(exc).__name__.lower()
-                kind = getattr(exc, "kind", None) or ("timeout" if timeout else "unavailable")
-                return ModelError(kind, f"gave up after {attempt} attempts: {exc}", attempt)
+            ended = settle(exc, attempt, policy)
+            if ended is not None:
+                return ended
             sleep(backoff_seconds(policy, attempt, rng))
-    raise AssertionError("unreachable")  # the loop always returns
+    raise AssertionError("unreachable")  # settle ends the item at the last attempt
+
+
+async def call_with_retries_async(
+    fn: Callable[[int], Awaitable[T]], policy: RetryConfig, rng: random.Random | None = None
+) -> T | ModelError:
+    """`call_with_retries` for a coroutine: the same rule, waiting with `asyncio.sleep`."""
+    rng = rng or random.Random()
+    for attempt in range(1, policy.max_attempts + 1):
+        try:
+            return await fn(attempt)
+        except Exception as exc:
+            ended = settle(exc, attempt, policy)
+            if ended is not None:
+                return ended
+            await asyncio.sleep(backoff_seconds(policy, attempt, rng))
+    raise AssertionError("unreachable")
 
 
 __all__ = [
@@ -85,5 +120,7 @@ __all__ = [
     "TransientModelError",
     "backoff_seconds",
     "call_with_retries",
+    "call_with_retries_async",
     "is_transient",
+    "settle",
 ]

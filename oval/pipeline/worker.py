@@ -45,7 +45,6 @@ from oval.stages import STAGES, ShardBatch, Stage
 
 log = logging.getLogger(__name__)
 STAGES_BY_NAME = {s.name: s for s in STAGES}
-VERDICTS = ("accept", "reject", "skip")
 # Faults of the machine, not of the data: every shard would hit them, so they stop the run with one clear
 # line (see `machine_fault`) instead of being recorded shard after shard as if the shard were at fault.
 MACHINE_ERRNOS = {
@@ -268,6 +267,7 @@ class ShardWorker:
         errors.sort(key=lambda e: (order.get(e["record_id"], len(order)), e["record_id"]))
         old = state.marker if state.action == "delta" else None
         stats = self._stats(rows, errors, result.stats, old.stats if old else {})
+        stats.update(stage.shard_stats(rows))
         before = old.stats if old else {}
         stats["seconds"] = round(before.get("seconds", 0.0) + time.perf_counter() - started, 4)
         # CPU time of this worker process (its Ray threads included, so an upper bound): what the benchmark's
@@ -297,13 +297,8 @@ class ShardWorker:
         stats: dict[str, Any] = {k: v for k, v in old.items() if isinstance(v, int) and not isinstance(v, bool)}
         for k, v in new.items():
             stats[k] = stats.get(k, 0) + v
-        stats.update(rows=len(rows), objects=len(rows), errors=len(errors))
+        stats.update(rows=len(rows), errors=len(errors))
         stats["errors_by_kind"] = dict(Counter(e["error_kind"] for e in errors))
-        if rows and "verdict" in rows[0]:
-            counts = Counter(r["verdict"] for r in rows)
-            stats.update({v: counts.get(v, 0) for v in VERDICTS})
-            if "suppressed" in rows[0]:
-                stats["suppressed"] = sum(bool(r["suppressed"]) for r in rows)
         return stats
 
 

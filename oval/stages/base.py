@@ -98,3 +98,8 @@ class Stage(ABC):
     @abstractmethod
     def process(self, batch: ShardBatch) -> ShardResult:
         """Compute the stage's rows for one shard."""
+
+    def shard_stats(self, rows: list[dict[str, Any]]) -> dict[str, int]:
+        """Counters of a whole shard, computed from all its rows (after a delta too, so nothing is counted
+        twice); the worker records them in the shard's marker. Every stage's rows are objects."""
+        return {"objects": len(rows)}

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import math
-from collections import defaultdict
-from typing import Any
+from collections import Counter, defaultdict
+from typing import Any, get_args
 
 import numpy as np
 
@@ -55,6 +55,11 @@ class JudgeStage(Stage):
 
     def config(self) -> JudgeConfig:
         return self.run.judge
+
+    def shard_stats(self, rows: list[dict[str, Any]]) -> dict[str, int]:
+        counts = Counter(r["verdict"] for r in rows)
+        verdicts = {v: counts.get(v, 0) for v in get_args(JudgmentRow.model_fields["verdict"].annotation)}
+        return {**super().shard_stats(rows), **verdicts, "suppressed": sum(bool(r["suppressed"]) for r in rows)}
 
     def records(self, batch: ShardBatch) -> list[str]:
         # An object whose anchor failed has a description but nothing to judge; it is in anchor's errors.

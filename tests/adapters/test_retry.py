@@ -69,3 +69,39 @@ def test_jitter_only_shortens_the_wait():
     rng = random.Random(0)
     waits = [backoff_seconds(policy, 1, rng) for _ in range(200)]
     assert all(1.0 <= w <= 2.0 for w in waits) and max(waits) - min(waits) > 0.5
+
+
+def test_the_sync_and_async_loops_apply_one_rule():
+    import asyncio
+
+    from oval.adapters.retry import call_with_retries, call_with_retries_async
+    from oval.config import RetryConfig
+
+    class HTTPError(Exception):
+        def __init__(self, status: int) -> None:
+            super().__init__(f"server answered {status}")
+            self.status_code = status
+
+    policy = RetryConfig(max_attempts=3, initial_backoff_s=0.0)
+
+    def script(*statuses: int):
+        def fn(attempt: int) -> str:
+            if attempt <= len(statuses):
+                raise HTTPError(statuses[attempt - 1])
+            return f"ok on attempt {attempt}"
+
+        return fn
+
+    async def run_async(fn):
+        async def coro(attempt: int) -> str:
+            return fn(attempt)
+
+        return await call_with_retries_async(coro, policy)
+
+    for statuses, expected in [
+        ((503, 429), "ok on attempt 3"),
+        ((400,), ModelError("model", "HTTP 400: server answered 400", 1)),
+        ((503, 503, 503), ModelError("unavailable", "gave up after 3 attempts: server answered 503", 3)),
+    ]:
+        sync = call_with_retries(script(*statuses), policy, sleep=lambda s: None)
+        assert sync == expected == asyncio.run(run_async(script(*statuses)))

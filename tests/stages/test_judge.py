@@ -62,3 +62,13 @@ def test_pools_exclude_the_label_and_are_deterministic():
     chair = first[0]
     assert chair["synonyms"] == ["red seat"] and chair["hard_negatives"] == ["red stool", "red bench"]
     assert len(chair["distractors"]) == 3 and "red chair" not in chair["distractors"]
+
+
+def test_the_judge_declares_its_shard_counters_from_all_rows():
+    stage = make_stage(JudgeStage)
+    rows = [
+        {"object_id": "a", "verdict": "accept", "reason": "a chair at the point", "suppressed": False},
+        {"object_id": "b", "verdict": "reject", "reason": "a duplicate of a", "suppressed": True},
+        {"object_id": "c", "verdict": "reject", "reason": "clutter on the floor", "suppressed": False},
+    ]
+    assert stage.shard_stats(rows) == {"objects": 3, "accept": 1, "reject": 2, "skip": 0, "suppressed": 1}

@@ -16,7 +16,6 @@ import io
 import json
 import os
 import random
-from collections.abc import Awaitable, Callable
 from typing import Any, TypeVar
 
 import numpy as np
@@ -24,7 +23,7 @@ from PIL import Image
 from pydantic import BaseModel, SecretStr, ValidationError
 
 from oval.adapters.base import ModelError
-from oval.adapters.retry import PermanentModelError, TransientModelError, backoff_seconds, is_transient
+from oval.adapters.retry import PermanentModelError, TransientModelError, call_with_retries_async
 from oval.config import EndpointConfig, RetryConfig
 
 T = TypeVar("T")
@@ -47,25 +46,6 @@ def jpeg_data_url(image: np.ndarray, quality: int = 92) -> str:
 def json_schema_format(model: type[BaseModel], name: str) -> dict[str, Any]:
     """vLLM's portable structured-output request: the pydantic model's JSON schema."""
     return {"type": "json_schema", "json_schema": {"name": name, "schema": model.model_json_schema(), "strict": True}}
-
-
-async def _retrying(fn: Callable[[int], Awaitable[T]], policy: RetryConfig, rng: random.Random) -> T | ModelError:
-    for attempt in range(1, policy.max_attempts + 1):
-        try:
-            return await fn(attempt)
-        except PermanentModelError as exc:
-            return ModelError(exc.kind, str(exc), attempt)
-        except Exception as exc:
-            if not is_transient(exc):
-                status = getattr(exc, "status_code", None)
-                if status is not None:  # an HTTP error the server will repeat (400, 404, 413, ...)
-                    return ModelError("model", f"HTTP {status}: {str(exc)[:300]}", attempt)
-                raise
-            if attempt == policy.max_attempts:
-                kind = "timeout" if "timeout" in type(exc).__name__.lower() else "unavailable"
-                return ModelError(kind, f"gave up after {attempt} attempts: {str(exc)[:300]}", attempt)
-            await asyncio.sleep(backoff_seconds(policy, attempt, rng))
-    raise AssertionError("unreachable")
 
 
 class ChatClient:
@@ -128,7 +108,7 @@ class ChatClient:
                 raise PermanentModelError(f"answer cut off at max_tokens={self.endpoint.max_tokens}", kind="too_long")
             return text
 
-        return await _retrying(attempt, self.retry, rng)
+        return await call_with_retries_async(attempt, self.retry, rng)
 
     def run_all(self, requests: list[dict[str, Any]]) -> list[str | ModelError]:
         """Each request's answer text, or why it failed; requests run concurrently up to max_concurrency."""
