@@ -8,6 +8,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from oval.cli.help import described
 from oval.config import RunConfig, build_config, load_models_config
 from oval.datasets import DatasetError, resolve_root
 from oval.pipeline.run import label, load_run
@@ -39,26 +40,42 @@ def print_summary(s: RunSummary, console: Console) -> None:
 
 
 def label_command(
-    dataset: Annotated[str, typer.Argument(help="Dataset name (see `oval datasets`), e.g. demo.")],
-    proposer: Annotated[str, typer.Option(help="Proposal source: sparse (detector) or dense (segmentor).")] = "sparse",
-    run_dir: Annotated[str | None, typer.Option(help="Run directory; default runs/<dataset>-<proposer>.")] = None,
+    dataset: Annotated[str, typer.Argument(metavar="DATASET", help="Dataset name (see `oval datasets`), e.g. demo.")],
+    proposer: Annotated[
+        str,
+        typer.Option(
+            metavar="sparse|dense",
+            help=described(RunConfig, "proposer", "sparse: the detector; dense: the segmentor."),
+        ),
+    ] = "sparse",
+    run_dir: Annotated[
+        str | None,
+        typer.Option(metavar="DIR", help=described(RunConfig, "run_dir", "Default: runs/<dataset>-<proposer>.")),
+    ] = None,
     root: Annotated[
-        str | None, typer.Option(help="Dataset root; default from the reader's environment variable.")
+        str | None,
+        typer.Option(metavar="DIR", help=described(RunConfig, "root", "Default: the reader's environment variable.")),
     ] = None,
-    limit: Annotated[int | None, typer.Option(help="Label only the first N frames.")] = None,
-    frame_step: Annotated[int | None, typer.Option(help="Keep every N-th frame of each scene.")] = None,
-    min_travel: Annotated[
-        float | None, typer.Option(help="Keep a frame only after the camera moved this far (metres).")
+    limit: Annotated[int | None, typer.Option(metavar="N", help=described(RunConfig, "limit"))] = None,
+    frame_step: Annotated[int | None, typer.Option(metavar="N", help=described(RunConfig, "frame_step"))] = None,
+    min_travel: Annotated[float | None, typer.Option(metavar="M", help=described(RunConfig, "min_travel"))] = None,
+    exclude: Annotated[
+        list[str] | None, typer.Option(metavar="FILE", help=described(RunConfig, "exclude", "Repeatable."))
     ] = None,
-    exclude: Annotated[list[str] | None, typer.Option(help="File listing scenes never to label (repeatable).")] = None,
-    shard_size: Annotated[int | None, typer.Option(help="Frames per shard.")] = None,
-    config: Annotated[str | None, typer.Option(help="YAML or JSON file with RunConfig values.")] = None,
-    adapters: Annotated[str | None, typer.Option(help="fake (CPU fakes) or real (the models config).")] = None,
+    shard_size: Annotated[int | None, typer.Option(metavar="N", help=described(RunConfig, "shard_size"))] = None,
+    config: Annotated[
+        str | None, typer.Option(metavar="FILE", help="YAML or JSON file with RunConfig values.")
+    ] = None,
+    adapters: Annotated[str | None, typer.Option(metavar="fake|real", help=described(RunConfig, "adapters"))] = None,
     models_config: Annotated[
-        str | None, typer.Option(help="YAML file naming the model files and endpoints (adapters real).")
+        str | None,
+        typer.Option(metavar="FILE", help="YAML file naming the model files and endpoints (adapters real)."),
     ] = None,
     ray_address: Annotated[
-        str | None, typer.Option(help="Existing Ray cluster (else RAY_ADDRESS, else local).")
+        str | None,
+        typer.Option(
+            metavar="ADDR", help=described(RunConfig, "ray_address", "The RAY_ADDRESS variable counts as given.")
+        ),
     ] = None,
 ) -> None:
     """Label DATASET: propose, anchor, describe, judge and pool every object, then write `annotations/`."""

@@ -13,7 +13,9 @@ from rich.console import Console
 from rich.table import Table
 from typer.core import TyperGroup
 
-from oval.config import load_config_file
+from oval.cli.help import described
+from oval.config import RunConfig, load_config_file
+from oval.mixtures.config import MixConfig
 from oval.reports.agreement import fmt
 from oval.reports.runs import ReportError
 from oval.rundir import RunConflict
@@ -123,11 +125,16 @@ def mix_stats_command(
 def mix_command(
     runs: Annotated[list[str], typer.Argument(metavar="RUN...", help="Run directories made by `oval label`.")],
     out: Annotated[str | None, typer.Option(help="Mixture folder to write.")] = None,
-    weighting: Annotated[str | None, typer.Option(help="Dataset weighting: default, sqrt or uniform.")] = None,
-    seed: Annotated[int | None, typer.Option(help="Mixture seed.")] = None,
+    weighting: Annotated[
+        str | None, typer.Option(metavar="default|sqrt|uniform", help=described(MixConfig, "weighting"))
+    ] = None,
+    seed: Annotated[int | None, typer.Option(metavar="S", help=described(MixConfig, "seed"))] = None,
     config: Annotated[str | None, typer.Option(help="YAML or JSON file with MixConfig values.")] = None,
     ray_address: Annotated[
-        str | None, typer.Option(help="Existing Ray cluster (else RAY_ADDRESS, else local).")
+        str | None,
+        typer.Option(
+            metavar="ADDR", help=described(RunConfig, "ray_address", "The RAY_ADDRESS variable counts as given.")
+        ),
     ] = None,
     allow_partial: Annotated[
         bool, typer.Option("--allow-partial", help="Build from the complete shards of unfinished runs.")
@@ -135,8 +142,6 @@ def mix_command(
 ) -> None:
     """Build ADD and EDIT-REMOVE training examples from labeled runs into a mixture folder (the default:
     `oval mix RUN... --out DIR` is `oval mix build RUN... --out DIR`)."""
-    from oval.mixtures.config import MixConfig
-
     if out is None:
         fail(ValueError("--out is required: the mixture folder to write"))
     from oval.cli.reports import check_complete

@@ -91,3 +91,20 @@ def test_version_is_printed():
 
     result = runner.invoke(app, ["--version"])
     assert result.exit_code == 0 and result.output == f"oval {__version__}\n"
+
+
+def test_options_that_set_a_config_key_share_its_description():
+    """One wording per setting: `oval label --limit` says what `limit` says in the configuration reference."""
+    import typer.main
+
+    from oval.mixtures.config import MixConfig
+
+    group = typer.main.get_command(app)
+    checked = 0
+    for command, model in ((group.commands["label"], RunConfig), (group.commands["mix"].commands["build"], MixConfig)):
+        for param in command.params:
+            field = model.model_fields.get(param.name)
+            if field is not None and param.name not in {"dataset", "models"}:
+                assert param.help.startswith(field.description), (command.name, param.name)
+                checked += 1
+    assert checked >= 11
