@@ -672,8 +672,8 @@ def bench_s3(shards: int = 200) -> None:
 
 
 def _mix_chunk(args: tuple[list[dict[str, Any]], int]) -> int:
+    from oval.config import MixConfig
     from oval.mixtures.build import build_example
-    from oval.mixtures.config import MixConfig
 
     images, repeats = args
     cfg = MixConfig()

@@ -14,8 +14,7 @@ from rich.table import Table
 from typer.core import TyperGroup
 
 from oval.cli.help import described
-from oval.config import RunConfig, load_config_file
-from oval.mixtures.config import MixConfig
+from oval.config import MixConfig, RunConfig, load_config_file
 from oval.reports.agreement import fmt
 from oval.reports.runs import ReportError
 from oval.rundir import RunConflict

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from oval.config import MixConfig
 from oval.ids import rng_for, stable_hash
-from oval.mixtures.config import MixConfig
 
 BUILD_VERSION = 3  # bump when the examples built from the same inputs change; it enters the fingerprint
 EDIT_KINDS = ("label", "position")

@@ -7,12 +7,12 @@ import os
 from collections import defaultdict
 from typing import Any
 
+from oval.config import MixConfig
 from oval.mixtures.build import build_example, conversation
-from oval.mixtures.config import MixConfig
-from oval.mixtures.schema import ExampleRow
 from oval.mixtures.weighting import repeats
 from oval.rundir import Markers, RunStore, commit_shard, data_file, read_committed
 from oval.schemas import to_table
+from oval.schemas.mixture import ExampleRow
 
 EXAMPLES = "examples"
 CONVERSATIONS = "conversations"

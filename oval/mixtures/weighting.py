@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import math
 
+from oval.config import MixConfig
 from oval.ids import unit_float
-from oval.mixtures.config import MixConfig
 
 
 def dataset_factors(images: dict[str, int], cfg: MixConfig) -> dict[str, float]:

@@ -18,9 +18,9 @@ import numpy as np
 from rich.console import Console
 
 from oval import __version__
+from oval.config import MixConfig
 from oval.ids import stable_hash
 from oval.mixtures.build import BUILD_VERSION
-from oval.mixtures.config import MixConfig
 from oval.mixtures.shard import EXAMPLES, conversations_file, mix_shard
 from oval.mixtures.weighting import dataset_factors
 from oval.pipeline.progress import MarkerProgress

@@ -97,7 +97,7 @@ def test_options_that_set_a_config_key_share_its_description():
     """One wording per setting: `oval label --limit` says what `limit` says in the configuration reference."""
     import typer.main
 
-    from oval.mixtures.config import MixConfig
+    from oval.config import MixConfig
 
     group = typer.main.get_command(app)
     checked = 0

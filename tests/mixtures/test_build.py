@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from oval.config import MixConfig
 from oval.ids import stable_hash
 from oval.mixtures.build import build_example
-from oval.mixtures.config import MixConfig
 from oval.mixtures.weighting import dataset_factors, repeats
 
 N_IMAGES = 3000
