@@ -6,7 +6,6 @@ crash, a kill or a failed shard, running the same command again computes exactly
 
 from __future__ import annotations
 
-import itertools
 import os
 import shutil
 import sys
@@ -14,16 +13,14 @@ import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any
 
 import pyarrow as pa
 from rich.console import Console
 
 from oval.config import RunConfig, overlay_config
-from oval.datasets import DatasetError, get_reader, image_root
-from oval.datasets.exclusions import exclusion_patterns, is_excluded
+from oval.datasets import DatasetError, image_root
+from oval.datasets.listing import frame_table
 from oval.datasets.sizes import SizeReader
-from oval.datasets.subsample import subsample
 from oval.ids import stable_hash
 from oval.pipeline.fingerprint import fingerprint_inputs, stage_fingerprints
 from oval.pipeline.progress import MarkerProgress
@@ -59,7 +56,7 @@ from oval.rundir import (
     unnamed_files,
 )
 from oval.schemas import FrameRow, to_table
-from oval.sharding import split_frames
+from oval.sharding import assign_shards
 from oval.stages import STAGES
 
 # What a run directory is *for*: resuming into it with any of these changed would mix meanings.
@@ -100,44 +97,6 @@ def check_identity(store: RunStore, run: RunConfig) -> None:
         )
 
 
-FRAME_BATCH = 65_536  # frames converted to Arrow at a time while listing
-
-
-def frame_table(run: RunConfig) -> pa.Table:
-    """The frames to label, as one Arrow table: the reader's listing minus excluded scenes, subsampled,
-    then limited.
-
-    The listing streams through the filters into Arrow batches, so the driver holds the frames in columnar
-    form (a few hundred bytes each, against 1-2 KB as Python dicts): about 0.5 GB for 1.3 M ScanNet frames
-    with poses and intrinsics."""
-    patterns = [
-        p for ps in exclusion_patterns(run.dataset, run.root, run.exclude, run.exclude_defaults).values() for p in ps
-    ]
-    frames = iter(get_reader(run.dataset).frames(run.root))
-    if patterns:
-        frames = (f for f in frames if not is_excluded(f.get("scene"), patterns))
-    frames = subsample(frames, run.frame_step, run.min_travel)
-    if run.limit is not None:
-        frames = itertools.islice(frames, run.limit)
-    batches, chunk = [], []
-    for f in frames:
-        chunk.append(f)
-        if len(chunk) == FRAME_BATCH:
-            batches.append(to_table(FrameRow, chunk))
-            chunk = []
-    if chunk or not batches:
-        batches.append(to_table(FrameRow, chunk))
-    table = pa.concat_tables(batches)
-    if not table.num_rows:
-        raise DatasetError(f"dataset {run.dataset!r}: no frames under {run.root} (after exclusions and subsampling)")
-    return table
-
-
-def list_frames(run: RunConfig) -> list[dict[str, Any]]:
-    """`frame_table` as rows, for callers that want a few frames as dicts."""
-    return frame_table(run).to_pylist()
-
-
 def drop_table_shard(store: RunStore, table: str, shard_id: int) -> None:
     """Drop a shard of a pipeline table, with the errors file its stage committed beside it."""
     also = [errors_file(STAGE_OF[table], shard_id)] if table in STAGE_OF else []
@@ -158,26 +117,6 @@ def _existing_frames(store: RunStore, fingerprint: str) -> dict[int, list[str]]:
             continue
         out[shard_id] = table.column("image_id").to_pylist()
     return out
-
-
-def assign_shards(ids: list[str], existing: dict[int, list[str]], shard_size: int) -> list[list[int]]:
-    """Positions in `ids` per shard, stable under growth: a frame already in a shard stays there, new frames
-    fill new shards after the last one, so adding frames (or a scene that sorts first) never reshuffles done
-    work."""
-    where = {iid: s for s, shard_ids in existing.items() for iid in shard_ids}
-    count = max(existing, default=-1) + 1
-    shards: list[list[int]] = [[] for _ in range(count)]
-    new = []
-    for position, iid in enumerate(ids):
-        s = where.get(iid)
-        if s is None:
-            new.append(position)
-        else:
-            shards[s].append(position)
-    if count and not any(shards):  # nothing of the old listing is left: start over
-        shards, count = [], 0
-    shards += split_frames(new, shard_size)
-    return shards
 
 
 def commit_frames(

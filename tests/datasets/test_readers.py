@@ -10,10 +10,11 @@ import pytest
 
 from oval.config import RunConfig
 from oval.datasets import DatasetError, get_reader, image_root
+from oval.datasets.listing import list_frames
 from oval.datasets.scannet import read_sens_index
 from oval.datasets.storage import DataRoot
 from oval.imaging import read_image
-from oval.pipeline.run import assign_shards, list_frames
+from oval.sharding import assign_shards
 
 from .fixtures import jpeg, pose_at, write_json, write_sens
 
@@ -226,18 +227,18 @@ def test_folder_glob_and_object_storage_uris(tmp_path, demo_images):
 
 
 def test_the_frame_listing_streams_in_batches_without_losing_order(tmp_path, demo_images, monkeypatch):
-    import oval.pipeline.run as run_module
+    import oval.datasets.listing as listing
 
     for k in range(7):
         (tmp_path / f"s{k % 2}").mkdir(exist_ok=True)
         cv2.imwrite(str(tmp_path / f"s{k % 2}" / f"{k}.png"), demo_images[0])
     listed = [f["image_path"] for f in _frames("folder", tmp_path)]
-    monkeypatch.setattr(run_module, "FRAME_BATCH", 2)  # 7 frames: three full batches and a partial one
-    table = run_module.frame_table(_run("folder", tmp_path))
+    monkeypatch.setattr(listing, "FRAME_BATCH", 2)  # 7 frames: three full batches and a partial one
+    table = listing.frame_table(_run("folder", tmp_path))
     assert table.column("image_path").to_pylist() == listed
-    assert table.schema == run_module.to_table(run_module.FrameRow, []).schema
+    assert table.schema == listing.to_table(listing.FrameRow, []).schema
     # Filters stream too: every 2nd frame of each scene, then the first 3 of those.
-    stepped = run_module.frame_table(_run("folder", tmp_path, frame_step=2, limit=3))
+    stepped = listing.frame_table(_run("folder", tmp_path, frame_step=2, limit=3))
     assert stepped.column("image_path").to_pylist() == ["s0/0.png", "s0/4.png", "s1/1.png"]
 
 

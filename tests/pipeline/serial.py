@@ -6,8 +6,9 @@ import hashlib
 from pathlib import Path
 
 from oval.config import RunConfig
+from oval.datasets.listing import frame_table
 from oval.pipeline.fingerprint import stage_fingerprints
-from oval.pipeline.run import commit_frames, frame_table
+from oval.pipeline.run import commit_frames
 from oval.pipeline.worker import ShardWorker
 from oval.rundir import RunStore
 from oval.stages import STAGES
