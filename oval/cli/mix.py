@@ -144,7 +144,7 @@ def mix_command(
     if out is None:
         fail(ValueError("--out is required: the mixture folder to write"))
     from oval.cli.reports import check_complete
-    from oval.pipeline.mix import build_mixture
+    from oval.mixtures.driver import build_mixture
     from oval.reports.runs import one_snapshot
 
     with one_snapshot():

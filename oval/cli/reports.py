@@ -161,8 +161,8 @@ def report_judge_ablation(
     ] = None,
 ) -> None:
     """Re-run the judge on the golden objects under each variant (Ray-parallel, cached) and compare them."""
-    from oval.pipeline.ablation import run_ablation
-    from oval.reports.ablation import ABLATION_COLUMNS, VARIANTS, ablation_markdown, ablation_report
+    from oval.ablation.run import run_ablation
+    from oval.ablation.variants import ABLATION_COLUMNS, VARIANTS, ablation_markdown, ablation_report
 
     names = [v.strip() for v in variants.split(",") if v.strip()] if variants else list(VARIANTS)
     try:

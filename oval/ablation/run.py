@@ -7,9 +7,9 @@ from typing import Any
 
 import pyarrow.parquet as pq
 
+from oval.ablation.variants import cache_path, judge_golden, variant_config, variant_fingerprint, write_cache
 from oval.config import JudgeConfig
 from oval.pipeline.quiet import native_stderr_to
-from oval.reports.ablation import cache_path, judge_golden, variant_config, variant_fingerprint, write_cache
 from oval.reports.golden import load_golden
 
 
