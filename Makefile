@@ -52,7 +52,8 @@ golden-demo: install
 
 judge-ablation: install
 	test -f $(GOLDEN)/golden.csv || $(MAKE) golden-demo GOLDEN=$(GOLDEN)
-	$(BIN)/oval report judge-ablation --golden $(GOLDEN) $(if $(VARIANTS),--variants $(VARIANTS))
+	$(BIN)/oval report judge-ablation --golden $(GOLDEN) $(if $(VARIANTS),--variants $(VARIANTS)) \
+		$(if $(MODELS),--adapters real --models-config $(MODELS))
 
 RUNS ?= runs/demo-sparse
 OUT ?= mixtures/demo

@@ -13,13 +13,14 @@ import hashlib
 import json
 import os
 from collections import defaultdict
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, Literal
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from oval.adapters import build_adapters
-from oval.config import JudgeConfig, RunConfig
+from oval.config import JudgeConfig, ModelsConfig, RunConfig
 from oval.ids import stable_hash
 from oval.imaging import ImageDecodeError, read_image
 from oval.reports.golden import load_golden, pixel_of
@@ -69,8 +70,35 @@ def variant_config(name: str) -> JudgeConfig:
     return JudgeConfig(**VARIANTS[name])
 
 
-def _run_config(golden_dir: str, judge: JudgeConfig) -> RunConfig:
-    return RunConfig(dataset="golden", root=golden_dir, run_dir=os.path.join(golden_dir, "ablation"), judge=judge)
+@dataclass(frozen=True)
+class JudgeBackend:
+    """Which judge the ablation runs: the demo's fake, or the real one of a models config (Qwen3-VL on vLLM)."""
+
+    adapters: Literal["fake", "real"] = "fake"
+    models: ModelsConfig = field(default_factory=ModelsConfig)
+
+    def __post_init__(self) -> None:
+        if self.adapters == "real" and self.models.judge is None:
+            raise ReportError("--adapters real needs a models config with a judge endpoint (--models-config FILE)")
+
+    def to_json(self) -> str:
+        return json.dumps({"adapters": self.adapters, "models": self.models.model_dump(mode="json")})
+
+    @classmethod
+    def from_json(cls, text: str) -> JudgeBackend:
+        data = json.loads(text)
+        return cls(data["adapters"], ModelsConfig.model_validate(data["models"]))
+
+
+def _run_config(golden_dir: str, judge: JudgeConfig, backend: JudgeBackend) -> RunConfig:
+    return RunConfig(
+        dataset="golden",
+        root=golden_dir,
+        run_dir=os.path.join(golden_dir, "ablation"),
+        judge=judge,
+        adapters=backend.adapters,
+        models=backend.models,
+    )
 
 
 def objects_digest(rows: list[GoldenRow]) -> str:
@@ -79,8 +107,10 @@ def objects_digest(rows: list[GoldenRow]) -> str:
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
 
-def variant_fingerprint(golden_dir: str, rows: list[GoldenRow], judge: JudgeConfig) -> str:
-    run = _run_config(golden_dir, judge)
+def variant_fingerprint(
+    golden_dir: str, rows: list[GoldenRow], judge: JudgeConfig, backend: JudgeBackend | None = None
+) -> str:
+    run = _run_config(golden_dir, judge, backend or JudgeBackend())
     identity = build_adapters(JudgeStage.adapter_kinds, run)["judge"].identity()
     return stable_hash(
         "ablation",
@@ -92,16 +122,20 @@ def variant_fingerprint(golden_dir: str, rows: list[GoldenRow], judge: JudgeConf
     )
 
 
-def judge_golden(golden_dir: str, judge: JudgeConfig) -> list[dict[str, Any]]:
+def judge_golden(
+    golden_dir: str, judge: JudgeConfig, backend: JudgeBackend | None = None
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """The judge stage's verdicts on every golden object under `judge`, image by image and proposer by proposer
-    (as in the run, where each proposer's objects were judged together)."""
+    (as in the run, where each proposer's objects were judged together), and the objects whose judging failed
+    (after the adapter's retries) as error rows."""
     rows = load_golden(golden_dir)
-    stage = JudgeStage(_run_config(golden_dir, judge))
+    stage = JudgeStage(_run_config(golden_dir, judge, backend or JudgeBackend()))
     stage.setup(build_adapters(stage.adapter_kinds, stage.run))
     groups: dict[tuple[str, str], list[GoldenRow]] = defaultdict(list)
     for r in rows:
         groups[(r.image_id, r.proposer)].append(r)
     out: list[dict[str, Any]] = []
+    errors: list[dict[str, Any]] = []
     images: dict[str, Any] = {}
     for (image_id, _), objs in groups.items():
         if image_id not in images:
@@ -127,8 +161,10 @@ def judge_golden(golden_dir: str, judge: JudgeConfig) -> list[dict[str, Any]]:
             tables={"objects": pa.Table.from_pylist(objects), "descriptions": pa.Table.from_pylist(descriptions)},
             images={image_id: images[image_id]},
         )
-        out += stage.process(batch).rows
-    return out
+        result = stage.process(batch)
+        out += result.rows
+        errors += result.errors
+    return out, errors
 
 
 def cache_path(golden_dir: str, name: str, fingerprint: str) -> str:
@@ -144,6 +180,7 @@ def write_cache(path: str, rows: list[dict[str, Any]]) -> None:
 
 __all__ = [
     "DESCRIPTIONS",
+    "JudgeBackend",
     "VARIANTS",
     "cache_path",
     "judge_golden",

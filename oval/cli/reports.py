@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections import Counter
 from typing import Annotated
 
 import typer
@@ -156,31 +157,63 @@ def report_judge_ablation(
     out: Annotated[
         str | None, typer.Option(help="Folder for judge-ablation.md / .json; default GOLDEN/reports.")
     ] = None,
+    adapters: Annotated[
+        str,
+        typer.Option(
+            metavar="fake|real", help="Which judge: the demo's fake, or the judge endpoint of --models-config."
+        ),
+    ] = "fake",
+    models_config: Annotated[
+        str | None, typer.Option(metavar="FILE", help="Models config with a judge endpoint (for --adapters real).")
+    ] = None,
     ray_address: Annotated[
         str | None, typer.Option(help="Existing Ray cluster (else RAY_ADDRESS, else local).")
     ] = None,
 ) -> None:
-    """Re-run the judge on the golden objects under each variant (Ray-parallel, cached) and compare them."""
-    from oval.ablation.run import run_ablation
-    from oval.ablation.variants import ABLATION_COLUMNS, VARIANTS, ablation_markdown, ablation_report
+    """Re-run the judge on the golden objects under each variant (Ray-parallel, cached) and compare them.
 
+    Exits 1 when some objects could not be judged (after the judge's retries): the report says which variants
+    are incomplete, and the next run retries exactly those variants."""
+    from oval.ablation.run import run_ablation
+    from oval.ablation.variants import ABLATION_COLUMNS, VARIANTS, JudgeBackend, ablation_markdown, ablation_report
+    from oval.config import ModelsConfig, load_models_config
+
+    if adapters not in ("fake", "real"):
+        fail(ValueError(f"--adapters {adapters!r}: choose fake or real"))
     names = [v.strip() for v in variants.split(",") if v.strip()] if variants else list(VARIANTS)
     try:
-        verdicts, computed = run_ablation(golden, names, ray_address)
-        report = ablation_report(golden, verdicts)
+        models = ModelsConfig.model_validate(load_models_config(models_config)) if models_config else ModelsConfig()
+        backend = JudgeBackend(adapters, models)  # type: ignore[arg-type]
+        result = run_ablation(golden, names, ray_address, backend)
+        report = ablation_report(golden, result.verdicts)
     except (ReportError, ValueError) as exc:
         fail(exc)
-    table = Table(title=f"Judge ablation on {golden} ({report['golden_objects']} judged objects)")
+    banner = None
+    if result.failed:
+        report["failed"] = {
+            name: dict(Counter(e["error_kind"] for e in errors)) for name, errors in result.failed.items()
+        }
+        parts = [f"{name}: {len(errors)} object(s)" for name, errors in result.failed.items()]
+        banner = f"INCOMPLETE: the judge failed on some objects ({'; '.join(parts)}); rerun to retry them"
+        report["partial"] = banner
+        typer.echo(banner, err=True)
+        for name, errors in result.failed.items():
+            typer.echo(f"  {name}: {errors[0]['error_kind']}: {errors[0]['message'][:200]}", err=True)
+    table = Table(title=f"Judge ablation on {golden} ({report['golden_objects']} judged objects, {adapters} judge)")
     table.add_column("variant")
     table.add_column("change")
     for c in ABLATION_COLUMNS:
         table.add_column(c, justify="right")
     for row in report["variants"]:
-        table.add_row(row["variant"], row["change"], *(fmt(row[c]) for c in ABLATION_COLUMNS))
+        mark = " (incomplete)" if row["variant"] in result.failed else ""
+        table.add_row(row["variant"] + mark, row["change"], *(fmt(row[c]) for c in ABLATION_COLUMNS))
     Console(width=200).print(table)
-    md, js = write_report(out or os.path.join(golden, "reports"), "judge-ablation", ablation_markdown(report), report)
-    cached = len(names) - len(computed)
-    typer.echo(f"{len(computed)} variant(s) computed, {cached} from cache; wrote {md} and {js}")
+    folder = out or os.path.join(golden, "reports")
+    md, js = write_report(folder, "judge-ablation", with_banner(ablation_markdown(report), banner), report)
+    cached = len(names) - len(result.computed)
+    typer.echo(f"{len(result.computed)} variant(s) computed, {cached} from cache; wrote {md} and {js}")
+    if result.failed:
+        raise typer.Exit(1)
 
 
 @report_app.command("stats")

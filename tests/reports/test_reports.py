@@ -83,3 +83,53 @@ def test_the_view_of_a_folder_that_is_not_a_run_says_so(tmp_path):
     result = runner.invoke(app, ["report", "view", str(tmp_path)])
     assert result.exit_code == 2
     assert result.output == f"error: {tmp_path}: not an OVAL run directory (no run.json); `oval label` makes one\n"
+
+
+def test_the_ablation_runs_the_real_judge_and_never_hides_failed_objects(golden, tmp_path):
+    """`--adapters real` sends every variant's requests to the configured judge (here the loopback
+    OpenAI-compatible server); objects it cannot judge make the report incomplete (exit 1, not cached), and
+    the next run with a healthy server retries them."""
+    import yaml
+
+    from tests.adapters.loopback import Loopback, chat_answer, text_of
+
+    state = {"healthy": False}
+
+    def answer(path, req, headers):
+        if not state["healthy"] and "lamp" in text_of(req):  # every object labelled '... lamp' is refused
+            return 400, {"error": "request rejected by the test server"}
+        return chat_answer(json.dumps({"reason": "the label names what is at the point", "verdict": "accept"}))
+
+    folder = tmp_path / "golden"
+    shutil.copytree(golden, folder, ignore=shutil.ignore_patterns("ablation", "reports"))
+    from oval.reports.golden import load_golden
+
+    lamps = sum("lamp" in r.label for r in load_golden(str(folder)))
+    assert lamps > 0
+    with Loopback(answer) as server:
+        (tmp_path / "models.yaml").write_text(
+            yaml.safe_dump({"judge": {"base_url": server.url + "/v1", "model": "qwen3-vl", "max_concurrency": 8}})
+        )
+        args = ["report", "judge-ablation", "--golden", str(folder), "--variants", "base,plain"]
+        args += ["--adapters", "real", "--models-config", str(tmp_path / "models.yaml")]
+        first = runner.invoke(app, args)
+        assert first.exit_code == 1, first.output
+        assert (
+            f"INCOMPLETE: the judge failed on some objects (base: {lamps} object(s); plain: {lamps} object(s))"
+            in first.output
+        )
+        report = json.loads((folder / "reports" / "judge-ablation.json").read_text())
+        assert report["failed"] == {"base": {"model": lamps}, "plain": {"model": lamps}}
+        assert (folder / "reports" / "judge-ablation.md").read_text().startswith("> **INCOMPLETE")
+        assert not list((folder / "ablation").glob("*.parquet"))  # nothing incomplete is cached
+        state["healthy"] = True
+        second = runner.invoke(app, args)
+        assert second.exit_code == 0, second.output
+        assert "2 variant(s) computed, 0 from cache" in second.output
+        paths = {p for p, _, _ in server.requests}
+    assert paths == {"/v1/chat/completions"}
+    rows = json.loads((folder / "reports" / "judge-ablation.json").read_text())["variants"]
+    assert {r["variant"] for r in rows} == {"base", "plain"} and all(r["recall_good"] == 1.0 for r in rows)
+    # Cached by the judge's identity: the fake judge's cache is a different file.
+    fake = runner.invoke(app, ["report", "judge-ablation", "--golden", str(folder), "--variants", "base"])
+    assert fake.exit_code == 0 and "1 variant(s) computed, 0 from cache" in fake.output
