@@ -134,6 +134,10 @@ def test_judge_switches_change_the_request():
         # Requests run concurrently, so find the one about object 0 (pixel (30, 30) of 80x60) by its text.
         (req,) = [r for r in sent if "(381, 508) in 0-1000 image coordinates" in text_of(r)]
         assert list(req["response_format"]["json_schema"]["schema"]["properties"]) == ["reason", "verdict"]
+        # The paper's criterion (section "The OVAL data pipeline"): relevance and consistency with the visual
+        # evidence, fine-grained clutter and incorrect labels or descriptions rejected.
+        for word in ("relevant and consistent", "clutter", "the label names", "the description fits"):
+            assert word in text_of(req), word
         fmt, pixels = image_of(req)
         assert fmt == "data:image/jpeg;base64" and pixels[30, 30, 0] > 180 and pixels[30, 30, 1] < 120  # red dot drawn
         sent.clear()
@@ -144,6 +148,7 @@ def test_judge_switches_change_the_request():
         sent.clear()
         batch = QwenJudge(endpoint, FAST, JudgeConfig(query_mode="per_image"))
         assert [v.verdict for v in batch.judge(image, _requests(3))] == ["accept"] * 3 and len(sent) == 1
+        assert "relevant and consistent" in text_of(sent[0]) and "its description fits" in text_of(sent[0])
         sent.clear()
         zoom = QwenJudge(endpoint, FAST, JudgeConfig(zoom=0.5, super_resolution=True))
         zoom.judge(image, _requests(1))
