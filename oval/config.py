@@ -296,6 +296,15 @@ class MixConfig(BaseModel):
     noop_share: float = Field(
         default=0.4, ge=0, le=1, description="Share of EDIT-REMOVE examples that are no-ops with an empty target."
     )
+    force_corruption: bool = Field(
+        default=True,
+        description=(
+            "A corrupted EDIT-REMOVE example whose per-object draws corrupt nothing gets one object corrupted "
+            "anyway (else it is a no-op in disguise). This raises the per-object corruption rate above q: "
+            "`oval mix stats` shows the rate it implies, E[n*q + (1-q)^n] per object. false: such an example "
+            "becomes a no-op."
+        ),
+    )
     q_min: float = Field(
         default=0.05, ge=0, le=1, description="Per-object corruption probability q ~ U[q_min, q_max]."
     )

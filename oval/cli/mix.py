@@ -61,10 +61,10 @@ def print_stats(stats: dict[str, Any], console: Console) -> None:
     )
     table.add_row(
         "per-object corruption rate (after forcing)",
-        "",
+        fmt(stats.get("expected_corruption_rate")),
         fmt(stats["per_object_corruption_rate"]),
-        "",
-        f"{stats['forced_examples']} examples forced",
+        f"{stats['forced_examples']} forced",
+        stats.get("corruption_rate_check", "n/a"),
     )
     d = stats["displacement_ranges"]
     real = d["realised"]

@@ -189,9 +189,11 @@ def _edit_remove(
     q = None if noop else float(rng.uniform(cfg.q_min, cfg.q_max))
     chosen = [] if noop else [i for i in range(len(accepted)) if rng.random() < q]
     drawn = len(chosen)
-    forced = not noop and not chosen
+    forced = cfg.force_corruption and not noop and not chosen
     if forced:  # a corrupted example with nothing corrupted would be a no-op in disguise
         chosen = [int(rng.integers(len(accepted)))]
+    elif not noop and not chosen:  # forcing off: it is what it is, a no-op
+        noop, subtask, q = True, "noop", None
     lo, hi = (v * 1000 for v in cfg.edit_displacement)
     far = cfg.remove_displacement * 1000
     hallucinations = list(rejected)

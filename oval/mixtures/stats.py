@@ -52,6 +52,7 @@ def mixture_stats(out: str, manifest: dict[str, Any]) -> dict[str, Any]:
     qs: list[float] = []
     forced = clean = corrupted = drawn = 0
     expected_draws = variance = 0.0
+    expected_corrupted = corrupted_variance = 0.0
     displacement: dict[str, list[float]] = {"none": [], "position": [], "far": []}
     violations = Counter()
     fs = RunStore.open(out, create=False).fs
@@ -84,6 +85,10 @@ def mixture_stats(out: str, manifest: dict[str, Any]) -> dict[str, Any]:
                     drawn += ex["drawn"]
                     expected_draws += ex["q"] * objects
                     variance += ex["q"] * (1 - ex["q"]) * objects
+                    # With forcing, an example whose draws hit nothing gets one corruption anyway.
+                    none = (1 - ex["q"]) ** objects if cfg.get("force_corruption", True) else 0.0
+                    expected_corrupted += ex["q"] * objects + none
+                    corrupted_variance += ex["q"] * (1 - ex["q"]) * objects + none * (1 - none)
                 for e in context:
                     if e["corruption"] in displacement:
                         displacement[e["corruption"]].append(e["displacement"])
@@ -138,6 +143,15 @@ def mixture_stats(out: str, manifest: dict[str, Any]) -> dict[str, Any]:
             "n/a" if not clean else ("ok" if abs(drawn - expected_draws) <= 3 * math.sqrt(variance) + 1e-9 else "OFF")
         ),
         "per_object_corruption_rate": _share(corrupted, clean),
+        # What the rule implies after forcing: n*q + (1-q)^n corruptions per example of n objects.
+        "expected_corruption_rate": _share(expected_corrupted, clean) if clean else None,
+        "corruption_rate_check": (
+            "n/a"
+            if not clean
+            else "ok"
+            if abs(corrupted - expected_corrupted) <= 3 * math.sqrt(corrupted_variance) + 1e-9
+            else "OFF"
+        ),
         "forced_examples": forced,
         "displacement_ranges": {
             "configured": {

@@ -180,3 +180,22 @@ def test_dataset_weighting_with_capped_upsampling():
     assert uniform["small"] * 100 == pytest.approx(uniform["big"] * 9000)
     uses = [repeats(stable_hash("i", k), 2.25, 0) for k in range(4000)]
     assert set(uses) == {2, 3} and abs(np.mean(uses) - 2.25) < 0.05
+
+
+def test_forcing_raises_the_corruption_rate_as_its_rule_says_and_can_be_switched_off(examples):
+    """A corrupted example whose draws hit nothing gets one corruption: E[n q + (1 - q)^n] per example of n
+    objects, above the q the draws alone give. Without forcing, those examples are no-ops."""
+    exs, images = examples
+    fix = [e for e in exs if e["task"] == "edit_remove" and e["subtask"] != "noop"]
+    objects = [sum(c["corruption"] not in ("duplicate", "hallucination") for c in e["context"]) for e in fix]
+    corrupted = sum(sum(c["corruption"] != "none" for c in e["context"]) for e in fix)
+    qs = [e["q"] for e in fix]
+    implied = sum(q * n + (1 - q) ** n for q, n in zip(qs, objects, strict=True))
+    sd = math.sqrt(sum(q * (1 - q) * n + (1 - q) ** n for q, n in zip(qs, objects, strict=True)))
+    assert abs(corrupted - implied) <= 3 * sd
+    assert implied > sum(q * n for q, n in zip(qs, objects, strict=True)) * 1.1  # forcing matters here
+    assert sum(e["forced"] for e in fix) > 0
+    unforced = [build_example(image, objs, MixConfig(force_corruption=False), 0) for image, objs in images[:600]]
+    unforced = [e for e in unforced if e is not None and e["task"] == "edit_remove"]
+    assert not any(e["forced"] for e in unforced)
+    assert all(any(c["corruption"] != "none" for c in e["context"]) for e in unforced if e["subtask"] != "noop")
