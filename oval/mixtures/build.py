@@ -134,7 +134,7 @@ def _truth(accepted: list[dict[str, Any]], in_context: set[str]) -> list[dict[st
 def _entry(o: dict[str, Any], x: int, y: int, d: float, **kw: Any) -> dict[str, Any]:
     return {
         "label": kw.pop("label", o["label"]),
-        "description": o["description"],
+        "description": kw.pop("description", o["description"]),
         "x": x,
         "y": y,
         "action": kw.pop("action", "keep"),
@@ -181,8 +181,36 @@ def _wrong_label(o: dict[str, Any], rng: np.random.Generator) -> str | None:
     return str(candidates[int(rng.integers(len(candidates)))]) if candidates else None
 
 
+def label_descriptions(objects: list[dict[str, Any]]) -> dict[str, list[str]]:
+    """label -> the distinct descriptions accepted objects with that label have, sorted (for determinism)."""
+    found: dict[str, set[str]] = {}
+    for o in objects:
+        if o["verdict"] == "accept" and o.get("description"):
+            found.setdefault(o["label"], set()).add(o["description"])
+    return {label: sorted(d) for label, d in found.items()}
+
+
+def _wrong_annotation(
+    o: dict[str, Any], rng: np.random.Generator, descriptions: dict[str, list[str]]
+) -> tuple[str, str] | None:
+    """A wrong label with a description that fits it (one a real object of that label has), so the text
+    alone never undoes the edit: the clean description would still name the right object."""
+    valid = {o["label"], *(o.get("synonyms") or [])}
+    wrong = [c for c in [*(o.get("hard_negatives") or []), *(o.get("distractors") or [])] if c not in valid]
+    candidates = [c for c in dict.fromkeys(wrong) if any(d != o["description"] for d in descriptions.get(c, []))]
+    if not candidates:
+        return None
+    label = str(candidates[int(rng.integers(len(candidates)))])
+    fitting = [d for d in descriptions[label] if d != o["description"]]
+    return label, fitting[int(rng.integers(len(fitting)))]
+
+
 def _edit_remove(
-    accepted: list[dict[str, Any]], rejected: list[dict[str, Any]], cfg: MixConfig, rng: np.random.Generator
+    accepted: list[dict[str, Any]],
+    rejected: list[dict[str, Any]],
+    cfg: MixConfig,
+    rng: np.random.Generator,
+    descriptions: dict[str, list[str]],
 ) -> tuple[str, float | None, bool, int, list[dict[str, Any]]]:
     noop = rng.random() < cfg.noop_share
     subtask = "noop" if noop else ("edit", "remove", "mixed")[int(rng.integers(3))]
@@ -204,11 +232,12 @@ def _edit_remove(
             kinds = SUBTASK_KINDS[subtask]
             kind = kinds[int(rng.integers(len(kinds)))]
         if kind == "label":
-            wrong = _wrong_label(o, rng)
+            wrong = _wrong_annotation(o, rng, descriptions)
             kind = "position" if wrong is None and "position" in SUBTASK_KINDS[subtask] else kind
             if wrong is not None:
                 x, y, d = _jitter(o["anchor_x"], o["anchor_y"], cfg, rng)
-                entries.append(_entry(o, x, y, d, label=wrong, action="edit", corruption="label"))
+                label, text = wrong
+                entries.append(_entry(o, x, y, d, label=label, description=text, action="edit", corruption="label"))
                 continue
         if kind == "position":
             x, y, d = _displace(o["anchor_x"], o["anchor_y"], lo, hi, rng)
@@ -239,9 +268,16 @@ def _edit_remove(
 
 
 def build_example(
-    image: dict[str, Any], objects: list[dict[str, Any]], cfg: MixConfig, repeat: int
+    image: dict[str, Any],
+    objects: list[dict[str, Any]],
+    cfg: MixConfig,
+    repeat: int,
+    descriptions: dict[str, list[str]] | None = None,
 ) -> dict[str, Any] | None:
-    """One example (an `ExampleRow` dict) for one image, or None when the image has no accepted object."""
+    """One example (an `ExampleRow` dict) for one image, or None when the image has no accepted object.
+
+    `descriptions` (label -> descriptions, `label_descriptions` of the shard) supplies the descriptions that
+    fit a wrong label; by default, those of this image's own objects."""
     accepted = [o for o in objects if o["verdict"] == "accept"]
     rejected = [o for o in objects if o["verdict"] == "reject"]
     if not accepted:
@@ -254,7 +290,8 @@ def build_example(
     if task == "add":
         subtask, entries, ops, known = _add(accepted, cfg, rng)
     else:
-        subtask, q, forced, drawn, entries = _edit_remove(accepted, rejected, cfg, rng)
+        known_descriptions = descriptions if descriptions is not None else label_descriptions(objects)
+        subtask, q, forced, drawn, entries = _edit_remove(accepted, rejected, cfg, rng, known_descriptions)
     # Ids are given after sorting, so neither ids nor positions reveal what was inserted or corrupted.
     pairs = {id(e): entries[e["pair"]] for e in entries if e.get("pair") is not None}
     ordered = _order(entries, cfg, rng)

@@ -8,7 +8,7 @@ from collections import defaultdict
 from typing import Any
 
 from oval.config import MixConfig
-from oval.mixtures.build import build_example, conversation
+from oval.mixtures.build import build_example, conversation, label_descriptions
 from oval.mixtures.weighting import repeats
 from oval.rundir import Markers, RunStore, commit_shard, data_file, read_committed
 from oval.schemas import to_table
@@ -47,6 +47,7 @@ def mix_shard(
     by_image: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for row in rows:
         by_image[row["image_id"]].append(row)
+    descriptions = label_descriptions(rows)  # what fits each label, for label corruptions
     examples = []
     for image_id, objects in by_image.items():
         first = objects[0]
@@ -57,7 +58,7 @@ def mix_shard(
             "image_path": image_uri(unit["root"], first["image_path"]),
         }
         for k in range(repeats(image_id, factors.get(first["dataset"], 1.0), cfg.seed)):
-            example = build_example(image, objects, cfg, k)
+            example = build_example(image, objects, cfg, k, descriptions)
             if example is not None:
                 examples.append(example)
     lines = "".join(json.dumps(conversation(e), ensure_ascii=False) + "\n" for e in examples).encode()

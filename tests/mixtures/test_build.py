@@ -199,3 +199,52 @@ def test_forcing_raises_the_corruption_rate_as_its_rule_says_and_can_be_switched
     unforced = [e for e in unforced if e is not None and e["task"] == "edit_remove"]
     assert not any(e["forced"] for e in unforced)
     assert all(any(c["corruption"] != "none" for c in e["context"]) for e in unforced if e["subtask"] != "noop")
+
+
+def test_a_wrong_label_never_keeps_the_description_that_names_the_right_object():
+    """A label edit carries a description that fits the wrong label (one a real object of that label has), so
+    the text alone never undoes the edit; an object whose wrong labels have no such description gets another
+    corruption instead."""
+    rng = np.random.default_rng(3)
+    names = ["chair", "table", "lamp", "sofa", "plant"]
+    images = []
+    for i in range(800):
+        iid = stable_hash("img", i)
+        objects = []
+        for k in range(int(rng.integers(2, 12))):
+            label = names[int(rng.integers(len(names)))]
+            x, y = int(rng.integers(20, 980)), int(rng.integers(20, 980))
+            objects.append(
+                {
+                    "object_id": f"{iid}-{k}",
+                    "proposer": "sparse",
+                    "label": label,
+                    "description": f"A {label} seen as object {k} of image {i}.",
+                    "anchor_x": x,
+                    "anchor_y": y,
+                    "box_x0": x - 15,
+                    "box_y0": y - 15,
+                    "box_x1": x + 15,
+                    "box_y1": y + 15,
+                    "verdict": "accept",
+                    "synonyms": [],
+                    "hard_negatives": [n for n in names if n != label][:2],
+                    "distractors": ["spaceship"],  # no object has this label, so no description fits it
+                }
+            )
+        images.append(({"image_id": iid, "dataset": "synthetic", "run": "r", "image_path": f"/d/{i}.png"}, objects))
+    from oval.mixtures.build import label_descriptions
+
+    shard = [o for _, objs in images for o in objs]
+    descriptions = label_descriptions(shard)
+    edits = []
+    for image, objects in images:
+        example = build_example(image, objects, MixConfig(), 0, descriptions)
+        if example is not None and example["task"] == "edit_remove":
+            edits += [e for e in example["context"] if e["corruption"] == "label"]
+    assert len(edits) > 30
+    clean = {(o["label"], o["description"]) for o in shard}
+    for e in edits:
+        assert e["label"] != e["clean_label"] and e["label"] != "spaceship"
+        assert (e["clean_label"], e["description"]) not in clean  # not the description of the right object
+        assert e["description"] in descriptions[e["label"]]  # a description some real object of that label has
