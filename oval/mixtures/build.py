@@ -19,7 +19,7 @@ import numpy as np
 from oval.config import MixConfig
 from oval.ids import rng_for, stable_hash
 
-BUILD_VERSION = 3  # bump when the examples built from the same inputs change; it enters the fingerprint
+BUILD_VERSION = 4  # bump when the examples built from the same inputs change; it enters the fingerprint
 EDIT_KINDS = ("label", "position")
 REMOVE_KINDS = ("far", "duplicate", "hallucination")
 SUBTASK_KINDS = {"edit": EDIT_KINDS, "remove": REMOVE_KINDS, "mixed": EDIT_KINDS + REMOVE_KINDS}
