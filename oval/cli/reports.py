@@ -83,14 +83,22 @@ def golden_export(
         int, typer.Option(help="Images to sample, stratified by dataset; each brings every run's objects on it.")
     ] = 100,
     seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
+    per_dataset: Annotated[
+        str | None,
+        typer.Option(
+            metavar="D=N,...",
+            help="Images per dataset instead of --images (the paper: coco=30,navila=30,nuscenes=25,grandtour=15).",
+        ),
+    ] = None,
     allow_partial: Annotated[bool, ALLOW_PARTIAL] = False,
 ) -> None:
     """Sample whole images from runs into a golden folder for humans to judge (golden.csv + overlays)."""
-    from oval.reports.golden import export_golden
+    from oval.reports.golden import export_golden, parse_per_dataset
 
     check_complete(runs, allow_partial)
     try:
-        rows = export_golden(runs, out, images, seed)
+        counts = parse_per_dataset(per_dataset) if per_dataset is not None else None
+        rows = export_golden(runs, out, images, seed, counts)
     except (ReportError, ValueError) as exc:
         fail(exc)
     n_images = len({r.image_id for r in rows})

@@ -127,8 +127,28 @@ def _draw_overlay(image: np.ndarray, points: list[tuple[int, int, int]]) -> np.n
     return canvas
 
 
-def export_golden(run_dirs: list[str], out: str, images: int = 100, seed: int = 0) -> list[GoldenRow]:
-    """Sample whole images from the runs, stratified by dataset, into a golden folder to judge."""
+def parse_per_dataset(text: str) -> dict[str, int]:
+    """`coco=30,navila=30,nuscenes=25,grandtour=15` -> {dataset: images}."""
+    counts: dict[str, int] = {}
+    for part in (p.strip() for p in text.split(",") if p.strip()):
+        name, sep, value = part.partition("=")
+        if not sep or not name.strip() or not value.strip().isdigit() or int(value) < 1:
+            raise GoldenError(f"--per-dataset: {part!r} is not DATASET=IMAGES with IMAGES >= 1")
+        if name.strip() in counts:
+            raise GoldenError(f"--per-dataset: {name.strip()!r} given twice")
+        counts[name.strip()] = int(value)
+    if not counts:
+        raise GoldenError("--per-dataset: no DATASET=IMAGES given")
+    return counts
+
+
+def export_golden(
+    run_dirs: list[str], out: str, images: int = 100, seed: int = 0, per_dataset: dict[str, int] | None = None
+) -> list[GoldenRow]:
+    """Sample whole images from the runs, stratified by dataset, into a golden folder to judge.
+
+    `per_dataset` fixes the images of each dataset (the paper's protocol: 30 COCO, 30 NaVILA, 25 nuScenes,
+    15 GrandTour); otherwise `images` are spread over the datasets in proportion to their size."""
     if images < 1:
         raise GoldenError("--images must be at least 1")
     objects: list[dict[str, Any]] = []
@@ -154,7 +174,21 @@ def export_golden(run_dirs: list[str], out: str, images: int = 100, seed: int = 
     by_stratum: dict[str, set[str]] = defaultdict(set)
     for o in objects:
         by_stratum[o["dataset"]].add(o["image_id"])
-    alloc = _allocate({s: len(ids) for s, ids in by_stratum.items()}, images)
+    if per_dataset is not None:
+        unknown = sorted(set(per_dataset) - set(by_stratum))
+        if unknown:
+            raise GoldenError(
+                f"--per-dataset: no images of {', '.join(map(repr, unknown))} in these runs "
+                f"(they hold {', '.join(sorted(by_stratum)) or 'nothing'})"
+            )
+        short = [
+            f"{d} has {len(by_stratum[d])} < {n}" for d, n in sorted(per_dataset.items()) if len(by_stratum[d]) < n
+        ]
+        if short:
+            raise GoldenError(f"--per-dataset: not enough labeled images: {'; '.join(short)}")
+        alloc = {s: per_dataset.get(s, 0) for s in by_stratum}
+    else:
+        alloc = _allocate({s: len(ids) for s, ids in by_stratum.items()}, images)
     chosen: set[tuple[str, str]] = set()
     for stratum, ids in by_stratum.items():
         ranked = sorted(ids, key=lambda i: stable_hash("golden", seed, i))
@@ -191,8 +225,9 @@ def export_golden(run_dirs: list[str], out: str, images: int = 100, seed: int = 
     write_golden(out, rows)
     with open(os.path.join(out, "HOWTO.txt"), "w") as f:
         f.write(
-            "For each row of golden.csv, open overlays/<image_id>.jpg, find the yellow marker numbered `marker`,\n"
-            "and write true in human_correct if `label` correctly names the object under that point, else false.\n"
+            "For each row of golden.csv, open overlays/<image_id>.jpg and find the yellow marker numbered `marker`.\n"
+            "Write true in human_correct only if all three are correct: the point is on one real object, `label`\n"
+            "(the noun phrase) names that object, and `description` (the short description) fits it; else false.\n"
             "Leave it empty to skip the object. Then: oval report golden RUN --golden <this folder>\n"
         )
     return rows
@@ -229,4 +264,12 @@ def _source_paths(run_dirs: list[str]) -> dict[str, str]:
     return out
 
 
-__all__ = ["GoldenError", "demo_golden", "export_golden", "load_golden", "pixel_of", "write_golden"]
+__all__ = [
+    "parse_per_dataset",
+    "GoldenError",
+    "demo_golden",
+    "export_golden",
+    "load_golden",
+    "pixel_of",
+    "write_golden",
+]

@@ -25,5 +25,9 @@ class GoldenRow(BaseModel):
     dataset: str = Field(min_length=1, description="Dataset of the image.")
     anchor_method: str | None = Field(default=None, description="interior or center, where known.")
     human_correct: bool | None = Field(
-        default=None, description="The human's verdict: is the label correct at the anchor? Empty until judged."
+        default=None,
+        description=(
+            "The human's verdict: true only if the point, the noun phrase and the short description are all "
+            "correct for the object at the anchor. Empty until judged."
+        ),
     )

@@ -110,3 +110,24 @@ def test_an_unfilled_golden_set_says_to_fill_it_not_that_the_runs_are_wrong(demo
     assert result.exit_code == 2
     assert "has a human verdict yet; fill human_correct in golden.csv" in result.output
     assert str(out / "HOWTO.txt") in result.output
+
+
+def test_the_golden_protocol_is_the_papers(demo_run, tmp_path):
+    """Images per dataset can be fixed (the paper: 30 COCO, 30 NaVILA, 25 nuScenes, 15 GrandTour), and an
+    object is correct only if its point, noun phrase and short description all are."""
+    out = tmp_path / "g"
+    result = runner.invoke(app, ["golden", "export", str(demo_run), "--out", str(out), "--per-dataset", "demo=4"])
+    assert result.exit_code == 0, result.output
+    assert len({r.image_id for r in load_golden(str(out))}) == 4
+    howto = (out / "HOWTO.txt").read_text()
+    assert "only if all three are correct" in howto and "`description`" in howto and "the point" in howto
+    for spec, message in [
+        ("coco=30,demo=2", "--per-dataset: no images of 'coco' in these runs (they hold demo)"),
+        ("demo=100000", "--per-dataset: not enough labeled images: demo has "),
+        ("demo=0", "'demo=0' is not DATASET=IMAGES with IMAGES >= 1"),
+        ("demo=2,demo=3", "'demo' given twice"),
+    ]:
+        bad = runner.invoke(
+            app, ["golden", "export", str(demo_run), "--out", str(tmp_path / "x"), "--per-dataset", spec]
+        )
+        assert bad.exit_code == 2 and message in bad.output, (spec, bad.output)
