@@ -131,8 +131,9 @@ def test_judge_switches_change_the_request():
         first = QwenJudge(endpoint, FAST, JudgeConfig(reasoning="first", image="annotated", pixel_grounding=True))
         verdicts = first.judge(image, _requests(2))
         assert verdicts == [Verdict(verdict="accept", reason="it is a chair")] * 2
-        # Requests run concurrently, so find the one about object 0 (pixel (30, 30) of 80x60) by its text.
-        (req,) = [r for r in sent if "(381, 508) in 0-1000 image coordinates" in text_of(r)]
+        # Requests run concurrently, so find the one about object 1 (pixel (30, 30) of 80x60) by its text:
+        # pixel grounding gives pixel coordinates of the picture sent.
+        (req,) = [r for r in sent if "Look at the pixel (30, 30) of this 80x60 image." in text_of(r)]
         assert list(req["response_format"]["json_schema"]["schema"]["properties"]) == ["reason", "verdict"]
         # The paper's criterion (section "The OVAL data pipeline"): relevance and consistency with the visual
         # evidence, fine-grained clutter and incorrect labels or descriptions rejected.
@@ -153,6 +154,12 @@ def test_judge_switches_change_the_request():
         zoom = QwenJudge(endpoint, FAST, JudgeConfig(zoom=0.5, super_resolution=True))
         zoom.judge(image, _requests(1))
         assert image_of(sent[-1])[1].shape[:2] == (60, 80)  # a 40x30 crop, upscaled 2x
+        assert "Look at the pixel (40, 30) of this 80x60 image." in text_of(sent[-1])  # (20, 15) in the crop, x2
+        sent.clear()
+        # Super-resolution is its own switch: without zoom, the small 80x60 picture itself is upscaled.
+        sr = QwenJudge(endpoint, FAST, JudgeConfig(super_resolution=True))
+        sr.judge(image, _requests(1))
+        assert image_of(sent[-1])[1].shape[:2] == (120, 160)
 
 
 def test_pools_are_asked_once_per_label():

@@ -15,7 +15,7 @@ from oval.config import EndpointConfig, JudgeConfig, RetryConfig
 from oval.prompts import prompt_hash, render
 
 NO_THINKING = {"chat_template_kwargs": {"enable_thinking": False}}  # Qwen3 hybrid models: answer directly
-SMALL_CROP = 448  # a zoomed crop smaller than this (long side) is upscaled 2x when super-resolution is on
+SMALL_CROP = 448  # a view (zoomed crop or whole image) smaller than this (long side) is upscaled 2x by super-resolution
 
 
 class DamCaptioner(Captioner):
@@ -128,7 +128,8 @@ class QwenJudge(Judge):
         }
 
     def _view(self, image: np.ndarray, req: JudgeRequest | None) -> tuple[np.ndarray, tuple[int, int] | None]:
-        """The picture the judge sees and the point's 0-1000 coordinates in it."""
+        """The picture the judge sees and the point's pixel coordinates in that picture (after any zoom crop
+        and upscaling), so the prompt's coordinates and the drawn dot always name the same place."""
         cfg = self.config
         h, w = image.shape[:2]
         view, point = image, None
@@ -139,16 +140,19 @@ class QwenJudge(Judge):
                 cw, ch = max(16, int(w * cfg.zoom)), max(16, int(h * cfg.zoom))
                 x0, y0 = int(np.clip(x - cw // 2, 0, w - cw)), int(np.clip(y - ch // 2, 0, h - ch))
                 view = image[y0 : y0 + ch, x0 : x0 + cw]
+            px, py, scale = x - x0, y - y0, 1
             vh, vw = view.shape[:2]
-            point = (int(round((x - x0 + 0.5) * 1000 / vw)), int(round((y - y0 + 0.5) * 1000 / vh)))
+            # Super-resolution is its own switch: small pictures (the point's whole view, zoomed or not) are
+            # upscaled 2x whether or not zoom is on.
             if cfg.super_resolution and max(vh, vw) < SMALL_CROP:
                 view = cv2.resize(view, (vw * 2, vh * 2), interpolation=cv2.INTER_CUBIC)
+                scale = 2
+            point = (int(px * scale + (scale - 1) / 2), int(py * scale + (scale - 1) / 2))
             if cfg.image == "annotated":
                 view = view.copy()
-                vh, vw = view.shape[:2]
-                centre = (int(point[0] * vw / 1000), int(point[1] * vh / 1000))
-                cv2.circle(view, centre, max(4, vw // 120), (255, 0, 0), -1)
-                cv2.circle(view, centre, max(6, vw // 90), (255, 255, 255), 2)
+                vw = view.shape[1]
+                cv2.circle(view, point, max(4, vw // 120), (255, 0, 0), -1)
+                cv2.circle(view, point, max(6, vw // 90), (255, 255, 255), 2)
         return np.ascontiguousarray(view), point
 
     def _question(self) -> str:
@@ -160,11 +164,11 @@ class QwenJudge(Judge):
             return f"Answer {options}, then explain why."
         return f"Answer {options}."
 
-    def _grounding(self, point: tuple[int, int] | None) -> str:
+    def _grounding(self, point: tuple[int, int] | None, size: tuple[int, int]) -> str:
         cfg = self.config
         marked = " It is marked with a red dot." if cfg.image == "annotated" else ""
         if cfg.pixel_grounding and point is not None:
-            return f"Look at the point ({point[0]}, {point[1]}) in 0-1000 image coordinates.{marked}\n"
+            return f"Look at the pixel ({point[0]}, {point[1]}) of this {size[0]}x{size[1]} image.{marked}\n"
         return f"Look at the marked point.{marked}\n" if marked else "Look at the object described below.\n"
 
     def _request(self, image: np.ndarray, text: str, temperature: float) -> dict[str, Any]:
@@ -199,7 +203,7 @@ class QwenJudge(Judge):
                 view, point = self._view(image, req)
                 text = render(
                     "judge",
-                    grounding=self._grounding(point),
+                    grounding=self._grounding(point, (view.shape[1], view.shape[0])),
                     label=req.label,
                     description=req.description,
                     question=self._question(),
