@@ -41,7 +41,15 @@ def _cfg(path: Path, values: dict) -> str:
 
 
 def _markers_since(run_dir: Path, t0: float) -> int:
-    return sum(p.stat().st_mtime >= t0 for p in run_dir.glob("_commits/*/shard-*[0-9].json"))
+    """Markers written since `t0`, counted while the run is live: a marker the run replaces between the
+    listing and the stat is skipped (it is counted on the next poll)."""
+    count = 0
+    for path in run_dir.glob("_commits/*/shard-*[0-9].json"):
+        try:
+            count += path.stat().st_mtime >= t0
+        except FileNotFoundError:
+            pass
+    return count
 
 
 def _complete(run_dir: Path) -> bool:
