@@ -114,3 +114,17 @@ def reference_exports(tmp_path_factory: pytest.TempPathFactory) -> dict:
     sam = small_sam()
     encoder, decoder = export_sam(sam, out, name="sam-small-random")
     return {"yoloe": (yoloe, path), "sam": (sam, encoder, decoder)}
+
+
+@pytest.fixture(scope="session")
+def golden(demo_run, tmp_path_factory):
+    """The demo golden set (12 images of the shared demo run), for the report and ablation tests."""
+    from typer.testing import CliRunner
+
+    from oval.cli.main import app
+
+    out = tmp_path_factory.mktemp("golden") / "demo"
+    args = ["golden", "demo", "--run", str(demo_run), "--out", str(out), "--images", "12"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    return out

@@ -1,4 +1,4 @@
-"""judge-ablation, stats and view through the CLI on a labeled demo run."""
+"""stats and view through the CLI on a labeled demo run."""
 
 import json
 import shutil
@@ -12,39 +12,6 @@ from oval.cli.main import app
 from ..rundir.helpers import recommit
 
 runner = CliRunner()
-
-
-def _ablation(golden, variants):
-    result = runner.invoke(app, ["report", "judge-ablation", "--golden", str(golden), "--variants", variants])
-    assert result.exit_code == 0, result.output
-    report = json.loads((golden / "reports" / "judge-ablation.json").read_text())
-    return result.output, {row["variant"]: row for row in report["variants"]}
-
-
-def test_the_deployed_variant_reproduces_the_runs_verdicts_and_variants_differ(golden, demo_run, tmp_path):
-    output, rows = _ablation(golden, "deployed,base,plain")
-    assert "3 variant(s) computed, 0 from cache" in output
-    runner.invoke(app, ["report", "golden", str(demo_run), "--golden", str(golden), "--out", str(tmp_path)])
-    overall = json.loads((tmp_path / "golden.json").read_text())["overall"]
-    # Re-judging the golden images with the run's own judge config gives the run's verdicts exactly.
-    for key in ("balanced_accuracy", "recall_bad", "recall_good", "kappa", "agreement", "mcc", "n"):
-        assert rows["deployed"][key] == pytest.approx(overall[key]), key
-    assert rows["base"]["balanced_accuracy"] != rows["deployed"]["balanced_accuracy"]
-    assert rows["plain"]["recall_bad"] != rows["base"]["recall_bad"]
-
-
-def test_variants_are_cached_by_fingerprint(golden):
-    _ablation(golden, "deployed,base")
-    output, _ = _ablation(golden, "deployed,base,abstain")
-    assert "1 variant(s) computed, 2 from cache" in output
-    output, rows = _ablation(golden, "abstain")
-    assert "0 variant(s) computed, 1 from cache" in output
-    assert rows["abstain"]["coverage"] < 1.0  # abstentions are coverage, not a third class
-
-
-def test_an_unknown_variant_is_named(golden):
-    result = runner.invoke(app, ["report", "judge-ablation", "--golden", str(golden), "--variants", "nope"])
-    assert result.exit_code == 2 and "unknown judge variant 'nope'" in result.output
 
 
 def test_stats_counts_match_the_annotations(demo_run, tmp_path):
@@ -83,53 +50,3 @@ def test_the_view_of_a_folder_that_is_not_a_run_says_so(tmp_path):
     result = runner.invoke(app, ["report", "view", str(tmp_path)])
     assert result.exit_code == 2
     assert result.output == f"error: {tmp_path}: not an OVAL run directory (no run.json); `oval label` makes one\n"
-
-
-def test_the_ablation_runs_the_real_judge_and_never_hides_failed_objects(golden, tmp_path):
-    """`--adapters real` sends every variant's requests to the configured judge (here the loopback
-    OpenAI-compatible server); objects it cannot judge make the report incomplete (exit 1, not cached), and
-    the next run with a healthy server retries them."""
-    import yaml
-
-    from tests.adapters.loopback import Loopback, chat_answer, text_of
-
-    state = {"healthy": False}
-
-    def answer(path, req, headers):
-        if not state["healthy"] and "lamp" in text_of(req):  # every object labelled '... lamp' is refused
-            return 400, {"error": "request rejected by the test server"}
-        return chat_answer(json.dumps({"reason": "the label names what is at the point", "verdict": "accept"}))
-
-    folder = tmp_path / "golden"
-    shutil.copytree(golden, folder, ignore=shutil.ignore_patterns("ablation", "reports"))
-    from oval.reports.golden import load_golden
-
-    lamps = sum("lamp" in r.label for r in load_golden(str(folder)))
-    assert lamps > 0
-    with Loopback(answer) as server:
-        (tmp_path / "models.yaml").write_text(
-            yaml.safe_dump({"judge": {"base_url": server.url + "/v1", "model": "qwen3-vl", "max_concurrency": 8}})
-        )
-        args = ["report", "judge-ablation", "--golden", str(folder), "--variants", "base,plain"]
-        args += ["--adapters", "real", "--models-config", str(tmp_path / "models.yaml")]
-        first = runner.invoke(app, args)
-        assert first.exit_code == 1, first.output
-        assert (
-            f"INCOMPLETE: the judge failed on some objects (base: {lamps} object(s); plain: {lamps} object(s))"
-            in first.output
-        )
-        report = json.loads((folder / "reports" / "judge-ablation.json").read_text())
-        assert report["failed"] == {"base": {"model": lamps}, "plain": {"model": lamps}}
-        assert (folder / "reports" / "judge-ablation.md").read_text().startswith("> **INCOMPLETE")
-        assert not list((folder / "ablation").glob("*.parquet"))  # nothing incomplete is cached
-        state["healthy"] = True
-        second = runner.invoke(app, args)
-        assert second.exit_code == 0, second.output
-        assert "2 variant(s) computed, 0 from cache" in second.output
-        paths = {p for p, _, _ in server.requests}
-    assert paths == {"/v1/chat/completions"}
-    rows = json.loads((folder / "reports" / "judge-ablation.json").read_text())["variants"]
-    assert {r["variant"] for r in rows} == {"base", "plain"} and all(r["recall_good"] == 1.0 for r in rows)
-    # Cached by the judge's identity: the fake judge's cache is a different file.
-    fake = runner.invoke(app, ["report", "judge-ablation", "--golden", str(folder), "--variants", "base"])
-    assert fake.exit_code == 0 and "1 variant(s) computed, 0 from cache" in fake.output
