@@ -19,7 +19,7 @@ from typing import Any, Literal
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from oval.adapters import build_adapters
+from oval.adapters import build_adapter
 from oval.config import JudgeConfig, ModelsConfig, RunConfig
 from oval.ids import stable_hash
 from oval.imaging import ImageDecodeError, read_image
@@ -110,8 +110,8 @@ def objects_digest(rows: list[GoldenRow]) -> str:
 def variant_fingerprint(
     golden_dir: str, rows: list[GoldenRow], judge: JudgeConfig, backend: JudgeBackend | None = None
 ) -> str:
-    run = _run_config(golden_dir, judge, backend or JudgeBackend())
-    identity = build_adapters(JudgeStage.adapter_kinds, run)["judge"].identity()
+    backend = backend or JudgeBackend()
+    identity = build_adapter("judge", backend.adapters, judge=judge, models=backend.models).identity()
     return stable_hash(
         "ablation",
         JudgeStage.version,
@@ -129,8 +129,9 @@ def judge_golden(
     (as in the run, where each proposer's objects were judged together), and the objects whose judging failed
     (after the adapter's retries) as error rows."""
     rows = load_golden(golden_dir)
-    stage = JudgeStage(_run_config(golden_dir, judge, backend or JudgeBackend()))
-    stage.setup(build_adapters(stage.adapter_kinds, stage.run))
+    backend = backend or JudgeBackend()
+    stage = JudgeStage(_run_config(golden_dir, judge, backend))  # the stage reads only its judge slice
+    stage.setup({"judge": build_adapter("judge", backend.adapters, judge=judge, models=backend.models)})
     groups: dict[tuple[str, str], list[GoldenRow]] = defaultdict(list)
     for r in rows:
         groups[(r.image_id, r.proposer)].append(r)

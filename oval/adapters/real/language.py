@@ -15,7 +15,9 @@ from oval.config import EndpointConfig, JudgeConfig, RetryConfig
 from oval.prompts import prompt_hash, render
 
 NO_THINKING = {"chat_template_kwargs": {"enable_thinking": False}}  # Qwen3 hybrid models: answer directly
-SMALL_CROP = 448  # a view (zoomed crop or whole image) smaller than this (long side) is upscaled 2x by super-resolution
+SMALL_CROP = (
+    448  # a view (zoomed crop or whole image) smaller than this (long side) is upscaled 2x by super-resolution
+)
 
 
 class DamCaptioner(Captioner):
