@@ -204,3 +204,26 @@ def test_a_50_mb_response_is_refused_before_it_is_read():
     with Loopback(answer) as server:
         (result,) = QwenCondenser(_endpoint(server), FAST, 6).condense(["anything"])
     assert isinstance(result, ModelError) and result.kind == "too_large" and "byte cap" in result.message
+
+
+def test_the_judge_encodes_each_distinct_picture_once(monkeypatch):
+    """A plain, unzoomed judge sends every object of an image the same picture: one JPEG per image, not one
+    per object and vote (the encode was most of the judge's own CPU)."""
+    import oval.adapters.real.language as language
+
+    encodes = []
+    real = language.jpeg_data_url
+    monkeypatch.setattr(language, "jpeg_data_url", lambda image: encodes.append(image.shape) or real(image))
+
+    def answer(path, req, headers):
+        return chat_answer(json.dumps({"reason": "it is a chair", "verdict": "accept"}))
+
+    image = np.full((60, 80, 3), 200, np.uint8)
+    with Loopback(answer) as server:
+        plain = QwenJudge(_endpoint(server), FAST, JudgeConfig(image="plain", votes=3))
+        assert len(plain.judge_many([(image, _requests(3)), (image.copy(), _requests(2))])) == 2
+        assert len(encodes) == 2 and len(server.requests) == 15
+        encodes.clear()
+        drawn = QwenJudge(_endpoint(server), FAST, JudgeConfig(image="annotated"))
+        drawn.judge(image, _requests(3))
+        assert len(encodes) == 3  # each object's picture has its own dot

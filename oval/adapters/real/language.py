@@ -15,9 +15,8 @@ from oval.config import EndpointConfig, JudgeConfig, RetryConfig
 from oval.prompts import prompt_hash, render
 
 NO_THINKING = {"chat_template_kwargs": {"enable_thinking": False}}  # Qwen3 hybrid models: answer directly
-SMALL_CROP = (
-    448  # a view (zoomed crop or whole image) smaller than this (long side) is upscaled 2x by super-resolution
-)
+# A view (zoomed crop or whole image) with a shorter long side is upscaled 2x by super-resolution.
+SMALL_CROP = 448
 
 
 class DamCaptioner(Captioner):
@@ -173,9 +172,9 @@ class QwenJudge(Judge):
             return f"Look at the pixel ({point[0]}, {point[1]}) of this {size[0]}x{size[1]} image.{marked}\n"
         return f"Look at the marked point.{marked}\n" if marked else "Look at the object described below.\n"
 
-    def _request(self, image: np.ndarray, text: str, temperature: float) -> dict[str, Any]:
+    def _request(self, image: np.ndarray | str, text: str, temperature: float) -> dict[str, Any]:
         return {
-            "messages": user_message(text, jpeg_data_url(image)),
+            "messages": user_message(text, image if isinstance(image, str) else jpeg_data_url(image)),
             "max_tokens": self.endpoint.max_tokens,
             "temperature": temperature,
         }
@@ -200,9 +199,15 @@ class QwenJudge(Judge):
         if cfg.query_mode == "per_image":
             return [self._judge_image(image, requests, temperature) for image, requests in work]
         calls, owners = [], []
+        # One JPEG per distinct picture: a plain, unzoomed view is the image itself for every object of it,
+        # and votes repeat their request. The views stay referenced, so an id is never reused meanwhile.
+        encoded: dict[int, tuple[np.ndarray, str]] = {}
         for w, (image, requests) in enumerate(work):
             for i, req in enumerate(requests):
                 view, point = self._view(image, req)
+                if id(view) not in encoded:
+                    encoded[id(view)] = (view, jpeg_data_url(view))
+                url = encoded[id(view)][1]
                 text = render(
                     "judge",
                     grounding=self._grounding(point, (view.shape[1], view.shape[0])),
@@ -211,7 +216,7 @@ class QwenJudge(Judge):
                     question=self._question(),
                 )
                 for _ in range(cfg.votes):
-                    calls.append(self._request(view, text, temperature))
+                    calls.append(self._request(url, text, temperature))
                     owners.append((w, i))
         answers = self.client.ask_json(calls, self.answer, "verdict")
         grouped: list[list[list[BaseModel | ModelError]]] = [[[] for _ in requests] for _, requests in work]
