@@ -15,6 +15,7 @@ from oval.adapters.base import Judge, JudgeRequest, ModelError, Verdict
 from oval.adapters.fake.vision import category_scores, colour_name, features, grow_region, known_category
 from oval.config import JudgeConfig
 from oval.ids import unit_float
+from oval.prompts.judge import verdict_model
 
 MIN_AREA_FRACTION = 0.0012  # below this the region is clutter too small to name
 
@@ -72,12 +73,19 @@ class FakeJudge(Judge):
         votes = [fits != (unit_float(req.object_id, "noise", k) < noise) for k in range(cfg.votes)]
         accept = sum(votes) * 2 > len(votes)
         if cfg.allow_abstain and ambiguous:
-            return Verdict(verdict="skip", reason=f"unsure: {reason}")
+            return self._answer("skip", f"unsure: {reason}")
         if accept != fits:
             reason = "the label looks plausible at the point" if accept else f"doubtful: {reason}"
-        if cfg.reasoning == "none":
-            reason = "accepted" if accept else "rejected"
-        return Verdict(verdict="accept" if accept else "reject", reason=reason)
+        return self._answer("accept" if accept else "reject", reason)
+
+    def _answer(self, verdict: str, reason: str) -> Verdict:
+        """The answer in the schema the real judge's server must fill for this config (oval/prompts/judge.py),
+        then as a Verdict the way the real judge turns one: no reason field means 'accepted' / 'rejected'."""
+        answer = verdict_model(self.config).model_validate(
+            {"verdict": verdict} if self.config.reasoning == "none" else {"verdict": verdict, "reason": reason}
+        )
+        text = getattr(answer, "reason", None) or ("accepted" if verdict == "accept" else "rejected")
+        return Verdict(verdict=answer.verdict, reason=text)  # type: ignore[attr-defined]
 
     def judge(self, image: np.ndarray, requests: list[JudgeRequest]) -> list[Verdict | ModelError]:
         writable = image if image.flags.writeable else image.copy()  # one copy per image, not per object

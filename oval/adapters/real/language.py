@@ -3,20 +3,18 @@
 from __future__ import annotations
 
 from collections import Counter
-from typing import Any, Literal
+from typing import Any
 
-import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, create_model
+from pydantic import BaseModel
 
 from oval.adapters.base import Captioner, Condensed, Judge, JudgeRequest, ModelError, Pools, Verdict
 from oval.adapters.real.chat import ChatClient, jpeg_data_url, png_data_url, user_message
 from oval.config import EndpointConfig, JudgeConfig, RetryConfig
 from oval.prompts import prompt_hash, render
+from oval.prompts.judge import image_answer_model, image_prompt, judge_view, object_prompt, verdict_model
 
 NO_THINKING = {"chat_template_kwargs": {"enable_thinking": False}}  # Qwen3 hybrid models: answer directly
-# A view (zoomed crop or whole image) with a shorter long side is upscaled 2x by super-resolution.
-SMALL_CROP = 448
 
 
 class DamCaptioner(Captioner):
@@ -99,19 +97,6 @@ class QwenPools:
         return [self.cache[label] for label in labels]
 
 
-def verdict_model(cfg: JudgeConfig) -> type[BaseModel]:
-    """The judge's answer schema: the field order is the generation order (reason first, after, or none)."""
-    choices = ("accept", "reject", "skip") if cfg.allow_abstain else ("accept", "reject")
-    verdict = (Literal[choices], Field(description="Is the annotation correct at the point?"))  # type: ignore[valid-type]
-    reason = (str, Field(min_length=1, description="Why, from what is visible at the point."))
-    fields = {
-        "none": {"verdict": verdict},
-        "after": {"verdict": verdict, "reason": reason},
-        "first": {"reason": reason, "verdict": verdict},
-    }[cfg.reasoning]
-    return create_model("JudgeAnswer", __config__=ConfigDict(extra="forbid"), **fields)  # type: ignore[call-overload]
-
-
 class QwenJudge(Judge):
     """Qwen3-VL as the quality gate; every JudgeConfig switch changes the request, as in the paper's ablation."""
 
@@ -127,50 +112,6 @@ class QwenJudge(Judge):
             "prompt": prompt_hash(name),
             "config": self.config.model_dump(),
         }
-
-    def _view(self, image: np.ndarray, req: JudgeRequest | None) -> tuple[np.ndarray, tuple[int, int] | None]:
-        """The picture the judge sees and the point's pixel coordinates in that picture (after any zoom crop
-        and upscaling), so the prompt's coordinates and the drawn dot always name the same place."""
-        cfg = self.config
-        h, w = image.shape[:2]
-        view, point = image, None
-        if req is not None:
-            x, y = req.anchor_px
-            x0 = y0 = 0
-            if cfg.zoom is not None:  # crop a zoom-sized window around the point
-                cw, ch = max(16, int(w * cfg.zoom)), max(16, int(h * cfg.zoom))
-                x0, y0 = int(np.clip(x - cw // 2, 0, w - cw)), int(np.clip(y - ch // 2, 0, h - ch))
-                view = image[y0 : y0 + ch, x0 : x0 + cw]
-            px, py, scale = x - x0, y - y0, 1
-            vh, vw = view.shape[:2]
-            # Super-resolution is its own switch: small pictures (the point's whole view, zoomed or not) are
-            # upscaled 2x whether or not zoom is on.
-            if cfg.super_resolution and max(vh, vw) < SMALL_CROP:
-                view = cv2.resize(view, (vw * 2, vh * 2), interpolation=cv2.INTER_CUBIC)
-                scale = 2
-            point = (int(px * scale + (scale - 1) / 2), int(py * scale + (scale - 1) / 2))
-            if cfg.image == "annotated":
-                view = view.copy()
-                vw = view.shape[1]
-                cv2.circle(view, point, max(4, vw // 120), (255, 0, 0), -1)
-                cv2.circle(view, point, max(6, vw // 90), (255, 255, 255), 2)
-        return np.ascontiguousarray(view), point
-
-    def _question(self) -> str:
-        cfg = self.config
-        options = "accept, reject or skip (if you cannot tell)" if cfg.allow_abstain else "accept or reject"
-        if cfg.reasoning == "first":
-            return f"First explain what is visible at the point, then answer {options}."
-        if cfg.reasoning == "after":
-            return f"Answer {options}, then explain why."
-        return f"Answer {options}."
-
-    def _grounding(self, point: tuple[int, int] | None, size: tuple[int, int]) -> str:
-        cfg = self.config
-        marked = " It is marked with a red dot." if cfg.image == "annotated" else ""
-        if cfg.pixel_grounding and point is not None:
-            return f"Look at the pixel ({point[0]}, {point[1]}) of this {size[0]}x{size[1]} image.{marked}\n"
-        return f"Look at the marked point.{marked}\n" if marked else "Look at the object described below.\n"
 
     def _request(self, image: np.ndarray | str, text: str, temperature: float) -> dict[str, Any]:
         return {
@@ -204,17 +145,11 @@ class QwenJudge(Judge):
         encoded: dict[int, tuple[np.ndarray, str]] = {}
         for w, (image, requests) in enumerate(work):
             for i, req in enumerate(requests):
-                view, point = self._view(image, req)
+                view, point = judge_view(image, req, cfg)
                 if id(view) not in encoded:
                     encoded[id(view)] = (view, jpeg_data_url(view))
                 url = encoded[id(view)][1]
-                text = render(
-                    "judge",
-                    grounding=self._grounding(point, (view.shape[1], view.shape[0])),
-                    label=req.label,
-                    description=req.description,
-                    question=self._question(),
-                )
+                text = object_prompt(req, cfg, point, (view.shape[1], view.shape[0]))
                 for _ in range(cfg.votes):
                     calls.append(self._request(url, text, temperature))
                     owners.append((w, i))
@@ -229,23 +164,9 @@ class QwenJudge(Judge):
     ) -> list[Verdict | ModelError]:
         if not requests:
             return []
-        item = create_model(
-            "Item",
-            __config__=ConfigDict(extra="forbid"),
-            index=(int, ...),
-            **{k: (v.annotation, v) for k, v in self.answer.model_fields.items()},
-        )
-        batch = create_model(
-            "Batch",
-            __config__=ConfigDict(extra="forbid"),
-            verdicts=(list[item], Field(min_length=len(requests), max_length=len(requests))),
-        )
-        lines = "\n".join(
-            f'{i}. point ({r.anchor[0]}, {r.anchor[1]}): "{r.label}" ({r.description})'
-            for i, r in enumerate(requests, 1)
-        )
-        text = render("judge_batch", annotations=lines, question=self._question())
-        view = self._view(image, None)[0]
+        batch = image_answer_model(self.config, len(requests))
+        text = image_prompt(requests, self.config)
+        view = judge_view(image, None, self.config)[0]
         votes = self.client.ask_json([self._request(view, text, temperature)] * self.config.votes, batch, "verdicts")
         per_object: list[list[BaseModel | ModelError]] = [[] for _ in requests]
         for answer in votes:
@@ -259,4 +180,4 @@ class QwenJudge(Judge):
         return [self._to_verdict(g) for g in per_object]
 
 
-__all__ = ["DamCaptioner", "QwenCondenser", "QwenJudge", "QwenPools", "verdict_model"]
+__all__ = ["DamCaptioner", "QwenCondenser", "QwenJudge", "QwenPools"]
