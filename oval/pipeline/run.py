@@ -38,6 +38,7 @@ from oval.rundir import (
     ShardCorrupt,
     begin_epoch,
     check_files,
+    check_identity,
     commit_shard,
     data_file,
     drop_shard,
@@ -59,8 +60,6 @@ from oval.schemas import FrameRow, to_table
 from oval.sharding import assign_shards
 from oval.stages import STAGES
 
-# What a run directory is *for*: resuming into it with any of these changed would mix meanings.
-IDENTITY_KEYS = ("dataset", "root", "proposer")
 TABLES = [s.output_table for s in STAGES]
 STAGE_OF = {s.output_table: s.name for s in STAGES}
 TABLE_FOLDERS = ["frames", *TABLES, *(f"errors/{s.name}" for s in STAGES)]  # folders that hold only shard files
@@ -82,19 +81,6 @@ class Plan:
     @property
     def shards_to_run(self) -> list[int]:
         return sorted({s for stage in self.states for s in self.pending(stage)})
-
-
-def check_identity(store: RunStore, run: RunConfig) -> None:
-    previous = read_run_file(store)
-    if previous is None:
-        return
-    old = previous.config
-    diffs = [f"{k}: {old.get(k)!r} -> {getattr(run, k)!r}" for k in IDENTITY_KEYS if old.get(k) != getattr(run, k)]
-    if diffs:
-        raise RunConflict(
-            f"{store.path(RUN_FILE)}: this run directory was made for another run ({'; '.join(diffs)}); "
-            "use a different --run-dir"
-        )
 
 
 def drop_table_shard(store: RunStore, table: str, shard_id: int) -> None:

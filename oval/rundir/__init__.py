@@ -21,6 +21,7 @@ from oval.rundir.commit import (
     remove_temp_files,
 )
 from oval.rundir.fence import Fenced, RunConflict, begin_epoch, check_epoch, current_epoch, run_lock
+from oval.rundir.identity import IDENTITY_KEYS, check_identity
 from oval.rundir.layout import (
     COMMITS,
     LOGS,
@@ -42,6 +43,8 @@ from oval.rundir.verify import VerifyCache
 from oval.rundir.view import Markers, RunDir, TableCoverage, read_run_file
 
 __all__ = [
+    "IDENTITY_KEYS",
+    "check_identity",
     "COMMITS",
     "LOGS",
     "MARKER_VERSION",
