@@ -76,7 +76,7 @@ def print_stats(stats: dict[str, Any], console: Console) -> None:
             "-" if r is None else f"{r[0]:.0f}-{r[1]:.0f}" for r in (real["jitter"], real["edit"], real["remove"])
         ),
         "",
-        "disjoint" if d["disjoint"] else "OVERLAP",
+        "n/a" if all(r is None for r in real.values()) else "disjoint" if d["disjoint"] else "OVERLAP",
     )
     for name, count in sorted(stats["violations"].items()) or [("invariant violations", 0)]:
         table.add_row(name, "0", str(count), "", "ok" if count == 0 else "OFF")
@@ -159,6 +159,13 @@ def mix_command(
     except (ReportError, ValueError, FileNotFoundError, RunConflict) as exc:
         fail(exc)
     stats = manifest["stats"]
+    if stats["examples"] == 0:
+        typer.echo(
+            f"error: no examples: the runs {', '.join(runs)} have no accepted objects to build from "
+            f"(see `oval report stats`); {out} holds an empty mixture",
+            err=True,
+        )
+        raise typer.Exit(1)
     print_stats(stats, Console(width=160))
     rate = stats["examples"] / manifest["seconds"] if manifest["seconds"] else 0.0
     typer.echo(

@@ -119,3 +119,19 @@ def test_scoring_names_bad_prediction_files(mixture, tmp_path):
     bad.write_text('{"id": "x", "output": "[]"}\nnot json\n')
     result = runner.invoke(app, ["score", str(mixture), str(bad)])
     assert result.exit_code == 2 and "bad.jsonl: line 2 is not JSON" in result.output
+
+
+def test_a_run_without_accepted_objects_gives_an_error_not_an_empty_table(demo_run, tmp_path):
+    import shutil
+
+    from oval.rundir import RunStore, marked_shards
+    from tests.rundir.helpers import recommit
+
+    run = tmp_path / "run"
+    shutil.copytree(demo_run, run, ignore=shutil.ignore_patterns("reports"))
+    for shard in marked_shards(RunStore.open(str(run), create=False), "annotations"):
+        recommit(run, "annotations", shard, lambda rows: [{**r, "verdict": "reject"} for r in rows])
+    result = runner.invoke(app, ["mix", str(run), "--out", str(tmp_path / "m")])
+    assert result.exit_code == 1
+    assert f"error: no examples: the runs {run} have no accepted objects to build from" in result.output
+    assert "OVERLAP" not in result.output
