@@ -38,3 +38,20 @@ def test_the_default_is_lvis_with_unique_names():
     assert names[:2] == ["aerosol can", "air conditioner"]
     assert "bow weapon" in names and "bow decorative ribbons" in names  # both 'bow/...' kept apart
     assert vocabulary("lvis") == names
+
+
+def test_importing_ultralytics_leaves_the_process_alone():
+    """ultralytics patches PIL.Image.open, OpenCV's threads and numpy's print options on import; the export
+    puts them back, so a process that exports and labels decodes images as labeling alone does."""
+    import subprocess
+    import sys
+
+    need_export_extra()
+    code = (
+        "import cv2, numpy as np\nfrom PIL import Image\n"
+        "before = (Image.open, np.get_printoptions(), cv2.getNumThreads())\n"
+        "from oval.export._ultralytics import ultralytics\nultralytics()\n"
+        "assert Image.open is before[0] and np.get_printoptions() == before[1] and cv2.getNumThreads() == before[2]\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
