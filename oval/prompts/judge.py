@@ -90,10 +90,46 @@ def object_prompt(req: JudgeRequest, cfg: JudgeConfig, point: tuple[int, int] | 
     )
 
 
-def image_prompt(requests: list[JudgeRequest], cfg: JudgeConfig) -> str:
-    """The text of a per-image request: every annotation numbered, with its 0-1000 point."""
+def image_view(
+    image: np.ndarray, requests: list[JudgeRequest], cfg: JudgeConfig
+) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """The picture of a per-image request and every point's pixel coordinates in it: the whole image (a zoom
+    crop has no meaning for many objects at once), upscaled like one object's view, each point drawn with its
+    number when the image is annotated. Only the number of calls differs from per-object requests."""
+    h, w = image.shape[:2]
+    view, scale = image, 1
+    if cfg.super_resolution and max(h, w) < SMALL_CROP:
+        view, scale = cv2.resize(image, (w * 2, h * 2), interpolation=cv2.INTER_CUBIC), 2
+    points = [
+        (int(r.anchor_px[0] * scale + (scale - 1) / 2), int(r.anchor_px[1] * scale + (scale - 1) / 2))
+        for r in requests
+    ]
+    if cfg.image == "annotated":
+        view = view.copy()
+        vw = view.shape[1]
+        for number, point in enumerate(points, 1):
+            cv2.circle(view, point, max(4, vw // 120), (255, 0, 0), -1)
+            cv2.circle(view, point, max(6, vw // 90), (255, 255, 255), 2)
+            cv2.putText(
+                view, str(number), (point[0] + 8, point[1] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1
+            )
+    return np.ascontiguousarray(view), points
+
+
+def image_prompt(
+    requests: list[JudgeRequest], cfg: JudgeConfig, points: list[tuple[int, int]], size: tuple[int, int]
+) -> str:
+    """The text of a per-image request: every annotation numbered; where it is, as the per-object prompt
+    would say it (the pixel with pixel grounding, the drawn number when annotated)."""
+
+    def where(i: int, point: tuple[int, int]) -> str:
+        if cfg.pixel_grounding:
+            return f"the pixel ({point[0]}, {point[1]}) of this {size[0]}x{size[1]} image"
+        return f"the point marked {i}" if cfg.image == "annotated" else "an object"
+
     lines = "\n".join(
-        f'{i}. point ({r.anchor[0]}, {r.anchor[1]}): "{r.label}" ({r.description})' for i, r in enumerate(requests, 1)
+        f'{i}. {where(i, point)}: "{r.label}" ({r.description})'
+        for i, (r, point) in enumerate(zip(requests, points, strict=True), 1)
     )
     return render("judge_batch", annotations=lines, question=question(cfg))
 
@@ -117,6 +153,7 @@ __all__ = [
     "grounding",
     "image_answer_model",
     "image_prompt",
+    "image_view",
     "judge_view",
     "object_prompt",
     "question",

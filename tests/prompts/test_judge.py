@@ -56,3 +56,21 @@ def test_pixel_grounding_names_the_pixel_of_the_picture_sent():
     assert point == (160, 120)  # the crop's centre, x2
     assert "Look at the pixel (160, 120) of this 320x240 image." in object_prompt(REQ, cfg, point, (320, 240))
     assert (view[120, 160] == (255, 0, 0)).all()  # the dot is drawn where the text points
+
+
+def test_a_per_image_request_changes_only_how_many_calls_there_are():
+    """`batch` (one call per image) keeps base's picture and base's way of naming the point: the dots are
+    drawn when the image is annotated, and coordinates appear only with pixel grounding."""
+    from oval.prompts.judge import image_prompt, image_view
+
+    requests = [REQ, REQ.model_copy(update={"object_id": "o2", "anchor_px": (40, 200), "label": "lamp"})]
+    batch = BASE.model_copy(update={"query_mode": "per_image"})
+    view, points = image_view(IMAGE, requests, batch)
+    assert points == [(160, 120), (40, 200)] and (view[120, 160] == (255, 0, 0)).all()
+    text = image_prompt(requests, batch, points, (320, 240))
+    assert '1. the point marked 1: "red chair"' in text and "pixel" not in text
+    grounded = batch.model_copy(update={"pixel_grounding": True})
+    text = image_prompt(requests, grounded, points, (320, 240))
+    assert '2. the pixel (40, 200) of this 320x240 image: "lamp"' in text
+    plain, _ = image_view(IMAGE, requests, batch.model_copy(update={"image": "plain"}))
+    assert np.array_equal(plain, IMAGE)

@@ -12,7 +12,14 @@ from oval.adapters.base import Captioner, Condensed, Judge, JudgeRequest, ModelE
 from oval.adapters.real.chat import ChatClient, jpeg_data_url, png_data_url, user_message
 from oval.config import EndpointConfig, JudgeConfig, RetryConfig
 from oval.prompts import prompt_hash, render
-from oval.prompts.judge import image_answer_model, image_prompt, judge_view, object_prompt, verdict_model
+from oval.prompts.judge import (
+    image_answer_model,
+    image_prompt,
+    image_view,
+    judge_view,
+    object_prompt,
+    verdict_model,
+)
 
 NO_THINKING = {"chat_template_kwargs": {"enable_thinking": False}}  # Qwen3 hybrid models: answer directly
 
@@ -165,8 +172,8 @@ class QwenJudge(Judge):
         if not requests:
             return []
         batch = image_answer_model(self.config, len(requests))
-        text = image_prompt(requests, self.config)
-        view = judge_view(image, None, self.config)[0]
+        view, points = image_view(image, requests, self.config)
+        text = image_prompt(requests, self.config, points, (view.shape[1], view.shape[0]))
         votes = self.client.ask_json([self._request(view, text, temperature)] * self.config.votes, batch, "verdicts")
         per_object: list[list[BaseModel | ModelError]] = [[] for _ in requests]
         for answer in votes:
