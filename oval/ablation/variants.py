@@ -28,11 +28,15 @@ from oval.reports.runs import ReportError
 from oval.schemas import GoldenRow, JudgmentRow, to_table
 from oval.stages import JudgeStage, ShardBatch
 
+# The paper's base row: per object, the point drawn, point + label, reason after; near-duplicate
+# suppression is part of the deployed combination ("... no voting, and near-duplicate suppression"), not of
+# the base every row flips one choice off.
 BASE: dict[str, Any] = {
     "query_mode": "per_object",
     "image": "annotated",
     "reasoning": "after",
     "pixel_grounding": False,
+    "dedup": False,
 }
 VARIANTS: dict[str, dict[str, Any]] = {
     "base": BASE,

@@ -92,3 +92,19 @@ def test_the_ablation_runs_the_real_judge_and_never_hides_failed_objects(golden,
     # Cached by the judge's identity: the fake judge's cache is a different file.
     fake = runner.invoke(app, ["report", "judge-ablation", "--golden", str(folder), "--variants", "base"])
     assert fake.exit_code == 0 and "1 variant(s) computed, 0 from cache" in fake.output
+
+
+def test_each_row_flips_one_choice_off_the_papers_base():
+    """Paper, appendix "Quality Check": "flipping one choice at a time off a base configuration"; the base
+    has no near-duplicate suppression (it belongs to the deployed combination)."""
+    from oval.ablation.variants import VARIANTS, variant_config
+
+    base = variant_config("base").model_dump()
+    assert base["dedup"] is False and base["query_mode"] == "per_object" and base["image"] == "annotated"
+    for name in VARIANTS:
+        if name in ("base", "deployed"):
+            continue
+        changed = {k for k, v in variant_config(name).model_dump().items() if v != base[k]}
+        assert len(changed) == 1, (name, changed)
+    deployed = variant_config("deployed")
+    assert deployed.dedup and deployed.image == "plain" and deployed.reasoning == "first" and deployed.pixel_grounding
