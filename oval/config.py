@@ -279,9 +279,7 @@ class RunConfig(_Config):
 
 
 # The recipe of a mixture (paper: section "Training tasks", appendix "Training configuration").
-class MixConfig(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
+class MixConfig(_Config):
     seed: int = Field(default=0, description="Mixture seed; every random choice derives from it and the image id.")
     add_share: float = Field(default=0.7, ge=0, le=1, description="Share of ADD examples (the rest are EDIT-REMOVE).")
     add_partial_share: float = Field(

@@ -22,7 +22,9 @@ from oval.reports.golden import load_golden
 
 
 def _judge_task(golden_dir: str, judge_json: str, backend_json: str) -> tuple[list[dict], list[dict]]:
-    return judge_golden(golden_dir, JudgeConfig.model_validate_json(judge_json), JudgeBackend.from_json(backend_json))
+    return judge_golden(
+        golden_dir, JudgeConfig.model_validate_json(judge_json), JudgeBackend.model_validate_json(backend_json)
+    )
 
 
 @dataclass
@@ -53,7 +55,9 @@ def run_ablation(
         os.makedirs(os.path.join(golden_dir, "ablation"), exist_ok=True)
         with native_stderr_to(os.path.join(golden_dir, "ablation", "ray.log")):
             init_ray(ray_address)
-            calls = {name: (golden_dir, configs[name].model_dump_json(), backend.to_json()) for name in missing}
+            calls = {
+                name: (golden_dir, configs[name].model_dump_json(), backend.model_dump_json()) for name in missing
+            }
             for name, (verdicts, errors) in run_tasks(_judge_task, calls, num_cpus=0.5):
                 results[name] = verdicts
                 if errors:

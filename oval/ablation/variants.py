@@ -13,11 +13,11 @@ import hashlib
 import json
 import os
 from collections import defaultdict
-from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import pyarrow as pa
 import pyarrow.parquet as pq
+from pydantic import BaseModel, ConfigDict, Field
 
 from oval.adapters import build_adapter
 from oval.config import JudgeConfig, ModelsConfig, RunConfig
@@ -74,24 +74,14 @@ def variant_config(name: str) -> JudgeConfig:
     return JudgeConfig(**VARIANTS[name])
 
 
-@dataclass(frozen=True)
-class JudgeBackend:
+class JudgeBackend(BaseModel):
     """Which judge the ablation runs: the demo's fake, or the real one of a models config (Qwen3-VL on vLLM)."""
 
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
     adapters: Literal["fake", "real"] = "fake"
-    models: ModelsConfig = field(default_factory=ModelsConfig)
-
-    def __post_init__(self) -> None:
-        if self.adapters == "real" and self.models.judge is None:
-            raise ReportError("--adapters real needs a models config with a judge endpoint (--models-config FILE)")
-
-    def to_json(self) -> str:
-        return json.dumps({"adapters": self.adapters, "models": self.models.model_dump(mode="json")})
-
-    @classmethod
-    def from_json(cls, text: str) -> JudgeBackend:
-        data = json.loads(text)
-        return cls(data["adapters"], ModelsConfig.model_validate(data["models"]))
+    models: ModelsConfig = Field(default_factory=ModelsConfig)
+    # A real backend without a judge endpoint is refused where every adapter is built (MissingModel).
 
 
 def _run_config(golden_dir: str, judge: JudgeConfig, backend: JudgeBackend) -> RunConfig:

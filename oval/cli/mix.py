@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import os
-from typing import Annotated, Any, NoReturn
+from typing import Annotated, Any
 
 import click
 import typer
@@ -13,16 +13,12 @@ from rich.console import Console
 from rich.table import Table
 from typer.core import TyperGroup
 
+from oval.cli.errors import fail
 from oval.cli.help import described
 from oval.config import MixConfig, RunConfig, load_config_file
 from oval.reports.agreement import fmt
 from oval.reports.runs import ReportError
 from oval.rundir import RunConflict
-
-
-def fail(exc: Exception) -> NoReturn:
-    typer.echo(f"error: {exc}", err=True)
-    raise typer.Exit(2) from exc
 
 
 def _manifest(out: str) -> dict[str, Any]:

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, NoReturn
+from typing import Annotated
 
 import typer
+
+from oval.cli.errors import fail
 
 models_app = typer.Typer(help="Prepare model files for `--adapters real`.", no_args_is_help=True)
 export_app = typer.Typer(
@@ -14,16 +16,11 @@ export_app = typer.Typer(
 models_app.add_typer(export_app, name="export")
 
 
-def _fail(message: str, code: int = 2) -> NoReturn:
-    typer.echo(f"error: {message}", err=True)
-    raise typer.Exit(code)
-
-
 def _need_extra(module: str) -> None:
     import importlib.util
 
     if importlib.util.find_spec(module) is None:
-        _fail(f"{module} is not installed: pip install -e '.[export]' (labeling itself never needs it)")
+        fail(f"{module} is not installed: pip install -e '.[export]' (labeling itself never needs it)")
 
 
 @export_app.command("yoloe")
@@ -53,7 +50,7 @@ def export_yoloe_command(
     from oval.export.yoloe import ExportError, checkpoint_record, export_yoloe, load_yoloe, set_vocabulary
 
     if imgsz % 32:
-        _fail(f"--imgsz {imgsz}: must be a multiple of 32 (YOLOE's largest stride)")
+        fail(f"--imgsz {imgsz}: must be a multiple of 32 (YOLOE's largest stride)")
     try:
         names = read_vocabulary(vocabulary)
         model = load_yoloe(checkpoint)
@@ -62,7 +59,7 @@ def export_yoloe_command(
             model, names, out, name=checkpoint.stem, imgsz=imgsz, source=checkpoint_record(checkpoint, source)
         )
     except (ExportError, VocabularyError) as exc:
-        _fail(str(exc))
+        fail(exc)
     fragment = update_fragment(out, "detector", {"path": path.name, "conf": 0.25, "iou": 0.7})
     typer.echo(f"wrote {path} ({len(names)} classes, input [1, 3, {imgsz}, {imgsz}], text embeddings: {source})")
     typer.echo(f"wrote {fragment} (detector); check it with: oval check-models --config {fragment}")
@@ -91,7 +88,7 @@ def export_sam_command(
             sam, out, name=f"sam_{model_type}", source=checkpoint_record(checkpoint, model_type)
         )
     except ExportError as exc:
-        _fail(str(exc))
+        fail(exc)
     fragment = update_fragment(out, "segmentor", {"encoder": encoder.name, "decoder": decoder.name})
     typer.echo(f"wrote {encoder} and {decoder} ({model_type}; decoder: 4 mask tokens, predicted IoU scores)")
     typer.echo(f"wrote {fragment} (segmentor); check it with: oval check-models --config {fragment}")

@@ -10,6 +10,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from oval.cli.errors import fail
 from oval.reports.agreement import AgreementReport, fmt, golden_report, write_json_report, write_report
 from oval.reports.metrics import METRICS
 from oval.reports.runs import PartialRun, ReportError, one_snapshot, require_complete
@@ -30,11 +31,6 @@ def _snapshot(ctx: typer.Context) -> None:
 ALLOW_PARTIAL = typer.Option(
     "--allow-partial", help="Report over the complete shards of an unfinished run (said on the first line)."
 )
-
-
-def fail(exc: Exception) -> None:
-    typer.echo(f"error: {exc}", err=True)
-    raise typer.Exit(2) from exc
 
 
 def check_complete(runs: list[str], allow_partial: bool) -> str | None:
@@ -191,7 +187,7 @@ def report_judge_ablation(
     names = [v.strip() for v in variants.split(",") if v.strip()] if variants else list(VARIANTS)
     try:
         models = ModelsConfig.model_validate(load_models_config(models_config)) if models_config else ModelsConfig()
-        backend = JudgeBackend(adapters, models)  # type: ignore[arg-type]
+        backend = JudgeBackend(adapters=adapters, models=models)
         result = run_ablation(golden, names, ray_address, backend)
         report = ablation_report(golden, result.verdicts)
     except (ReportError, ValueError) as exc:

@@ -4,11 +4,9 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-
-class _Row(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+from oval.schemas.tables import _Row  # one row base for every table: frozen, unknown keys refused
 
 
 class ContextEntry(_Row):

@@ -16,28 +16,40 @@ from oval.mixtures.weighting import dataset_factors, repeats
 N_IMAGES = 3000
 
 
+def _object(iid: str, k: int, x: int, y: int, **fields: object) -> dict:
+    """An annotations row of image `iid` at (x, y), with a 30-unit box; `fields` give label, pools, verdict."""
+    return {
+        "object_id": f"{iid}-{k}",
+        "proposer": "sparse",
+        "anchor_x": x,
+        "anchor_y": y,
+        "box_x0": x - 15,
+        "box_y0": y - 15,
+        "box_x1": x + 15,
+        "box_y1": y + 15,
+        **fields,
+    }
+
+
 def _image(i: int, rng: np.random.Generator) -> tuple[dict, list[dict]]:
     iid = stable_hash("img", i)
     objects = []
     for k in range(int(rng.integers(1, 16))):
         x, y = int(rng.integers(20, 980)), int(rng.integers(20, 980))
+        verdict = "accept" if rng.random() < 0.7 else "reject"
         objects.append(
-            {
-                "object_id": f"{iid}-{k}",
-                "proposer": "sparse",
-                "label": f"thing{k % 5}",
-                "description": f"a thing {k}",
-                "anchor_x": x,
-                "anchor_y": y,
-                "box_x0": x - 15,
-                "box_y0": y - 15,
-                "box_x1": x + 15,
-                "box_y1": y + 15,
-                "verdict": "accept" if rng.random() < 0.7 else "reject",
-                "synonyms": [f"object{k % 5}"],
-                "hard_negatives": [f"other{k % 3}"],
-                "distractors": ["lamp", "door"],
-            }
+            _object(
+                iid,
+                k,
+                x,
+                y,
+                label=f"thing{k % 5}",
+                description=f"a thing {k}",
+                verdict=verdict,
+                synonyms=[f"object{k % 5}"],
+                hard_negatives=[f"other{k % 3}"],
+                distractors=["lamp", "door"],
+            )
         )
     return {"image_id": iid, "dataset": "synthetic", "run": "r", "image_path": f"/data/{i}.png"}, objects
 
@@ -215,22 +227,18 @@ def test_a_wrong_label_never_keeps_the_description_that_names_the_right_object()
             label = names[int(rng.integers(len(names)))]
             x, y = int(rng.integers(20, 980)), int(rng.integers(20, 980))
             objects.append(
-                {
-                    "object_id": f"{iid}-{k}",
-                    "proposer": "sparse",
-                    "label": label,
-                    "description": f"A {label} seen as object {k} of image {i}.",
-                    "anchor_x": x,
-                    "anchor_y": y,
-                    "box_x0": x - 15,
-                    "box_y0": y - 15,
-                    "box_x1": x + 15,
-                    "box_y1": y + 15,
-                    "verdict": "accept",
-                    "synonyms": [],
-                    "hard_negatives": [n for n in names if n != label][:2],
-                    "distractors": ["spaceship"],  # no object has this label, so no description fits it
-                }
+                _object(
+                    iid,
+                    k,
+                    x,
+                    y,
+                    label=label,
+                    description=f"A {label} seen as object {k} of image {i}.",
+                    verdict="accept",
+                    synonyms=[],
+                    hard_negatives=[n for n in names if n != label][:2],
+                    distractors=["spaceship"],  # no object has this label, so no description fits it
+                )
             )
         images.append(({"image_id": iid, "dataset": "synthetic", "run": "r", "image_path": f"/d/{i}.png"}, objects))
     from oval.mixtures.build import label_descriptions

@@ -30,11 +30,8 @@ PIXEL_STD = np.array([58.395, 57.12, 57.375], np.float32)
 @cache
 def file_sha256(path: str, size: int, mtime: float) -> str:
     """Content hash of a model file (cached per size and mtime): the model's identity in fingerprints."""
-    digest = hashlib.sha256()
     with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()[:16]
+        return hashlib.file_digest(f, "sha256").hexdigest()[:16]
 
 
 def model_identity(path: str) -> str:
@@ -122,7 +119,6 @@ def masks_to_image(logits: np.ndarray, boxes: np.ndarray, shape: tuple[int, int]
     ch, cw = max(round(h * g), 1), max(round(w * g), 1)
     top, left = round((sh - ch) / 2 - 0.1), round((sw - cw) / 2 - 0.1)
     out = np.zeros((n, h, w), bool)
-    cols, rows = np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32)
     # OpenCV resizes up to 512 channels at once; chunks keep the float intermediate near 64 MB.
     step = max(1, min(256, (16 << 20) // (h * w)))
     for i in range(0, n, step):
@@ -134,7 +130,12 @@ def masks_to_image(logits: np.ndarray, boxes: np.ndarray, shape: tuple[int, int]
             chunk = cv2.resize(np.ascontiguousarray(chunk), (w, h), interpolation=cv2.INTER_LINEAR)
         out[i : i + step] = chunk.reshape(h, w, -1).transpose(2, 0, 1) > 0
     for mask, (x1, y1, x2, y2) in zip(out, boxes, strict=True):
-        mask &= ((rows >= y1) & (rows < y2))[:, None] & ((cols >= x1) & (cols < x2))[None, :]
+        # Pixel column c is kept when x1 <= c < x2, i.e. ceil(x1) <= c < ceil(x2): clear the strips outside.
+        c0, c1, r0, r1 = (max(0, math.ceil(float(v))) for v in (x1, x2, y1, y2))
+        mask[:r0] = False
+        mask[r1:] = False
+        mask[:, :c0] = False
+        mask[:, c1:] = False
     return out
 
 
