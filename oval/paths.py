@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import os
+import threading
 import urllib.parse
 from typing import Any
 
@@ -36,7 +37,36 @@ def _s3(settings: tuple[str | None, ...]) -> Any:
     if endpoint_s3 or endpoint:
         url = urllib.parse.urlsplit(endpoint_s3 or endpoint)
         kwargs.update(endpoint_override=url.netloc + url.path.rstrip("/"), scheme=url.scheme or "https")
+    # A small write is one PutObject (not a three-request multipart upload), so its ETag is the MD5 of its
+    # bytes, which lets a listing check content; and no "directory" objects are probed or created.
+    kwargs.update(allow_delayed_open=True, check_directory_existence_before_creation=False)
     return pafs.S3FileSystem(**kwargs)
+
+
+_BOTO_LOCK = threading.Lock()
+
+
+def s3_client() -> Any:
+    """A boto3 S3 client on the same settings as `filesystem_for` (one per process and setting; boto3
+    clients are thread-safe, their creation is not). OVAL uses it where pyarrow has no API: listings with
+    ETags, and conditional PUTs (the lease)."""
+    with _BOTO_LOCK:
+        return _boto(tuple(os.environ.get(k) for k in S3_SETTINGS))
+
+
+@functools.lru_cache(maxsize=8)
+def _boto(settings: tuple[str | None, ...]) -> Any:
+    import boto3
+    from botocore.config import Config
+
+    endpoint_s3, endpoint, region, default_region = settings
+    config = Config(max_pool_connections=32, retries={"mode": "standard", "max_attempts": 5})
+    return boto3.session.Session().client(
+        "s3",
+        endpoint_url=endpoint_s3 or endpoint or None,
+        region_name=region or default_region or "us-east-1",
+        config=config,
+    )
 
 
 def display_path(path: str) -> str:
@@ -65,4 +95,4 @@ def resolve_inside(root: str, rel: str, what: str = "path") -> str:
     return full
 
 
-__all__ = ["UnsafePath", "display_path", "filesystem_for", "resolve_inside"]
+__all__ = ["UnsafePath", "display_path", "filesystem_for", "resolve_inside", "s3_client"]

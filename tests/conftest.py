@@ -15,41 +15,32 @@ TINY_DEMO_IMAGES = 24
 os.environ.setdefault("YOLO_CONFIG_DIR", tempfile.mkdtemp(prefix="oval-tests-ultralytics-"))
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 @pytest.fixture(scope="session")
-def s3_server():
-    """A real S3 protocol server (moto's) on loopback, reached through the standard AWS settings only.
+def s3():
+    """A real S3 protocol server (moto's) on loopback that counts its requests (`tests/s3_server.py`),
+    reached through the standard AWS settings only.
 
     Started before Ray, so the local Ray workers inherit the same settings, as a cluster node would have
     them in its environment."""
-    from moto.server import ThreadedMotoServer
+    from tests.s3_server import S3Server
 
-    logging.getLogger("werkzeug").setLevel(logging.ERROR)  # one line per request otherwise
-    port = _free_port()
-    server = ThreadedMotoServer(ip_address="127.0.0.1", port=port, verbose=False)
-    server.start()
-    settings = {
-        "AWS_ENDPOINT_URL": f"http://127.0.0.1:{port}",
-        "AWS_ACCESS_KEY_ID": "test",
-        "AWS_SECRET_ACCESS_KEY": "test",
-        "AWS_REGION": "us-east-1",
-    }
+    server = S3Server().start()
+    settings = server.settings()
     saved = {k: os.environ.get(k) for k in settings}
     os.environ.update(settings)
-    yield settings["AWS_ENDPOINT_URL"]
+    yield server
     for key, value in saved.items():
         if value is None:
             os.environ.pop(key, None)
         else:
             os.environ[key] = value
     server.stop()
+
+
+@pytest.fixture(scope="session")
+def s3_server(s3) -> str:
+    """The endpoint URL of the session's S3 server."""
+    return s3.url
 
 
 @pytest.fixture(scope="session")

@@ -21,8 +21,7 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from oval.rundir import COMMITS, Markers, RunStore
-from oval.rundir.layout import marker_shard
+from oval.rundir import Markers, RunStore
 
 
 class MarkerProgress:
@@ -46,8 +45,10 @@ class MarkerProgress:
         self.to_run = set(shard_ids if to_run is None else to_run)
         self.since = time.time()
         self.done: dict[str, dict[int, dict[str, Any]]] = {t: {} for t in tables}
+        # One listed snapshot for the whole run: each poll re-lists `_commits/<table>/` and reads only the
+        # markers that appeared or changed since the last poll (on S3, unchanged ones come from the index).
+        self.markers = Markers.listed(store)
         self._wanted = set(shard_ids)
-        self._checked: dict[tuple[str, int], tuple[int, int]] = {}  # (table, shard) -> (size, mtime) last read
         self._stop = threading.Event()
         self._last_plain = 0.0
         # Narrow terminals drop the bar first, so the counts and the times always fit.
@@ -82,18 +83,14 @@ class MarkerProgress:
 
     def poll(self, final: bool = False) -> None:
         """One listing of `_commits/<table>/` per table; a marker is read only when it is new or changed since
-        the last poll, so an idle poll of a 40k-shard run on S3 costs 7 LISTs and no GETs."""
-        markers = Markers(self.store)
+        the last poll, so an idle poll of a 40k-shard run on S3 costs one paginated LIST per table and no GET."""
+        wanted = self._wanted
         for table, seen in self.done.items():
-            for info in self.store.list_files(f"{COMMITS}/{table}"):
-                shard_id = marker_shard(info.base_name)
-                if shard_id is None or shard_id in seen or shard_id not in self._wanted:
+            self.markers.refresh(table)
+            for shard_id in self.markers.shards(table):
+                if shard_id in seen or shard_id not in wanted:
                     continue
-                stamp = (info.size, info.mtime_ns)
-                if self._checked.get((table, shard_id)) == stamp and not final:
-                    continue
-                self._checked[(table, shard_id)] = stamp
-                marker = markers.current(table, shard_id, self.fingerprints[table])
+                marker = self.markers.current(table, shard_id, self.fingerprints[table])
                 if marker is None:
                     continue
                 if final or shard_id not in self.to_run or marker.committed_at >= self.since:
@@ -107,8 +104,13 @@ class MarkerProgress:
                 self.console.print(f"{line}  {elapsed:6.0f} s", highlight=False, soft_wrap=True)
 
     def _loop(self) -> None:
-        while not self._stop.wait(self.interval):
+        wait = self.interval
+        while not self._stop.wait(wait):
+            started = time.perf_counter()
             self.poll()
+            # Listing a large run takes a while (40 LIST pages per table at 40k shards): keep polling to at
+            # most a twentieth of the driver's time, whatever the run's size.
+            wait = max(self.interval, 20 * (time.perf_counter() - started))
 
     def __enter__(self) -> MarkerProgress:
         self.progress.start()

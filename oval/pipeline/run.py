@@ -37,13 +37,12 @@ from oval.rundir import (
     RunStore,
     ShardCorrupt,
     begin_epoch,
-    check_files,
     check_identity,
     commit_shard,
     data_file,
     drop_shard,
     errors_file,
-    marked_shards,
+    failure_file,
     marker_file,
     migrate,
     read_committed,
@@ -58,6 +57,7 @@ from oval.rundir import (
 )
 from oval.schemas import FrameRow, to_table
 from oval.sharding import assign_shards
+from oval.sharding.split import split_frames
 from oval.stages import STAGES
 
 TABLES = [s.output_table for s in STAGES]
@@ -83,17 +83,24 @@ class Plan:
         return sorted({s for stage in self.states for s in self.pending(stage)})
 
 
-def drop_table_shard(store: RunStore, table: str, shard_id: int) -> None:
-    """Drop a shard of a pipeline table, with the errors file its stage committed beside it."""
+def drop_table_shard(store: RunStore, table: str, shard_id: int, markers: Markers | None = None) -> None:
+    """Drop a shard of a pipeline table, with the errors file its stage committed beside it. With a listed
+    `markers` snapshot, a shard of which the listings show nothing costs no request, and the snapshot
+    forgets what was dropped."""
     also = [errors_file(STAGE_OF[table], shard_id)] if table in STAGE_OF else []
+    if markers is not None and markers.listing is not None:
+        owned = [marker_file(table, shard_id), failure_file(table, shard_id), data_file(table, shard_id), *also]
+        if not any(markers.listing.file(rel) for rel in owned):
+            return
     drop_shard(store, table, shard_id, also)
+    if markers is not None:
+        markers.forget(table, shard_id)
 
 
-def _existing_frames(store: RunStore, fingerprint: str) -> dict[int, list[str]]:
-    """image ids of every frame shard committed under `fingerprint`, by shard."""
-    markers = Markers(store)
+def _existing_frames(store: RunStore, markers: Markers, fingerprint: str) -> dict[int, list[str]]:
+    """image ids of every frame shard committed under `fingerprint`, by shard (each frame shard is read)."""
     out: dict[int, list[str]] = {}
-    for shard_id in marked_shards(store, "frames"):
+    for shard_id in markers.shards("frames"):
         marker = markers.current("frames", shard_id, fingerprint)
         if marker is None:
             continue
@@ -105,41 +112,80 @@ def _existing_frames(store: RunStore, fingerprint: str) -> dict[int, list[str]]:
     return out
 
 
+def _ids_hash(ids: list[str], positions: list[int]) -> str:
+    return stable_hash(*(ids[i] for i in positions), length=32)
+
+
+def _same_assignment(markers: Markers, ids: list[str], fingerprint: str, shard_size: int) -> list[list[int]] | None:
+    """The shards of `ids` when the committed frame shards are exactly the fresh split of this listing (each
+    marker records the hash of its image ids), without reading a frame shard; None when they are not."""
+    fresh = split_frames(range(len(ids)), shard_size)
+    if markers.shards("frames") != list(range(len(fresh))):
+        return None
+    for shard_id, positions in enumerate(fresh):
+        marker = markers.current("frames", shard_id, fingerprint)
+        if marker is None or marker.stats.get("ids_hash") != _ids_hash(ids, positions):
+            return None
+    return [list(p) for p in fresh]
+
+
 def commit_frames(
-    store: RunStore, run: RunConfig, frames: pa.Table, fingerprint: str, epoch: int | None = None
+    store: RunStore,
+    run: RunConfig,
+    frames: pa.Table,
+    fingerprint: str,
+    epoch: int | None = None,
+    markers: Markers | None = None,
 ) -> list[int]:
-    """Commit each frame shard whose content changed, and invalidate everything computed from it."""
+    """Commit each frame shard whose content changed, and invalidate everything computed from it.
+
+    Where the frame list is the one committed (a rerun), this costs the listings and no read of a frame
+    shard; the shards to commit are written from a thread pool (on object storage each is a few round trips)."""
+    markers = markers or Markers.listed(store)
     ids = frames.column("image_id").to_pylist()
-    shards = assign_shards(ids, _existing_frames(store, fingerprint), run.shard_size)
+    shards = _same_assignment(markers, ids, fingerprint, run.shard_size)
+    if shards is None:  # the listing changed (or an earlier OVAL made the shards): place frames stably
+        shards = assign_shards(ids, _existing_frames(store, markers, fingerprint), run.shard_size)
     while shards and not shards[-1]:
         shards.pop()
-    markers = Markers(store)
-    # One header reader for the whole plan; it reads only for shards being committed, so a resume reads none.
+    todo = []
+    for shard_id, positions in enumerate(shards):
+        ids_hash = _ids_hash(ids, positions)
+        marker = markers.current("frames", shard_id, fingerprint)
+        if marker and marker.stats.get("ids_hash") == ids_hash and not markers.files_problem(marker):
+            continue
+        todo.append((shard_id, positions, ids_hash))
+    # One header reader for the whole plan; it reads only for shards being committed, so a rerun reads none.
     with SizeReader(image_root(run.dataset, run.root), run.allow_outside_root) as sizes:
-        for shard_id, positions in enumerate(shards):
-            ids_hash = stable_hash(*(ids[i] for i in positions), length=32)
-            marker = markers.current("frames", shard_id, fingerprint)
-            if marker and marker.stats.get("ids_hash") == ids_hash and not check_files(store, marker):
-                continue
+
+        def commit(job: tuple[int, list[int], str]) -> None:
+            shard_id, positions, ids_hash = job
             for table in TABLES:
-                drop_table_shard(store, table, shard_id)
+                drop_table_shard(store, table, shard_id, markers)
             rows = frames.take(positions).to_pylist()  # only a shard being committed becomes dicts
             sizes.fill(rows)
-            table = to_table(FrameRow, rows)
             commit_shard(
                 store,
                 "frames",
                 shard_id,
                 fingerprint,
-                {data_file("frames", shard_id): table},
+                {data_file("frames", shard_id): to_table(FrameRow, rows)},
                 {"rows": len(rows), "ids_hash": ids_hash},
                 epoch=epoch,
             )
+
+        with ThreadPoolExecutor(max_workers=8) as pool:
+            list(pool.map(commit, todo))
+    for shard_id, _, _ in todo:
+        markers.forget("frames", shard_id)
+    if todo and markers.listing is not None:  # listed again when next asked: new markers and files
+        for folder in (f"{COMMITS}/frames", "frames"):
+            markers.listing.forget(folder)
     # Shards past the end (the frame list shrank) must not linger in any table.
     for table in ["frames", *TABLES]:
-        for shard_id in marked_shards(store, table):
+        for shard_id in markers.shards(table):
             if shard_id >= len(shards):
-                drop_table_shard(store, table, shard_id)
+                drop_table_shard(store, table, shard_id, markers)
     return list(range(len(shards)))
 
 
@@ -150,17 +196,20 @@ def plan(
     fingerprints: dict[str, str],
     retry_failed: bool = False,
     deep: bool = True,
+    markers: Markers | None = None,
 ) -> Plan:
-    """What each (stage, shard) needs, from the markers and (with `deep`) the sha256 of every committed file.
+    """What each (stage, shard) needs, from the markers and (with `deep`) the content of every committed file:
+    its sha256, or on S3 the MD5 that the listing's ETag gives without a download.
 
     A corrupt file or an unreadable marker loses its marker here, so it is recomputed and no worker trusts it
     on a size match; a shard made under another fingerprint is deleted with its errors.
     Files are hashed on a thread pool: hashing releases the GIL, and on object storage the reads overlap.
     """
     stages = [cls(run) for cls in STAGES]
+    markers = markers or Markers.listed(store)
 
     def one(shard_id: int) -> tuple[int, dict[str, ShardState], list[str]]:
-        markers = Markers(store)  # one snapshot per shard: its stages are decided in order, upstream first
+        # A shard's stages are decided in order, upstream first; shards are independent of each other.
         states, corrupt = {}, []
         for stage in stages:
             state = shard_state(markers, stage, shard_id, fingerprints, retry_failed, deep)
@@ -171,8 +220,7 @@ def plan(
             elif state.stale:
                 # Superseded by a new config: removed now, so a table never holds two configs' rows, even
                 # while (or if) the recomputation is interrupted.
-                drop_table_shard(store, stage.output_table, shard_id)
-                markers.forget(stage.output_table, shard_id)
+                drop_table_shard(store, stage.output_table, shard_id, markers)
             states[stage.name] = state
         return shard_id, states, corrupt
 
@@ -185,20 +233,22 @@ def plan(
     return result
 
 
-def needs_work(store: RunStore, run: RunConfig, shard_id: int, fingerprints: dict[str, str]) -> bool:
+def needs_work(
+    store: RunStore, run: RunConfig, shard_id: int, fingerprints: dict[str, str], markers: Markers | None = None
+) -> bool:
     """True if any stage of the shard recorded failed records, failed as a whole, or is not up to date.
 
     The `--failed-only` set. It must include shards that are merely behind: a `--failed-only` run that was
     interrupted after merging a shard's retried records into one table leaves the later tables with stale
     inputs and no errors left to find them by. Checked by size only (no sha256), so it stays cheap."""
-    markers = Markers(store)
+    markers = markers or Markers(store)
     for cls in STAGES:
         stage = cls(run)
         table = stage.output_table
         state = shard_state(markers, stage, shard_id, fingerprints)
         if state.action != "skip" or state.marker.errors > 0:
             return True
-        failure = read_failure(store, table, shard_id)
+        failure = markers.failure(table, shard_id)
         if failure and failure.fingerprint == fingerprints[table]:
             return True
     return False
@@ -221,18 +271,19 @@ def load_run(run_dir: str, config_file: str | None = None) -> RunConfig:
     return overlay_config({**record.config, "run_dir": where}, config_file)
 
 
-def _frame_shards(store: RunStore, run: RunConfig, fingerprints: dict[str, str], reuse: bool, epoch: int) -> list[int]:
+def _frame_shards(
+    store: RunStore, run: RunConfig, fingerprints: dict[str, str], reuse: bool, epoch: int, markers: Markers
+) -> list[int]:
     if reuse:  # resume: the frame list is already committed, so the dataset need not be listed again
         previous = read_run_file(store)
         ids = list(range(previous.shards if previous else 0))
-        markers = Markers(store)
         current = [markers.current("frames", s, fingerprints["frames"]) for s in ids]
-        if ids and all(m is not None and not check_files(store, m) for m in current):
+        if ids and all(m is not None and not markers.files_problem(m) for m in current):
             return ids
-    return commit_frames(store, run, frame_table(run), fingerprints["frames"], epoch)
+    return commit_frames(store, run, frame_table(run), fingerprints["frames"], epoch, markers)
 
 
-def _tidy(store: RunStore, console: Console) -> None:
+def _tidy(store: RunStore, console: Console, markers: Markers) -> None:
     """Before planning, under the lock: the old layout moved, temp files and unnamed files out of the tables."""
     moved = migrate(store)
     if moved:
@@ -242,11 +293,15 @@ def _tidy(store: RunStore, console: Console) -> None:
             highlight=False,
         )
     remove_temp_files(store)
-    named = Markers(store).readable(["frames", *TABLES])
-    for line in set_aside(store, unnamed_files(store, TABLE_FOLDERS, named)):
+    named = markers.readable(["frames", *TABLES])
+    unnamed = unnamed_files(store, TABLE_FOLDERS, named)
+    for line in set_aside(store, unnamed):
         console.print(
             f"[yellow]moved aside a file no commit marker names: {line}[/yellow]", soft_wrap=True, highlight=False
         )
+    if unnamed and markers.listing is not None:
+        for folder in TABLE_FOLDERS:
+            markers.listing.forget(folder)
 
 
 def _record_faults(store: RunStore, faults: list[str], fingerprints: dict[str, str], epoch: int) -> None:
@@ -286,15 +341,18 @@ def label(
     try:
         with run_lock(store):
             check_identity(store, run)
-            _tidy(store, console)
+            markers = Markers.listed(store)  # the planning snapshot: one listing per folder
+            _tidy(store, console, markers)
             epoch = begin_epoch(store)
             fingerprints = stage_fingerprints(run)
-            shard_ids = _frame_shards(store, run, fingerprints, retry_failed, epoch)
+            shard_ids = _frame_shards(store, run, fingerprints, retry_failed, epoch, markers)
             write_run_file(store, run, fingerprints, shard_ids)
             candidates = (
-                [s for s in shard_ids if needs_work(store, run, s, fingerprints)] if failed_only else shard_ids
+                [s for s in shard_ids if needs_work(store, run, s, fingerprints, markers)]
+                if failed_only
+                else shard_ids
             )
-            work = plan(store, run, candidates, fingerprints, retry_failed or failed_only)
+            work = plan(store, run, candidates, fingerprints, retry_failed or failed_only, markers=markers)
             for problem in work.corrupt:
                 console.print(f"[yellow]recomputing {problem}[/yellow]", soft_wrap=True, highlight=False)
             problems: list[str] = []
@@ -326,6 +384,8 @@ def label(
                             retry_failed or failed_only,
                             epoch,
                         )
+            if work.stages_to_run:  # the workers changed the run: a new snapshot for the summary
+                markers = Markers.listed(store)
             summary = summarize(
                 store,
                 run,
@@ -334,7 +394,9 @@ def label(
                 time.perf_counter() - started,
                 work.shards_to_run,
                 len(work.corrupt),
+                markers,
             )
+            markers.save_index()  # the next driver reads no marker that has not changed since
             summary.faults = sorted({p.split(": ", 1)[1] for p in problems if p.startswith("fault: ")})
             _record_faults(store, summary.faults, fingerprints, epoch)
             summary.fenced = sum(p.startswith("fenced: ") for p in problems)

@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from oval.rundir import MARKER_VERSION, BadMarker, Marker, Markers, check_files
+from oval.rundir import MARKER_VERSION, BadMarker, Marker, Markers
 from oval.stages import Stage
 
 Action = Literal["skip", "full", "delta", "blocked"]
@@ -70,7 +70,7 @@ def shard_state(
         return ShardState("full", "not computed yet", inputs=inputs)
     if stale:
         return ShardState("full", "config, code or model changed", inputs=inputs, stale=True)
-    problem = check_files(markers.store, marker, deep)
+    problem = markers.files_problem(marker, deep)
     if problem:
         return ShardState("full", problem, inputs=inputs, corrupt=True)
     changed = [t for t in inputs if marker.inputs.get(t) != inputs[t]]

@@ -14,7 +14,7 @@ from oval.paths import display_path
 from oval.pipeline.fingerprint import stage_fingerprints
 from oval.pipeline.run import TABLE_FOLDERS, TABLES, load_run
 from oval.pipeline.state import shard_state
-from oval.rundir import Markers, RunStore, read_failure, read_run_file, refuse_legacy, shard_name, unnamed_files
+from oval.rundir import Markers, RunStore, read_run_file, refuse_legacy, shard_name, unnamed_files
 from oval.stages import STAGES
 
 
@@ -78,7 +78,7 @@ def run_status(run_dir: str, verify: bool = False) -> RunStatus:
     fingerprints = stage_fingerprints(run)
     record = read_run_file(store)
     shard_ids = list(range(record.shards if record else 0))
-    markers = Markers(store)
+    markers = Markers.listed(store)
     stages, failed, corrupt = [], [], []
     for cls in STAGES:
         stage = cls(run)
@@ -89,7 +89,7 @@ def run_status(run_dir: str, verify: bool = False) -> RunStatus:
         runtime: Counter[str] = Counter()
         for s in shard_ids:
             state = shard_state(markers, stage, s, fingerprints, deep=verify)
-            failure = read_failure(store, table, s)
+            failure = markers.failure(table, s)
             if state.action == "skip":
                 st.done += 1
                 st.rows += state.marker.rows

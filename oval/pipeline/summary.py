@@ -15,7 +15,7 @@ import pyarrow.dataset as pads
 from oval.config import RunConfig
 from oval.paths import display_path
 from oval.pipeline.state import shard_state
-from oval.rundir import Marker, Markers, RunStore, read_failure, shard_name
+from oval.rundir import Marker, Markers, RunStore, shard_name
 from oval.stages import STAGES
 
 
@@ -60,38 +60,21 @@ def _scan(store: RunStore, files: list[str]) -> pads.Dataset:
     return pads.dataset(files, filesystem=store.fs, format="parquet")
 
 
-def failed_shards(store: RunStore, shard_ids: list[int], fingerprints: dict[str, str]) -> list[str]:
+def failed_shards(markers: Markers, shard_ids: list[int], fingerprints: dict[str, str]) -> list[str]:
     """One line per (stage, shard) that failed as a whole under the current config."""
     out = []
     for stage in STAGES:
         for s in shard_ids:
-            failure = read_failure(store, stage.output_table, s)
+            failure = markers.failure(stage.output_table, s)
             if failure and failure.fingerprint == fingerprints[stage.output_table]:
                 out.append(f"{stage.name} {shard_name(s)}: {failure.first_line}")
     return out
 
 
-def summarize(
-    store: RunStore,
-    run: RunConfig,
-    shard_ids: list[int],
-    fingerprints: dict[str, str],
-    wall: float,
-    shards_run: list[int],
-    corrupt_recomputed: int = 0,
-) -> RunSummary:
-    markers = Markers(store)
-    stages = [cls(run) for cls in STAGES]
-    complete: dict[str, list[Marker]] = {s.output_table: [] for s in stages}
-    incomplete = 0
-    for s in shard_ids:
-        states = [shard_state(markers, stage, s, fingerprints) for stage in stages]
-        incomplete += any(st.action != "skip" for st in states)
-        for stage, st in zip(stages, states, strict=True):
-            if st.action == "skip":
-                complete[stage.output_table].append(st.marker)
-    frames = [m for s in shard_ids if (m := markers.current("frames", s, fingerprints["frames"]))]
-    images = sum(m.rows for m in frames)
+def _count_files(
+    store: RunStore, stages: list, complete: dict[str, list[Marker]]
+) -> tuple[dict[str, int], int, int, dict[str, dict[str, int]]]:
+    """Verdicts, objects, labeled images and failed records by stage and kind, read from the shards' files."""
     data = _files(store, complete["annotations"], "annotations")
     errors = [f for s in stages for f in _files(store, complete[s.output_table], "errors")]
     con = duckdb.connect()
@@ -108,6 +91,47 @@ def summarize(
         q = "select stage, error_kind, count(*) from errors group by 1, 2 order by 1, 2"
         for stage, kind, n in con.execute(q).fetchall():
             failed.setdefault(stage, {})[kind] = n
+    return counts, objects, labeled, failed
+
+
+def summarize(
+    store: RunStore,
+    run: RunConfig,
+    shard_ids: list[int],
+    fingerprints: dict[str, str],
+    wall: float,
+    shards_run: list[int],
+    corrupt_recomputed: int = 0,
+    markers: Markers | None = None,
+) -> RunSummary:
+    markers = markers or Markers.listed(store)
+    stages = [cls(run) for cls in STAGES]
+    complete: dict[str, list[Marker]] = {s.output_table: [] for s in stages}
+    incomplete = 0
+    for s in shard_ids:
+        states = [shard_state(markers, stage, s, fingerprints) for stage in stages]
+        incomplete += any(st.action != "skip" for st in states)
+        for stage, st in zip(stages, states, strict=True):
+            if st.action == "skip":
+                complete[stage.output_table].append(st.marker)
+    frames = [m for s in shard_ids if (m := markers.current("frames", s, fingerprints["frames"]))]
+    images = sum(m.rows for m in frames)
+    if all("images" in m.stats for m in complete["annotations"]) and all(
+        "errors_by_kind" in m.stats for s in stages for m in complete[s.output_table]
+    ):
+        # Every count is in the markers (an image lives in one shard, so distinct images add up): on object
+        # storage a rerun's summary then reads no data file.
+        counts = {v: sum(m.stats.get(v, 0) for m in complete["annotations"]) for v in ("accept", "reject", "skip")}
+        objects = sum(m.rows for m in complete["annotations"])
+        labeled = sum(m.stats["images"] for m in complete["annotations"])
+        failed: dict[str, dict[str, int]] = {}
+        for stage in stages:
+            for m in complete[stage.output_table]:
+                for kind, n in m.stats["errors_by_kind"].items():
+                    failed.setdefault(stage.name, {})[kind] = failed.get(stage.name, {}).get(kind, 0) + n
+        failed = {name: dict(sorted(kinds.items())) for name, kinds in sorted(failed.items())}
+    else:  # markers of an earlier OVAL: count from the data
+        counts, objects, labeled, failed = _count_files(store, stages, complete)
     # Every propose error is one image: it failed to decode or its proposer call failed.
     failed_images = sum(failed.get("propose", {}).values())
     seconds = {s.name: round(sum(m.stats.get("seconds", 0.0) for m in complete[s.output_table]), 2) for s in stages}
@@ -126,7 +150,7 @@ def summarize(
         shards=len(shard_ids),
         shards_run=len(shards_run),
         shards_incomplete=incomplete,
-        failed_shards=failed_shards(store, shard_ids, fingerprints),
+        failed_shards=failed_shards(markers, shard_ids, fingerprints),
         corrupt_recomputed=corrupt_recomputed,
     )
 

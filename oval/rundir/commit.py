@@ -22,6 +22,7 @@ from pydantic import ValidationError
 
 from oval.rundir.fence import check_epoch
 from oval.rundir.layout import COMMITS, data_file, failure_file, marker_file, marker_shard
+from oval.rundir.listing import Listed, Listing
 from oval.rundir.marker import MARKER_VERSION, Failure, FileEntry, Marker, why_invalid
 from oval.rundir.store import RunStore
 
@@ -72,7 +73,12 @@ def commit_shard(
             data, rows, schema = encode_parquet(content), content.num_rows, schema_hash(content.schema)
         store.write_bytes_atomic(rel, data)
         entries[rel] = FileEntry(
-            path=rel, rows=rows, bytes=len(data), sha256=hashlib.sha256(data).hexdigest(), schema_hash=schema
+            path=rel,
+            rows=rows,
+            bytes=len(data),
+            sha256=hashlib.sha256(data).hexdigest(),
+            md5=hashlib.md5(data, usedforsecurity=False).hexdigest(),
+            schema_hash=schema,
         )
     marker = Marker(
         version=MARKER_VERSION,
@@ -97,8 +103,11 @@ def parse_marker(store: RunStore, rel: str) -> Marker | None:
         data = store.read_json(rel)
     except ValueError as exc:
         raise BadMarker(f"{exc}") from exc
-    if data is None:
-        return None
+    return None if data is None else validate_marker(store, rel, data)
+
+
+def validate_marker(store: RunStore, rel: str, data: object) -> Marker:
+    """Parsed JSON as a marker, or `BadMarker` naming the file and what is wrong with it."""
     try:
         return Marker.model_validate(data)
     except ValidationError as exc:
@@ -109,9 +118,9 @@ def read_marker(store: RunStore, table: str, shard_id: int) -> Marker | None:
     return parse_marker(store, marker_file(table, shard_id))
 
 
-def size_problem(rel: str, info: pafs.FileInfo, entry: FileEntry) -> str | None:
+def size_problem(rel: str, info: pafs.FileInfo | Listed | None, entry: FileEntry) -> str | None:
     """Why a file's listing does not match its marker entry (missing, another size); None when it does."""
-    if info.type != pafs.FileType.File:
+    if info is None or (isinstance(info, pafs.FileInfo) and info.type != pafs.FileType.File):
         return f"{rel} is missing"
     if info.size != entry.bytes:
         return f"{rel} has {info.size} bytes, its marker says {entry.bytes} (truncated or rewritten)"
@@ -122,13 +131,23 @@ def sha_problem(rel: str) -> str:
     return f"{rel} does not match its sha256 (changed or corrupt on disk)"
 
 
-def check_files(store: RunStore, marker: Marker, deep: bool = True) -> str | None:
-    """Why the files a marker lists no longer match it (None when they all do). sha256 only when `deep`."""
+def check_files(store: RunStore, marker: Marker, deep: bool = True, listing: Listing | None = None) -> str | None:
+    """Why the files a marker lists no longer match it (None when they all do). Content only when `deep`.
+
+    With a `listing`, sizes come from it (no request per file), and on S3 a deep check compares the listed
+    ETag with the MD5 the marker recorded, so the bytes need not be downloaded; a file without that pair
+    (a multipart upload, a marker from before MD5s were kept) is read and its sha256 compared."""
     for rel, entry in marker.files.items():
-        problem = size_problem(rel, store.info(rel), entry)
+        listed = listing.file(rel) if listing is not None else None
+        problem = size_problem(rel, listed if listing is not None else store.info(rel), entry)
         if problem:
             return problem
-        if deep and hashlib.sha256(store.read_bytes(rel)).hexdigest() != entry.sha256:
+        if not deep:
+            continue
+        if listed is not None and listed.md5 and entry.md5:
+            if listed.md5 != entry.md5:
+                return sha_problem(rel)
+        elif hashlib.sha256(store.read_bytes(rel)).hexdigest() != entry.sha256:
             return sha_problem(rel)
     return None
 
@@ -226,4 +245,5 @@ __all__ = [
     "schema_hash",
     "sha_problem",
     "size_problem",
+    "validate_marker",
 ]

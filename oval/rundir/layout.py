@@ -9,6 +9,7 @@ R/_commits/<table>/shard-00000.failed.json  a (stage, shard) that raised as a wh
 R/_commits/epoch.json               the lock epoch: workers of an older driver may not commit
 R/_commits/lease.json               on S3: the driver's lease (no flock there)
 R/_commits/verified.json            the reports' cache of verified sha256 (size and mtime keyed)
+R/_commits/_index/<table>.parquet   on S3: every marker of a table by its ETag, so a rerun reads none again
 R/_strays/...                       files found in a table folder that no marker named, moved aside
 ```
 The leading underscore keeps `_commits` and `_strays` out of pyarrow's dataset discovery and Hive-style readers.
@@ -24,6 +25,7 @@ COMMITS = "_commits"
 STRAYS = "_strays"
 EPOCH_FILE = f"{COMMITS}/epoch.json"
 VERIFIED_FILE = f"{COMMITS}/verified.json"
+INDEX = f"{COMMITS}/_index"
 LOGS = "logs"
 REPORTS = "reports"
 
@@ -49,6 +51,10 @@ def marker_file(table: str, shard_id: int) -> str:
 
 def failure_file(table: str, shard_id: int) -> str:
     return f"{COMMITS}/{table}/{shard_name(shard_id)}.failed.json"
+
+
+def index_file(table: str) -> str:
+    return f"{INDEX}/{table}.parquet"
 
 
 def marker_shard(name: str) -> int | None:
@@ -86,6 +92,7 @@ __all__ = [
     "errors_file",
     "failure_file",
     "file_shard",
+    "index_file",
     "legacy_marker",
     "marker_file",
     "marker_shard",

@@ -19,6 +19,7 @@ import time
 import uuid
 from typing import Any
 
+from oval.paths import s3_client
 from oval.rundir.fence import RunConflict
 from oval.rundir.layout import COMMITS
 
@@ -35,12 +36,6 @@ def lease_ttl() -> float:
     if ttl <= 0:
         raise RunConflict(f"OVAL_LEASE_TTL={value!r}: must be positive")
     return ttl
-
-
-def _client() -> Any:
-    import boto3  # reads AWS_ENDPOINT_URL(_S3), AWS_REGION and the credentials the same way pyarrow's S3 does
-
-    return boto3.client("s3")
 
 
 def _precondition_failed(exc: Exception) -> bool:
@@ -61,7 +56,7 @@ class S3Lease:
         self.lost = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self.s3 = _client()
+        self.s3 = s3_client()
 
     def _body(self) -> bytes:
         return json.dumps({**self.owner, "expires_at": time.time() + self.ttl}).encode()

@@ -24,6 +24,13 @@ class FileEntry(_Record):
     rows: int = Field(ge=0, description="Rows (Parquet) or lines (JSONL).")
     bytes: int = Field(ge=0, description="Size in bytes.")
     sha256: str = Field(min_length=64, max_length=64, description="sha256 of the file's bytes.")
+    md5: str | None = Field(
+        default=None,
+        min_length=32,
+        max_length=32,
+        description="MD5 of the file's bytes: what S3 lists as a single-part object's ETag, so a listing can "
+        "check the content without a download (None in markers written before it was kept).",
+    )
     schema_hash: str | None = Field(default=None, description="Hash of the Arrow schema (None for text files).")
 
 

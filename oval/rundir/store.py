@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from dataclasses import dataclass
@@ -9,7 +10,7 @@ from typing import Any
 
 import pyarrow.fs as pafs
 
-from oval.paths import filesystem_for
+from oval.paths import filesystem_for, s3_client
 
 MAX_JSON_BYTES = 16 * 1024 * 1024  # a marker or run.json larger than this is not one OVAL wrote
 
@@ -30,6 +31,14 @@ class RunStore:
     def is_local(self) -> bool:
         return isinstance(self.fs, pafs.LocalFileSystem)
 
+    @property
+    def is_s3(self) -> bool:
+        return isinstance(self.fs, pafs.S3FileSystem)
+
+    def _key(self, rel: str) -> tuple[str, str]:
+        bucket, _, key = self.path(rel).partition("/")
+        return bucket, key
+
     def path(self, *parts: str) -> str:
         return "/".join([self.root, *parts])
 
@@ -40,6 +49,8 @@ class RunStore:
         return self.info(rel).type == pafs.FileType.File
 
     def read_bytes(self, rel: str) -> bytes:
+        if self.is_s3:  # one GET (pyarrow's input streams send a HEAD first)
+            return _s3_call(self.path(rel), "get_object", *self._key(rel))["Body"].read()
         with self.fs.open_input_stream(self.path(rel)) as f:
             return f.read()
 
@@ -47,6 +58,11 @@ class RunStore:
         """Write so that `rel` holds either its old content or all of `data`, never a prefix."""
         target = self.path(rel)
         parent = target.rsplit("/", 1)[0]
+        if self.is_s3:
+            # One PutObject whatever the size (atomic, and its ETag is the MD5 of `data`); object stores have
+            # no folders to create.
+            _s3_call(target, "put_object", *self._key(rel), Body=data)
+            return
         self.fs.create_dir(parent, recursive=True)
         if not self.is_local:
             with self.fs.open_output_stream(target) as f:  # a PUT is atomic on object stores
@@ -74,6 +90,9 @@ class RunStore:
             os.close(dir_fd)
 
     def remove(self, rel: str) -> None:
+        if self.is_s3:  # one DELETE, which succeeds whether or not the object exists
+            _s3_call(self.path(rel), "delete_object", *self._key(rel))
+            return
         if self.exists(rel):
             self.fs.delete_file(self.path(rel))
 
@@ -101,8 +120,13 @@ class RunStore:
         not JSON (truncated, binary, or too large to be one of OVAL's). One request on object storage: the
         read itself tells whether the object exists, and at most MAX_JSON_BYTES + 1 bytes are read."""
         try:
-            with self.fs.open_input_stream(self.path(rel)) as f:
-                data = f.read(MAX_JSON_BYTES + 1)
+            if self.is_s3:
+                body = _s3_call(self.path(rel), "get_object", *self._key(rel))["Body"]
+                with contextlib.closing(body):  # the stream is read lazily: never more than the limit
+                    data = body.read(MAX_JSON_BYTES + 1)
+            else:
+                with self.fs.open_input_stream(self.path(rel)) as f:
+                    data = f.read(MAX_JSON_BYTES + 1)
         except FileNotFoundError:
             return None
         except OSError as exc:
@@ -115,6 +139,22 @@ class RunStore:
             return json.loads(data)
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise ValueError(f"{self.path(rel)}: not valid JSON ({exc})") from exc
+
+
+def _s3_call(path: str, method: str, bucket: str, key: str, **kwargs: Any) -> Any:
+    """A boto3 call on one object, with its errors as the OSErrors pyarrow would raise: FileNotFoundError for
+    a missing object (or bucket), OSError naming the object for anything else."""
+    from botocore.exceptions import BotoCoreError, ClientError
+
+    try:
+        return getattr(s3_client(), method)(Bucket=bucket, Key=key, **kwargs)
+    except ClientError as exc:
+        code = exc.response.get("Error", {}).get("Code", "")
+        if code in ("NoSuchKey", "404", "NoSuchBucket"):
+            raise FileNotFoundError(2, f"no such object ({code})", f"s3://{path}") from exc
+        raise OSError(f"s3://{path}: {method} failed ({exc})") from exc
+    except BotoCoreError as exc:
+        raise OSError(f"s3://{path}: {method} failed ({exc})") from exc
 
 
 __all__ = ["RunStore"]

@@ -2,9 +2,10 @@
 
 Reports read a run's files through DuckDB, which trusts whatever bytes it finds. So before a report reads a
 shard, every file of it is hashed and compared with its marker. Hashing 40k shards on every report would
-cost minutes, so a verified file is remembered in `R/_commits/verified.json` by (path, size, mtime): the
-next report rehashes only files whose size or modification time changed since. A file rewritten with its
-size and mtime both forged back is beyond this cache; `oval status --verify` always rehashes everything.
+cost minutes, so a verified file is remembered in `R/_commits/verified.json` by (path, size, stamp: the
+mtime, or on S3 the ETag): the next report rehashes only files whose size or stamp changed since. A file
+rewritten with its size and mtime both forged back is beyond this cache; `oval status --verify` always
+rehashes everything.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from typing import Any
 
 from oval.rundir.commit import ShardCorrupt, sha_problem, size_problem
 from oval.rundir.layout import VERIFIED_FILE
+from oval.rundir.listing import Listed, Listing
 from oval.rundir.marker import Marker
 from oval.rundir.store import RunStore
 
@@ -31,14 +33,15 @@ class VerifyCache:
             data = None  # a torn cache only costs a rehash
         self._known: dict[str, list[Any]] = data if isinstance(data, dict) else {}
 
-    def check(self, marker: Marker) -> str | None:
-        """Why a file of `marker` does not match it (None when all do), hashing only what changed."""
+    def check(self, marker: Marker, listing: Listing | None = None) -> str | None:
+        """Why a file of `marker` does not match it (None when all do), hashing only what changed. With a
+        `listing`, sizes and stamps come from it instead of one request per file."""
         for rel, entry in marker.files.items():
-            info = self.store.info(rel)
+            info = listing.file(rel) if listing is not None else self.store.info(rel)
             problem = size_problem(rel, info, entry)
             if problem:
                 return problem
-            stamp = [info.size, info.mtime_ns, entry.sha256]
+            stamp = [info.size, info.stamp if isinstance(info, Listed) else str(info.mtime_ns), entry.sha256]
             if self._known.get(rel) == stamp:
                 continue
             if not self._hash_matches(rel, entry.sha256):

@@ -7,37 +7,126 @@ read?); they ask them here, through `RunDir` and `Markers`, never by opening mar
 
 from __future__ import annotations
 
+import hashlib
+import json
+import threading
 from dataclasses import dataclass, field
 
 from pydantic import ValidationError
 
-from oval.rundir.commit import BadMarker, check_files, marked_shards, read_failure, read_marker
+from oval.rundir.commit import BadMarker, check_files, marked_shards, read_failure, read_marker, validate_marker
 from oval.rundir.fence import RunConflict
-from oval.rundir.layout import RUN_FILE, shard_name
+from oval.rundir.index import Entries, read_index, write_index
+from oval.rundir.layout import COMMITS, RUN_FILE, failure_file, marker_file, marker_shard, shard_name
+from oval.rundir.listing import Listing
 from oval.rundir.marker import MARKER_VERSION, Failure, Marker, RunFile, why_invalid
-from oval.rundir.store import RunStore
+from oval.rundir.store import MAX_JSON_BYTES, RunStore
 from oval.rundir.verify import VerifyCache
 
 
 class Markers:
-    """The markers of a run, each read at most once: one consistent snapshot for one decision."""
+    """The markers of a run, each read at most once: one consistent snapshot for one decision.
 
-    def __init__(self, store: RunStore) -> None:
+    `Markers(store)` reads a marker when asked: one GET, what a worker deciding its own shard needs.
+    `Markers.listed(store)` is the driver's view of every shard (planning, status, progress, summaries,
+    reports): each `_commits/<table>/` folder is listed once, a marker the listing does not show is absent
+    without a request, failure records and file sizes come from listings too, and on S3 a marker whose ETag
+    is the one in the table's index (`index.py`) is taken from there, so a rerun with nothing changed
+    reads no marker. `save_index()` writes what this snapshot learnt for the next one. Thread-safe.
+    """
+
+    def __init__(self, store: RunStore, listing: Listing | None = None) -> None:
         self.store = store
+        self.listing = listing
+        self.reads = 0  # markers read from the store (not from the index)
         self._cache: dict[tuple[str, int], Marker | BadMarker | None] = {}
+        self._index: dict[str, Entries] = {}  # S3: the index as loaded, per table
+        self._known: dict[str, Entries] = {}  # S3: entries whose ETag this snapshot matched to the bytes
+        self._lock = threading.Lock()
+
+    @classmethod
+    def listed(cls, store: RunStore) -> Markers:
+        return cls(store, Listing(store))
+
+    @property
+    def _indexed(self) -> bool:
+        return self.listing is not None and self.listing.s3
 
     def get(self, table: str, shard_id: int) -> Marker | None:
         """The marker, None when there is none; raises `BadMarker` when it is unreadable."""
         key = (table, shard_id)
         if key not in self._cache:
-            try:
-                self._cache[key] = read_marker(self.store, table, shard_id)
-            except BadMarker as exc:
-                self._cache[key] = exc
+            self._cache[key] = self._load(table, shard_id)
         value = self._cache[key]
         if isinstance(value, BadMarker):
             raise value
         return value
+
+    def _load(self, table: str, shard_id: int) -> Marker | BadMarker | None:
+        rel = marker_file(table, shard_id)
+        if self.listing is None:
+            try:
+                return read_marker(self.store, table, shard_id)
+            except BadMarker as exc:
+                return exc
+        listed = self.listing.file(rel)
+        if listed is None:
+            return None
+        if self._indexed:
+            hit = self._table_index(table).get(shard_id)
+            if hit and hit[0] == listed.stamp:
+                try:
+                    marker = Marker.model_validate_json(hit[1])
+                except ValidationError:
+                    pass  # an entry of another marker format: read the marker itself
+                else:
+                    self._remember(table, shard_id, hit)
+                    return marker
+        if listed.size > MAX_JSON_BYTES:
+            return BadMarker(f"{self.store.path(rel)}: {listed.size} bytes, too large for a commit marker")
+        try:
+            data = self.store.read_bytes(rel)
+        except FileNotFoundError:
+            return None  # removed since the listing
+        self.reads += 1
+        try:
+            marker = validate_marker(self.store, rel, json.loads(data))
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            return BadMarker(f"{self.store.path(rel)}: not valid JSON ({exc})")
+        except BadMarker as exc:
+            return exc
+        # Indexed only when the bytes read are the listed object's (its ETag is their MD5): never an entry
+        # whose content and ETag belong to two different writes.
+        if self._indexed and listed.md5 and hashlib.md5(data, usedforsecurity=False).hexdigest() == listed.md5:
+            self._remember(table, shard_id, (listed.stamp, marker.model_dump_json()))
+        return marker
+
+    def _table_index(self, table: str) -> Entries:
+        with self._lock:
+            if table not in self._index:
+                self._index[table] = read_index(self.store, table)
+            return self._index[table]
+
+    def _remember(self, table: str, shard_id: int, entry: tuple[str, str]) -> None:
+        with self._lock:
+            self._known.setdefault(table, {})[shard_id] = entry
+
+    def save_index(self) -> int:
+        """Write the index of every table whose markers this snapshot read and whose index is out of date
+        (S3 only; elsewhere reading a marker costs no round trip). Returns how many indexes were written."""
+        if not self._indexed:
+            return 0
+        written = 0
+        for table, known in sorted(self._known.items()):
+            listed = self.listing.folder(f"{COMMITS}/{table}")
+            current = {
+                s: e for s, e in known.items() if (now := listed.get(f"{shard_name(s)}.json")) and now.stamp == e[0]
+            }
+            if current != self._index.get(table):
+                write_index(self.store, table, current)
+                self._index[table] = current
+                written += 1
+        return written
 
     def problem(self, table: str, shard_id: int) -> str | None:
         """Why the marker is unreadable, None when it is readable or absent."""
@@ -57,11 +146,18 @@ class Markers:
             return None
         return marker
 
+    def shards(self, table: str) -> list[int]:
+        """Shard ids that have a marker file for `table` (the markers are not read)."""
+        if self.listing is None:
+            return marked_shards(self.store, table)
+        names = self.listing.folder(f"{COMMITS}/{table}")
+        return sorted(s for name in names if (s := marker_shard(name)) is not None)
+
     def readable(self, tables: list[str]) -> list[Marker]:
         """Every readable marker of `tables`, whatever its fingerprint (found by listing `_commits/<table>`)."""
         out = []
         for table in tables:
-            for shard_id in marked_shards(self.store, table):
+            for shard_id in self.shards(table):
                 try:
                     marker = self.get(table, shard_id)
                 except BadMarker:
@@ -70,8 +166,38 @@ class Markers:
                     out.append(marker)
         return out
 
+    def failure(self, table: str, shard_id: int) -> Failure | None:
+        """The failure record of a (table, shard), from the listing when there is one (no request if absent)."""
+        if self.listing is not None and self.listing.file(failure_file(table, shard_id)) is None:
+            return None
+        return read_failure(self.store, table, shard_id)
+
+    def files_problem(self, marker: Marker, deep: bool = False) -> str | None:
+        """Why the files `marker` names no longer match it (see `check_files`), from listings when listed."""
+        return check_files(self.store, marker, deep, self.listing)
+
     def forget(self, table: str, shard_id: int) -> None:
+        """The marker was removed or replaced: drop it from this snapshot (and from its listing)."""
         self._cache.pop((table, shard_id), None)
+        if self.listing is not None:
+            self.listing.drop(marker_file(table, shard_id))
+            self.listing.drop(failure_file(table, shard_id))
+        with self._lock:
+            self._known.get(table, {}).pop(shard_id, None)
+
+    def refresh(self, table: str) -> None:
+        """List `_commits/<table>/` again and forget every marker whose stamp changed (live progress)."""
+        if self.listing is None:
+            self._cache = {k: v for k, v in self._cache.items() if k[0] != table}
+            return
+        folder = f"{COMMITS}/{table}"
+        before = dict(self.listing.folder(folder))
+        self.listing.forget(folder)
+        after = self.listing.folder(folder)
+        for name in before.keys() | after.keys():
+            shard_id = marker_shard(name)
+            if shard_id is not None and after.get(name) != before.get(name):
+                self._cache.pop((table, shard_id), None)
 
 
 @dataclass
@@ -100,7 +226,7 @@ class RunDir:
 
     def __init__(self, uri: str, run_file: RunFile | None, store: RunStore) -> None:
         self.uri, self.run_file, self.store = uri, run_file, store
-        self.markers = Markers(store)
+        self.markers = Markers.listed(store)
         self._coverage: dict[tuple[str, bool], TableCoverage] = {}
 
     @classmethod
@@ -132,7 +258,7 @@ class RunDir:
         return self.markers.current(table, shard_id, self.fingerprint(table))
 
     def failure(self, table: str, shard_id: int) -> Failure | None:
-        failure = read_failure(self.store, table, shard_id)
+        failure = self.markers.failure(table, shard_id)
         return failure if failure and failure.fingerprint == self.fingerprint(table) else None
 
     def inputs_match(self, marker: Marker) -> bool:
@@ -159,7 +285,7 @@ class RunDir:
                 cov.missing["not committed"] = cov.missing.get("not committed", 0) + 1
             elif not self.inputs_match(marker):
                 cov.missing["stale (inputs changed)"] = cov.missing.get("stale (inputs changed)", 0) + 1
-            elif why := (cache.check(marker) if cache else check_files(self.store, marker, deep=False)):
+            elif why := (cache.check(marker, self.markers.listing) if cache else self.markers.files_problem(marker)):
                 cov.corrupt.append(f"{table}/{shard_name(s)}: {why}")
             else:
                 cov.complete.append(s)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections import Counter
+from typing import Any
+
 from oval.schemas import AnnotationRow
 from oval.stages.base import ShardBatch, ShardResult, Stage
 
@@ -14,6 +17,12 @@ class AnnotateStage(Stage):
     primary = "objects"
     version = 2  # 2: mask bounding boxes
     retry_scope = "shard"
+
+    def shard_stats(self, rows: list[dict[str, Any]]) -> dict[str, int]:
+        """Verdicts and labeled images too, so the end-of-run summary is read from the markers alone."""
+        verdicts = Counter(r["verdict"] for r in rows)
+        counts = {v: verdicts.get(v, 0) for v in ("accept", "reject", "skip")}
+        return {**super().shard_stats(rows), **counts, "images": len({r["image_id"] for r in rows})}
 
     def process(self, batch: ShardBatch) -> ShardResult:
         out = ShardResult()

@@ -27,14 +27,15 @@ ARGS = ["--shard-size", "4"]
 
 
 def _s3_digests(uri: str) -> dict[str, str]:
-    """sha256 of every Parquet object under a run, keyed by its path inside the run."""
+    """sha256 of every data object (Parquet outside `_commits/`) under a run, keyed by its path inside the run."""
     fs, base = filesystem_for(uri)
     infos = fs.get_file_info(pafs.FileSelector(base, recursive=True))
     out = {}
     for info in sorted(infos, key=lambda i: i.path):
-        if info.type == pafs.FileType.File and info.path.endswith(".parquet"):
+        rel = info.path[len(base) + 1 :]
+        if info.type == pafs.FileType.File and rel.endswith(".parquet") and not rel.startswith("_commits/"):
             with fs.open_input_stream(info.path) as f:
-                out[info.path[len(base) + 1 :]] = hashlib.sha256(f.read()).hexdigest()
+                out[rel] = hashlib.sha256(f.read()).hexdigest()
     return out
 
 
@@ -179,3 +180,56 @@ def test_a_missing_bucket_is_one_line_not_a_traceback(ray_session, s3_images):
     result = _label(s3_images, "s3://no-such-bucket/runs/x")
     assert result.exit_code == 2, result.output
     assert result.output.startswith("error: s3://no-such-bucket/runs/x: ") and "Traceback" not in result.output
+
+
+def _requests_of(s3, *args: str) -> dict[str, int]:
+    s3.reset()
+    result = runner.invoke(app, list(args))
+    assert result.exit_code == 0, result.output
+    return s3.snapshot()
+
+
+def test_a_rerun_and_status_on_s3_cost_the_same_requests_for_4_and_16_shards(s3, ray_session, s3_images):
+    """Listings and the marker index, never one request per marker or file when nothing changed."""
+    costs = []
+    for name, size in (("four", "4"), ("sixteen", "1")):
+        run_dir = f"s3://{BUCKET}/runs/{name}"
+        assert _label(s3_images, run_dir, "--shard-size", size).exit_code == 0  # the last --shard-size wins
+        rerun = _requests_of(s3, "label", "folder", "--root", s3_images, "--run-dir", run_dir, "--shard-size", size)
+        status = _requests_of(s3, "status", run_dir)
+        costs.append((rerun, status))
+    (rerun4, status4), (rerun16, status16) = costs
+    for kind in ("GET", "HEAD", "LIST"):
+        assert rerun16.get(kind, 0) == rerun4.get(kind, 0), (rerun4, rerun16)
+        assert status16.get(kind, 0) == status4.get(kind, 0), (status4, status16)
+    # 16 shards x 7 tables = 112 markers and 16 x 13 data files: none of them is read or HEADed.
+    assert rerun16.get("GET", 0) + rerun16.get("HEAD", 0) < 30, rerun16
+
+
+def _copy_run(source: str, dest: str) -> None:
+    client = boto3.client("s3")
+    src, dst = source.removeprefix(f"s3://{BUCKET}/"), dest.removeprefix(f"s3://{BUCKET}/")
+    for page in client.get_paginator("list_objects_v2").paginate(Bucket=BUCKET, Prefix=src + "/"):
+        for obj in page.get("Contents", []):
+            key = dst + obj["Key"][len(src) :]
+            client.copy_object(Bucket=BUCKET, Key=key, CopySource={"Bucket": BUCKET, "Key": obj["Key"]})
+
+
+def test_a_marker_or_file_changed_on_s3_is_never_taken_from_the_index(s3_run, s3_images):
+    run_dir = f"s3://{BUCKET}/runs/tampered"
+    _copy_run(s3_run, run_dir)  # the same bytes, so the same ETags: the copied index is valid for it
+    fs, base = filesystem_for(run_dir)
+    client = boto3.client("s3")
+    key = f"{base.split('/', 1)[1]}/_commits/annotations/shard-00000.json"
+    marker = json.loads(client.get_object(Bucket=BUCKET, Key=key)["Body"].read())
+    client.put_object(Bucket=BUCKET, Key=key, Body=json.dumps({**marker, "fingerprint": "0" * 16}).encode())
+    data_key = f"{base.split('/', 1)[1]}/pools/shard-00001.parquet"
+    data = client.get_object(Bucket=BUCKET, Key=data_key)["Body"].read()
+    client.put_object(Bucket=BUCKET, Key=data_key, Body=data[:-9] + bytes(b ^ 1 for b in data[-9:]))  # same size
+    status = runner.invoke(app, ["status", run_dir])
+    assert status.exit_code == 1, status.output
+    assert "config, code or model changed" in status.output  # the rewritten marker, not the indexed one
+    resumed = _label(s3_images, run_dir)
+    assert resumed.exit_code == 0, resumed.output
+    assert "recomputing pools/shard-00001: pools/shard-00001.parquet does not match its sha256" in resumed.output
+    assert _s3_digests(run_dir) == _s3_digests(s3_run)

@@ -1,0 +1,98 @@
+"""The listed snapshot of a run's markers: the same answers as reading every marker, from listings and the index."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import boto3
+import pyarrow as pa
+import pytest
+
+from oval.rundir import Markers, RunStore, commit_shard, data_file, marker_file, record_failure
+from oval.rundir.index import read_index
+from oval.rundir.layout import index_file
+
+TABLE = "objects"
+
+
+def _commit(store: RunStore, shard: int, fingerprint: str = "fp", rows: int = 50) -> None:
+    table = pa.table({"object_id": [f"s{shard}-o{i}" for i in range(rows)], "x": list(range(rows))})
+    commit_shard(store, TABLE, shard, fingerprint, {data_file(TABLE, shard): table}, {"rows": rows})
+
+
+@pytest.fixture(params=["local", "s3"])
+def store(request, tmp_path):
+    if request.param == "local":
+        return RunStore.open(str(tmp_path / "run"))
+    request.getfixturevalue("s3")
+    bucket = f"listing-{hashlib.sha256(request.node.nodeid.encode()).hexdigest()[:12]}"
+    boto3.client("s3").create_bucket(Bucket=bucket)
+    return RunStore.open(f"s3://{bucket}/run")
+
+
+def test_a_listed_snapshot_answers_as_reading_each_marker_does(store):
+    for shard in range(5):
+        _commit(store, shard, "fp" if shard != 3 else "old")
+    record_failure(store, TABLE, 4, "fp", "Traceback: boom")
+    store.write_bytes_atomic(marker_file(TABLE, 2), b'{"version": 1, "table"')  # torn
+    direct, listed = Markers(store), Markers.listed(store)
+    for shard in range(7):  # 5 and 6 have nothing at all
+        assert listed.problem(TABLE, shard) == direct.problem(TABLE, shard)
+        assert listed.current(TABLE, shard, "fp") == direct.current(TABLE, shard, "fp")
+        assert listed.failure(TABLE, shard) == direct.failure(TABLE, shard)
+    assert listed.shards(TABLE) == [0, 1, 2, 3, 4]
+    assert listed.current(TABLE, 0, "fp") is not None and listed.current(TABLE, 3, "fp") is None
+    assert listed.failure(TABLE, 4).first_line == "Traceback: boom"
+    assert listed.files_problem(listed.get(TABLE, 0), deep=True) is None
+
+
+def test_a_changed_or_truncated_file_is_found_from_the_listing(store):
+    _commit(store, 0)
+    _commit(store, 1)
+    marker0, marker1 = Markers(store).get(TABLE, 0), Markers(store).get(TABLE, 1)
+    original = store.read_bytes(data_file(TABLE, 0))
+    store.write_bytes_atomic(data_file(TABLE, 0), bytes(b ^ 0xFF for b in original))  # same size, other bytes
+    store.write_bytes_atomic(data_file(TABLE, 1), store.read_bytes(data_file(TABLE, 1))[:-10])
+    listed = Markers.listed(store)
+    assert listed.files_problem(marker0, deep=False) is None  # the size still matches
+    assert "does not match its sha256" in listed.files_problem(marker0, deep=True)
+    assert "has" in listed.files_problem(marker1, deep=False) and "truncated or rewritten" in listed.files_problem(
+        marker1, deep=False
+    )
+
+
+def test_refresh_sees_a_new_and_a_rewritten_marker(store):
+    _commit(store, 0, "old")
+    listed = Markers.listed(store)
+    assert listed.current(TABLE, 0, "fp") is None and listed.shards(TABLE) == [0]
+    _commit(store, 0, "fp")
+    _commit(store, 1, "fp")
+    assert listed.current(TABLE, 1, "fp") is None  # a snapshot: not listed when it was taken
+    listed.refresh(TABLE)
+    assert listed.current(TABLE, 0, "fp") is not None and listed.current(TABLE, 1, "fp") is not None
+
+
+def test_on_s3_an_unchanged_marker_comes_from_the_index_and_a_rewritten_one_is_read(s3):
+    boto3.client("s3").create_bucket(Bucket="listing-index")
+    store = RunStore.open("s3://listing-index/run")
+    for shard in range(20):
+        _commit(store, shard)
+    first = Markers.listed(store)
+    assert len(first.readable([TABLE])) == 20 and first.reads == 20
+    assert first.save_index() == 1
+    assert len(read_index(store, TABLE)) == 20
+    s3.reset()
+    again = Markers.listed(store)
+    assert len(again.readable([TABLE])) == 20 and again.reads == 0
+    assert again.save_index() == 0  # nothing changed: the index is not rewritten
+    assert s3.snapshot() == {"LIST": 1, "GET": 1}  # the marker folder and the index, whatever the shard count
+    # A marker rewritten by a later commit has another ETag: it is read, never taken from the index.
+    _commit(store, 7, "fp2")
+    third = Markers.listed(store)
+    assert third.current(TABLE, 7, "fp") is None and third.current(TABLE, 7, "fp2") is not None
+    assert third.reads == 1
+    # An index of another format is ignored: every marker is read again.
+    store.write_bytes_atomic(index_file(TABLE), json.dumps({"not": "an index"}).encode())
+    fourth = Markers.listed(store)
+    assert len(fourth.readable([TABLE])) == 20 and fourth.reads == 20
