@@ -549,53 +549,29 @@ def bench_verified(shards: int = 2000, rows_per_shard: int = 263) -> None:
     record("report stats, warm verification cache (seconds)", warm, "cost, no target", True, detail)
 
 
-class _RequestLog:
-    """Counts the requests moto's S3 server answers (it logs one line per request through werkzeug)."""
+def _s3_server() -> Any:
+    """moto's S3 server on loopback with a count of its requests (the one the tests use)."""
+    sys.path.insert(0, str(HERE.parent))
+    from tests.s3_server import S3Server
 
-    def __init__(self) -> None:
-        import logging
-        import re
-
-        self.counts: dict[str, int] = {}
-        self._line = re.compile(r'"(GET|HEAD|PUT|POST|DELETE) (\S+)')
-        log = self
-
-        class Handler(logging.Handler):
-            def emit(self, record: logging.LogRecord) -> None:
-                match = log._line.search(re.sub(r"\x1b\[[0-9;]*m", "", record.getMessage()))  # colour codes
-                if match:
-                    method = "LIST" if match[1] == "GET" and "list-type" in match[2] else match[1]
-                    log.counts[method] = log.counts.get(method, 0) + 1
-
-        logger = logging.getLogger("werkzeug")
-        logger.setLevel(logging.INFO)
-        logger.propagate = False
-        logger.handlers = [Handler()]
-
-    def take(self) -> dict[str, int]:
-        counts, self.counts = self.counts, {}
-        return counts
+    server = S3Server().start()
+    os.environ.update(server.settings())
+    return server
 
 
-def bench_s3(shards: int = 200) -> None:
-    """S3 requests of a finished 1,000-shard run: an idle progress poll, `oval status`, and `oval resume` with
-    nothing to compute, against moto's S3 server (each request counted as the server sees it)."""
-    import socket
+def _fmt(counts: dict[str, int]) -> str:
+    return ", ".join(f"{k} {v}" for k, v in sorted(counts.items())) or "none"
+
+
+def bench_s3(shards: int = 1000) -> None:
+    """S3 requests of a finished 1,000-shard run with nothing left to compute: `oval resume` (the first one
+    reads every marker and writes the marker index; the next ones should not read a marker), `oval status`,
+    and the live progress poll, against moto's S3 server (each request counted as the server sees it)."""
+    from concurrent.futures import ThreadPoolExecutor
 
     import boto3
-    import pyarrow as pa
-    from moto.server import ThreadedMotoServer
 
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port = sock.getsockname()[1]
-    requests = _RequestLog()
-    server = ThreadedMotoServer(ip_address="127.0.0.1", port=port, verbose=False)
-    server.start()
-    os.environ.update(
-        AWS_ENDPOINT_URL=f"http://127.0.0.1:{port}", AWS_ACCESS_KEY_ID="bench", AWS_SECRET_ACCESS_KEY="bench",
-        AWS_REGION="us-east-1",
-    )  # fmt: skip
+    server = _s3_server()
     try:
         from typer.testing import CliRunner
 
@@ -614,57 +590,126 @@ def bench_s3(shards: int = 200) -> None:
         store = RunStore.open(run_dir)
         started = time.perf_counter()
         tiny = pa.table({"image_id": ["a"], "object_id": ["b"], "verdict": ["accept"]})
-        for s in range(shards):  # a finished run, consistent as the planner checks it (inputs' sha256)
+        # The counters a real run's markers carry, so the summary needs no data file either.
+        stats = {"rows": 1, "errors": 0, "errors_by_kind": {}, "accept": 1, "reject": 0, "skip": 0, "images": 1}
+
+        def make(s: int) -> None:  # a finished shard, consistent as the planner checks it (inputs' sha256)
             shas = {"frames": commit_shard(store, "frames", s, fps["frames"], {data_file("frames", s): tiny},
-                                           {"rows": 1}).data_sha}  # fmt: skip
+                                           {"rows": 1}, replaces=False).data_sha}  # fmt: skip
             for stage in STAGES:
                 inputs = {t: shas[t] for t in ("frames", *stage.reads)}
                 table = stage.output_table
                 files = {data_file(table, s): tiny}
-                marker = commit_shard(store, table, s, fps[table], files, {"rows": 1}, inputs=inputs)
+                marker = commit_shard(store, table, s, fps[table], files, stats, inputs=inputs, replaces=False)
                 shas[stage.output_table] = marker.data_sha
+
+        with ThreadPoolExecutor(8) as pool:
+            list(pool.map(make, range(shards)))
         write_run_file(store, run, fps, list(range(shards)))
         made = time.perf_counter() - started
-        requests.take()
+        cli = CliRunner()
+
+        def measured(*args: str) -> tuple[dict[str, int], float]:
+            server.reset()
+            t = time.perf_counter()
+            result = cli.invoke(app, list(args))
+            assert result.exit_code == 0, (result.output, result.exception)
+            return server.snapshot(), time.perf_counter() - t
+
+        first, first_s = measured("resume", run_dir)
+        again, again_s = measured("resume", run_dir)
+        status, status_s = measured("status", run_dir)
         tables = {s.output_table: s.name for s in STAGES}
+        server.reset()
         progress = MarkerProgress(store, tables, fps, list(range(shards)), Console(file=open(os.devnull, "w")))
-        progress.poll()  # the first poll reads every marker once
-        first = requests.take()
         progress.poll()
-        idle = requests.take()
-        status = CliRunner().invoke(app, ["status", run_dir])
-        assert status.exit_code == 0, status.output
-        status_counts = requests.take()
-        resume = CliRunner().invoke(app, ["resume", run_dir])
-        assert resume.exit_code == 0 and "0 of" in resume.output, (resume.output, resume.exception)
-        resume_counts = requests.take()
+        first_poll = server.snapshot()
+        server.reset()
+        t = time.perf_counter()
+        progress.poll()
+        poll_s = time.perf_counter() - t
+        idle = server.snapshot()
     finally:
         server.stop()
 
-    def fmt(c: dict[str, int]) -> str:
-        return ", ".join(f"{k} {v}" for k, v in sorted(c.items())) or "none"
-
-    markers = shards * (len(STAGES) + 1)
+    markers, files = shards * (len(STAGES) + 1), shards * (len(STAGES) + 1)
+    reads = lambda c: c.get("GET", 0) + c.get("HEAD", 0)  # noqa: E731
+    scale = f"{markers:,} markers and {files:,} data files"
     record(
-        f"S3 requests of an idle progress poll, {shards} shards (LIST + GET)",
-        sum(idle.values()),
-        "one LIST per table, no GET",
-        idle.get("GET", 0) == 0 and idle.get("HEAD", 0) == 0,
-        f"idle poll: {fmt(idle)}; first poll: {fmt(first)} ({markers} markers); run made in {made:.0f} s",
+        f"S3 requests of `oval resume` on a finished run, {shards} shards, marker index written",
+        sum(again.values()),
+        "no GET or HEAD per marker or file (GET + HEAD < 1% of the markers)",
+        reads(again) < markers / 100,
+        f"{_fmt(again)} in {again_s:.1f} s ({scale}); the first resume, which wrote the index: {_fmt(first)} in "
+        f"{first_s:.1f} s; run made in {made:.0f} s",
     )
     record(
         f"S3 requests of `oval status`, {shards} shards",
-        sum(status_counts.values()),
-        "no GET per marker when nothing changed (not met: status reads every marker)",
-        False,
-        f"{fmt(status_counts)}",
+        sum(status.values()),
+        "no GET or HEAD per marker or file (GET + HEAD < 1% of the markers)",
+        reads(status) < markers / 100,
+        f"{_fmt(status)} in {status_s:.1f} s",
     )
     record(
-        f"S3 requests of `oval resume` on a finished run, {shards} shards",
-        sum(resume_counts.values()),
-        "no GET per marker when nothing changed (not met: the plan reads every marker and hashes every file)",
-        False,
-        f"{fmt(resume_counts)}",
+        f"S3 requests of an idle progress poll, {shards} shards",
+        sum(idle.values()),
+        "one paginated LIST per table, no GET",
+        reads(idle) == 0 and idle.get("LIST", 0) <= len(STAGES) * (1 + markers // len(STAGES) // 1000),
+        f"idle poll: {_fmt(idle)} in {poll_s * 1000:.0f} ms; first poll (markers from the index): {_fmt(first_poll)}",
+    )
+
+
+def bench_plan(frames: int = 1_300_000, shard_size: int = 32) -> None:
+    """`oval label manifest --plan` on a 1.3M-row manifest on S3: the driver lists the frames, commits the
+    40,625 frame shards and plans, in a subprocess whose peak RSS is measured; then the same command again,
+    with nothing to commit."""
+    import boto3
+
+    server = _s3_server()
+    try:
+        boto3.client("s3").create_bucket(Bucket="plan")
+        scenes = np.arange(frames) // 1000
+        manifest = pa.table(
+            {
+                "image_path": [f"scene{k // 1000:05d}/color/{k % 1000:06d}.jpg" for k in range(frames)],
+                "scene": [f"scene{s:05d}" for s in scenes],
+                "width": pa.array(np.full(frames, 1296), pa.int64()),
+                "height": pa.array(np.full(frames, 968), pa.int64()),
+            }
+        )
+        sink = pa.BufferOutputStream()
+        pq.write_table(manifest, sink, compression="zstd")
+        body = sink.getvalue().to_pybytes()
+        boto3.client("s3").put_object(Bucket="plan", Key="manifest.parquet", Body=body)
+        cmd = ["label", "manifest", "--root", "s3://plan/manifest.parquet", "--run-dir", "s3://plan/runs/p",
+               "--shard-size", str(shard_size), "--plan"]  # fmt: skip
+        probe = (
+            "import resource, runpy, sys\n"
+            f"sys.argv = ['oval', *{cmd!r}]\n"
+            "try:\n    runpy.run_module('oval.cli.main', run_name='__main__')\n"
+            "finally:\n    print('maxrss_kb', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\n"
+        )
+        runs = []
+        for _ in range(2):
+            server.reset()
+            t = time.perf_counter()
+            out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=3600)
+            wall = time.perf_counter() - t
+            assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+            rss = int(out.stderr.rsplit("maxrss_kb", 1)[1].split()[0]) / 2**20
+            runs.append((wall, rss, server.snapshot(), out.stdout.strip().splitlines()[0]))
+    finally:
+        server.stop()
+    (wall, rss, counts, head), (wall2, rss2, counts2, _) = runs
+    shards = -(-frames // shard_size)
+    record(
+        f"planning {frames / 1e6:.1f}M frames from a manifest on S3 ({shards:,} frame shards committed), seconds",
+        wall,
+        "<= 900 s and peak driver RSS <= 2 GiB (2 cores, moto's server in another process)",
+        wall <= 900 and rss <= 2,
+        f"peak RSS {rss:.2f} GiB ({rss * 2**30 / frames:.0f} bytes per frame); {_fmt(counts)}; manifest "
+        f"{len(body) / 2**20:.0f} MiB; `{head}`; the same --plan again: {wall2:.0f} s, {rss2:.2f} GiB, "
+        f"{_fmt(counts2)}",
     )
 
 
@@ -716,6 +761,7 @@ PARTS = {
     "reports": bench_reports,
     "verified": bench_verified,
     "s3": bench_s3,
+    "plan": bench_plan,
 }
 
 

@@ -77,6 +77,13 @@ def label_command(
             metavar="ADDR", help=described(RunConfig, "ray_address", "The RAY_ADDRESS variable counts as given.")
         ),
     ] = None,
+    plan_only: Annotated[
+        bool,
+        typer.Option(
+            "--plan",
+            help="List the dataset, commit the frame shards and print what a run would compute; starts no Ray.",
+        ),
+    ] = False,
 ) -> None:
     """Label DATASET: propose, anchor, describe, judge and pool every object, then write `annotations/`."""
     console = Console(stderr=True)
@@ -98,7 +105,7 @@ def label_command(
             },
             config,
         )
-        summary = label(run, console)
+        summary = label(run, console, plan_only=plan_only)
     except KeyboardInterrupt:
         _interrupted(run.run_dir)
     except (DatasetError, RunConflict, ValueError) as exc:
@@ -106,7 +113,19 @@ def label_command(
         raise typer.Exit(2) from exc
     except OSError as exc:
         _machine_fault(exc, run.run_dir)
+    if summary.planned is not None:
+        print_plan(summary)
+        return
     finish(summary, run, console)
+
+
+def print_plan(summary: RunSummary) -> None:
+    """What `oval label --plan` found: the frames listed, and per stage the shards a run would compute."""
+    typer.echo(f"{summary.run_dir}: {summary.images} frames in {summary.shards} shards")
+    for stage, reasons in (summary.planned or {}).items():
+        todo = sum(reasons.values())
+        why = ", ".join(f"{n} {reason}" for reason, n in sorted(reasons.items()))
+        typer.echo(f"  {stage:<9} {todo} of {summary.shards} shards to compute" + (f" ({why})" if why else ""))
 
 
 def fault_lines(faults: list[str], run_dir: str) -> list[str]:

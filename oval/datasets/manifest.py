@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import io
+import itertools
 from collections.abc import Iterator
 from typing import Any
 
@@ -19,12 +20,18 @@ from oval.datasets.storage import DataRoot
 OPTIONAL = {"scene": str, "split": str, "frame_index": int, "camera": str, "width": int, "height": int}
 
 
-def _rows(data: DataRoot, name: str) -> list[dict[str, Any]]:
+BATCH = 65_536  # manifest rows turned into Python objects at a time
+
+
+def _rows(data: DataRoot, name: str) -> Iterator[dict[str, Any]]:
+    """The manifest's rows, a batch at a time: a 1.3M-row manifest never becomes 1.3M dicts at once."""
     raw = data.read_bytes(name)
     try:
         if name.endswith(".parquet"):
-            return pq.read_table(io.BytesIO(raw)).to_pylist()
-        return list(csv.DictReader(io.StringIO(raw.decode("utf-8-sig"))))
+            for batch in pq.ParquetFile(io.BytesIO(raw)).iter_batches(BATCH):
+                yield from batch.to_pylist()
+            return
+        yield from csv.DictReader(io.StringIO(raw.decode("utf-8-sig")))
     except Exception as exc:  # pyarrow and csv raise many kinds; all mean the same here
         raise DatasetError(f"{data.uri}/{name}: unreadable manifest ({exc})") from exc
 
@@ -45,10 +52,11 @@ class ManifestReader:
                 f"dataset 'manifest': {root} is not a .csv or .parquet file; pass --root FILE or set {self.root_env}"
             )
         rows = _rows(data, name)
-        if not rows or "image_path" not in rows[0]:
+        first = next(rows, None)
+        if first is None or "image_path" not in first:
             raise DatasetError(f"{root}: a manifest needs an image_path column and at least one row")
         problems = []
-        for line, row in enumerate(rows, start=2 if name.endswith(".csv") else 1):
+        for line, row in enumerate(itertools.chain([first], rows), start=2 if name.endswith(".csv") else 1):
             rel = str(row.get("image_path") or "")
             if not rel or rel.startswith("/") or "\\" in rel or ".." in rel.split("/") or "://" in rel:
                 problems.append(f"row {line}: image_path {rel!r} must be a relative path inside {folder or '.'}")

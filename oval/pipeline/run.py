@@ -11,6 +11,7 @@ import shutil
 import sys
 import tempfile
 import time
+from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -172,6 +173,7 @@ def commit_frames(
                 {data_file("frames", shard_id): to_table(FrameRow, rows)},
                 {"rows": len(rows), "ids_hash": ids_hash},
                 epoch=epoch,
+                replaces=markers.listing is None or markers.listing.file(marker_file("frames", shard_id)) is not None,
             )
 
         with ThreadPoolExecutor(max_workers=8) as pool:
@@ -324,8 +326,12 @@ def label(
     console: Console | None = None,
     retry_failed: bool = False,
     failed_only: bool = False,
+    plan_only: bool = False,
 ) -> RunSummary:
     """Label a dataset into `run.run_dir`, computing whatever is not committed yet.
+
+    `plan_only` lists the dataset, commits the frame shards and plans, but starts no Ray and computes
+    nothing: the summary's `planned` says what a run would compute.
 
     `retry_failed` also retries the records (and shards) that failed before; `failed_only` plans only the
     shards that have failures or are behind (see `needs_work`). A fault of the machine met by a worker
@@ -356,6 +362,13 @@ def label(
             for problem in work.corrupt:
                 console.print(f"[yellow]recomputing {problem}[/yellow]", soft_wrap=True, highlight=False)
             problems: list[str] = []
+            if plan_only:
+                summary = summarize(store, run, shard_ids, fingerprints, time.perf_counter() - started, [], 0, markers)
+                summary.planned = {
+                    name: dict(Counter(st.reason for st in states.values() if st.action != "skip"))
+                    for name, states in work.states.items()
+                }
+                return summary
             if work.stages_to_run:
                 tables = {s.output_table: s.name for s in STAGES if s.name in work.stages_to_run}
                 # Ray's native log goes beside the run when it is local; on object storage, to the temp dir.

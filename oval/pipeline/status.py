@@ -108,7 +108,7 @@ def run_status(run_dir: str, verify: bool = False) -> RunStatus:
         stages.append(st)
     unnamed = unnamed_files(store, TABLE_FOLDERS, markers.readable(["frames", *TABLES]))
     return RunStatus(
-        display_path(store.root), run.dataset, run.proposer, len(shard_ids), stages, failed, corrupt, unnamed
+        display_path(run.run_dir), run.dataset, run.proposer, len(shard_ids), stages, failed, corrupt, unnamed
     )
 
 

@@ -7,6 +7,8 @@ computed from (the same decision `oval status` and the planner make, `pipeline/s
 
 from __future__ import annotations
 
+import functools
+from collections import Counter
 from dataclasses import dataclass, field
 
 import duckdb
@@ -39,6 +41,7 @@ class RunSummary:
     corrupt_recomputed: int = 0
     faults: list[str] = field(default_factory=list)  # machine faults met by workers (full disk, ...), one line each
     fenced: int = 0  # commits refused because a newer driver took the run over
+    planned: dict[str, dict[str, int]] | None = None  # `--plan`: stage -> why -> shards it would compute
 
     @property
     def objects_per_image(self) -> float:
@@ -71,9 +74,26 @@ def failed_shards(markers: Markers, shard_ids: list[int], fingerprints: dict[str
     return out
 
 
-def _count_files(
-    store: RunStore, stages: list, complete: dict[str, list[Marker]]
-) -> tuple[dict[str, int], int, int, dict[str, dict[str, int]]]:
+Counts = tuple[dict[str, int], int, int, dict[str, dict[str, int]]]  # verdicts, objects, images, failed records
+
+
+def _count_markers(stages: list, complete: dict[str, list[Marker]]) -> Counts:
+    """Verdicts, objects, labeled images and failed records by stage and kind, from the markers' counters:
+    on object storage a rerun's summary then reads no data file. An image lives in one shard, so the
+    shards' distinct images add up."""
+    annotations = complete["annotations"]
+    counts = {v: sum(m.stats.get(v, 0) for m in annotations) for v in ("accept", "reject", "skip")}
+    failed: dict[str, dict[str, int]] = {}
+    for stage in stages:
+        kinds: Counter[str] = Counter()
+        for m in complete[stage.output_table]:
+            kinds.update(m.stats["errors_by_kind"])
+        if kinds:
+            failed[stage.name] = dict(sorted(kinds.items()))
+    return counts, sum(m.rows for m in annotations), sum(m.stats["images"] for m in annotations), failed
+
+
+def _count_files(store: RunStore, stages: list, complete: dict[str, list[Marker]]) -> Counts:
     """Verdicts, objects, labeled images and failed records by stage and kind, read from the shards' files."""
     data = _files(store, complete["annotations"], "annotations")
     errors = [f for s in stages for f in _files(store, complete[s.output_table], "errors")]
@@ -116,27 +136,17 @@ def summarize(
                 complete[stage.output_table].append(st.marker)
     frames = [m for s in shard_ids if (m := markers.current("frames", s, fingerprints["frames"]))]
     images = sum(m.rows for m in frames)
-    if all("images" in m.stats for m in complete["annotations"]) and all(
+    counts_from_markers = all("images" in m.stats for m in complete["annotations"]) and all(
         "errors_by_kind" in m.stats for s in stages for m in complete[s.output_table]
-    ):
-        # Every count is in the markers (an image lives in one shard, so distinct images add up): on object
-        # storage a rerun's summary then reads no data file.
-        counts = {v: sum(m.stats.get(v, 0) for m in complete["annotations"]) for v in ("accept", "reject", "skip")}
-        objects = sum(m.rows for m in complete["annotations"])
-        labeled = sum(m.stats["images"] for m in complete["annotations"])
-        failed: dict[str, dict[str, int]] = {}
-        for stage in stages:
-            for m in complete[stage.output_table]:
-                for kind, n in m.stats["errors_by_kind"].items():
-                    failed.setdefault(stage.name, {})[kind] = failed.get(stage.name, {}).get(kind, 0) + n
-        failed = {name: dict(sorted(kinds.items())) for name, kinds in sorted(failed.items())}
-    else:  # markers of an earlier OVAL: count from the data
-        counts, objects, labeled, failed = _count_files(store, stages, complete)
+    )
+    # Markers of an earlier OVAL lack some counters: then they are counted from the data files.
+    count = _count_markers if counts_from_markers else functools.partial(_count_files, store)
+    counts, objects, labeled, failed = count(stages, complete)
     # Every propose error is one image: it failed to decode or its proposer call failed.
     failed_images = sum(failed.get("propose", {}).values())
     seconds = {s.name: round(sum(m.stats.get("seconds", 0.0) for m in complete[s.output_table]), 2) for s in stages}
     return RunSummary(
-        run_dir=display_path(store.root),
+        run_dir=display_path(run.run_dir),
         images=images,
         images_labeled=labeled,
         objects=objects,

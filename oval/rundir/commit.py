@@ -56,15 +56,18 @@ def commit_shard(
     inputs: dict[str, str] | None = None,
     lineage: list[str] | None = None,
     epoch: int | None = None,
+    replaces: bool = True,
 ) -> Marker:
     """Commit several files of one (table, shard) under one marker, written last.
 
     `files` maps a relative path (e.g. 'objects/shard-00003.parquet') to a table (written as Parquet) or to
     bytes (a text file such as JSONL). `inputs` holds the sha256 of each input shard, `lineage` the versions
     a merge replaced. With `epoch`, a worker whose driver was superseded writes nothing (`Fenced`).
+    `replaces=False` says the caller knows (from a listing) that there is no marker to remove first.
     """
     check_epoch(store, epoch)
-    store.remove(marker_file(table, shard_id))  # an old marker must never vouch for new bytes
+    if replaces:
+        store.remove(marker_file(table, shard_id))  # an old marker must never vouch for new bytes
     entries = {}
     for rel, content in files.items():
         if isinstance(content, bytes):

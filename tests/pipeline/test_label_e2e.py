@@ -57,6 +57,34 @@ def test_rerun_computes_nothing_and_changes_nothing(sparse_run, demo_root):
     assert _annotations(run_dir) == before
 
 
+def test_the_summary_counted_from_markers_equals_the_one_counted_from_the_data(sparse_run):
+    from oval.pipeline.summary import _count_files, _count_markers
+    from oval.rundir import RunDir
+    from oval.stages import STAGES
+
+    run_dir, _ = sparse_run
+    run = RunDir.open(str(run_dir))
+    complete = {s.output_table: [run.current(s.output_table, i) for i in run.shard_ids] for s in STAGES}
+    from_markers = _count_markers(STAGES, complete)
+    assert from_markers == _count_files(run.store, STAGES, complete)
+    counts, objects, labeled, _ = from_markers
+    assert labeled == 24 and objects == sum(counts.values()) > 24
+
+
+def test_plan_says_what_a_run_would_compute_and_computes_nothing(sparse_run, demo_root, tmp_path):
+    fresh = _label(tmp_path / "fresh", demo_root, "--plan")
+    assert fresh.exit_code == 0, fresh.output
+    assert "24 frames in 3 shards" in fresh.output
+    assert "propose   3 of 3 shards to compute (3 not computed yet)" in fresh.output
+    assert "annotate  3 of 3 shards to compute (3 waits for objects)" in fresh.output
+    assert not (tmp_path / "fresh" / "proposals").exists()  # frames committed, nothing else
+    assert len(list((tmp_path / "fresh" / "_commits" / "frames").glob("shard-*.json"))) == 3
+    run_dir, _ = sparse_run
+    done = _label(run_dir, demo_root, "--plan")
+    assert done.exit_code == 0, done.output
+    assert "propose   0 of 3 shards to compute" in done.output and "annotate  0 of 3" in done.output
+
+
 def test_two_fresh_runs_give_identical_annotations(sparse_run, demo_root, tmp_path):
     run_dir, _ = sparse_run
     result = _label(tmp_path / "again", demo_root)
