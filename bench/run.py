@@ -705,7 +705,7 @@ def bench_plan(frames: int = 1_300_000, shard_size: int = 32) -> None:
     record(
         f"planning {frames / 1e6:.1f}M frames from a manifest on S3 ({shards:,} frame shards committed), seconds",
         wall,
-        "<= 900 s and peak driver RSS <= 2 GiB (2 cores, moto's server in another process)",
+        "<= 900 s and peak driver RSS <= 2 GiB (2 cores; the driver in a subprocess, moto in the bench process)",
         wall <= 900 and rss <= 2,
         f"peak RSS {rss:.2f} GiB ({rss * 2**30 / frames:.0f} bytes per frame); {_fmt(counts)}; manifest "
         f"{len(body) / 2**20:.0f} MiB; `{head}`; the same --plan again: {wall2:.0f} s, {rss2:.2f} GiB, "

@@ -38,6 +38,7 @@ from oval.rundir import (
     RunStore,
     ShardCorrupt,
     begin_epoch,
+    check_epoch,
     check_identity,
     commit_shard,
     data_file,
@@ -156,6 +157,12 @@ def commit_frames(
         if marker and marker.stats.get("ids_hash") == ids_hash and not markers.files_problem(marker):
             continue
         todo.append((shard_id, positions, ids_hash))
+    # One contiguous table: `take` on a chunked table concatenates its chunks first, which for 40k shards
+    # of a 1.3M-frame listing would copy the whole listing 40k times.
+    frames = frames.combine_chunks() if todo else frames
+    # The driver commits its frame shards under its lock (flock or S3 lease): the epoch is checked once
+    # before and once after them rather than twice per shard (two GETs each on object storage).
+    check_epoch(store, epoch)
     # One header reader for the whole plan; it reads only for shards being committed, so a rerun reads none.
     with SizeReader(image_root(run.dataset, run.root), run.allow_outside_root) as sizes:
 
@@ -165,7 +172,7 @@ def commit_frames(
                 drop_table_shard(store, table, shard_id, markers)
             rows = frames.take(positions).to_pylist()  # only a shard being committed becomes dicts
             sizes.fill(rows)
-            commit_shard(
+            marker = commit_shard(
                 store,
                 "frames",
                 shard_id,
@@ -173,13 +180,15 @@ def commit_frames(
                 {data_file("frames", shard_id): to_table(FrameRow, rows)},
                 {"rows": len(rows), "ids_hash": ids_hash},
                 epoch=epoch,
+                fence=False,
                 replaces=markers.listing is None or markers.listing.file(marker_file("frames", shard_id)) is not None,
             )
+            markers.forget("frames", shard_id)
+            markers.committed(marker)  # the plan that follows need not read it back
 
         with ThreadPoolExecutor(max_workers=8) as pool:
             list(pool.map(commit, todo))
-    for shard_id, _, _ in todo:
-        markers.forget("frames", shard_id)
+    check_epoch(store, epoch)
     if todo and markers.listing is not None:  # listed again when next asked: new markers and files
         for folder in (f"{COMMITS}/frames", "frames"):
             markers.listing.forget(folder)
@@ -321,6 +330,14 @@ def _record_faults(store: RunStore, faults: list[str], fingerprints: dict[str, s
             pass
 
 
+def _save_index(markers: Markers) -> None:
+    """Keep the markers this driver read for the next one (S3); failing to is only a cost, never an error."""
+    try:
+        markers.save_index()
+    except OSError:
+        pass
+
+
 def label(
     run: RunConfig,
     console: Console | None = None,
@@ -368,6 +385,7 @@ def label(
                     name: dict(Counter(st.reason for st in states.values() if st.action != "skip"))
                     for name, states in work.states.items()
                 }
+                _save_index(markers)
                 return summary
             if work.stages_to_run:
                 tables = {s.output_table: s.name for s in STAGES if s.name in work.stages_to_run}
@@ -409,7 +427,7 @@ def label(
                 len(work.corrupt),
                 markers,
             )
-            markers.save_index()  # the next driver reads no marker that has not changed since
+            _save_index(markers)
             summary.faults = sorted({p.split(": ", 1)[1] for p in problems if p.startswith("fault: ")})
             _record_faults(store, summary.faults, fingerprints, epoch)
             summary.fenced = sum(p.startswith("fenced: ") for p in problems)

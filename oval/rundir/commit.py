@@ -57,15 +57,18 @@ def commit_shard(
     lineage: list[str] | None = None,
     epoch: int | None = None,
     replaces: bool = True,
+    fence: bool = True,
 ) -> Marker:
     """Commit several files of one (table, shard) under one marker, written last.
 
     `files` maps a relative path (e.g. 'objects/shard-00003.parquet') to a table (written as Parquet) or to
     bytes (a text file such as JSONL). `inputs` holds the sha256 of each input shard, `lineage` the versions
     a merge replaced. With `epoch`, a worker whose driver was superseded writes nothing (`Fenced`).
-    `replaces=False` says the caller knows (from a listing) that there is no marker to remove first.
+    `replaces=False` says the caller knows (from a listing) that there is no marker to remove first;
+    `fence=False` records `epoch` without checking it (a driver committing under its own lock).
     """
-    check_epoch(store, epoch)
+    if fence:
+        check_epoch(store, epoch)
     if replaces:
         store.remove(marker_file(table, shard_id))  # an old marker must never vouch for new bytes
     entries = {}
@@ -95,9 +98,15 @@ def commit_shard(
         epoch=epoch,
         committed_at=time.time(),
     )
-    check_epoch(store, epoch)
-    store.write_bytes_atomic(marker_file(table, shard_id), marker.model_dump_json(indent=1).encode())
+    if fence:
+        check_epoch(store, epoch)
+    store.write_bytes_atomic(marker_file(table, shard_id), marker_bytes(marker))
     return marker
+
+
+def marker_bytes(marker: Marker) -> bytes:
+    """A marker's file content (deterministic: the same marker is always the same bytes, and ETag)."""
+    return marker.model_dump_json(indent=1).encode()
 
 
 def parse_marker(store: RunStore, rel: str) -> Marker | None:
@@ -239,6 +248,7 @@ __all__ = [
     "drop_shard",
     "encode_parquet",
     "marked_shards",
+    "marker_bytes",
     "parse_marker",
     "read_committed",
     "read_failure",

@@ -49,6 +49,11 @@ class Listing:
                 self.lists += 1
             return self._folders[rel]
 
+    def listed(self, rel: str) -> bool:
+        """Whether `rel` has been listed in this snapshot (and not forgotten since)."""
+        with self._lock:
+            return rel in self._folders
+
     def file(self, rel: str) -> Listed | None:
         folder, _, name = rel.rpartition("/")
         return self.folder(folder).get(name)

@@ -14,7 +14,15 @@ from dataclasses import dataclass, field
 
 from pydantic import ValidationError
 
-from oval.rundir.commit import BadMarker, check_files, marked_shards, read_failure, read_marker, validate_marker
+from oval.rundir.commit import (
+    BadMarker,
+    check_files,
+    marked_shards,
+    marker_bytes,
+    read_failure,
+    read_marker,
+    validate_marker,
+)
 from oval.rundir.fence import RunConflict
 from oval.rundir.index import Entries, read_index, write_index
 from oval.rundir.layout import COMMITS, RUN_FILE, failure_file, marker_file, marker_shard, shard_name
@@ -100,6 +108,14 @@ class Markers:
         if self._indexed and listed.md5 and hashlib.md5(data, usedforsecurity=False).hexdigest() == listed.md5:
             self._remember(table, shard_id, (listed.stamp, marker.model_dump_json()))
         return marker
+
+    def committed(self, marker: Marker) -> None:
+        """A marker this process has just written: known without reading it back, and on S3 indexed under the
+        ETag its bytes get (a single PutObject's ETag is their MD5)."""
+        self._cache[(marker.table, marker.shard_id)] = marker
+        if self._indexed:
+            etag = hashlib.md5(marker_bytes(marker), usedforsecurity=False).hexdigest()
+            self._remember(marker.table, marker.shard_id, (etag, marker.model_dump_json()))
 
     def _table_index(self, table: str) -> Entries:
         with self._lock:
@@ -191,6 +207,8 @@ class Markers:
             self._cache = {k: v for k, v in self._cache.items() if k[0] != table}
             return
         folder = f"{COMMITS}/{table}"
+        if not self.listing.listed(folder):
+            return  # nothing of it is known yet: the first question lists it
         before = dict(self.listing.folder(folder))
         self.listing.forget(folder)
         after = self.listing.folder(folder)

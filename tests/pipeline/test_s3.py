@@ -233,3 +233,14 @@ def test_a_marker_or_file_changed_on_s3_is_never_taken_from_the_index(s3_run, s3
     assert resumed.exit_code == 0, resumed.output
     assert "recomputing pools/shard-00001: pools/shard-00001.parquet does not match its sha256" in resumed.output
     assert _s3_digests(run_dir) == _s3_digests(s3_run)
+
+
+def test_a_golden_set_is_exported_from_a_run_on_s3_with_its_overlays(s3_run, tmp_path, monkeypatch):
+    monkeypatch.setenv("OVAL_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "golden"
+    result = runner.invoke(app, ["golden", "export", s3_run, "--out", str(out), "--images", "4"])
+    assert result.exit_code == 0, result.output
+    rows = (out / "golden.csv").read_text().splitlines()
+    assert len(rows) > 4 and rows[0].startswith(("image_id", "object_id", "run"))
+    overlays = sorted(out.rglob("*.jpg"))
+    assert len(overlays) == 4 and all(p.stat().st_size > 1000 for p in overlays)  # drawn from the S3 images
