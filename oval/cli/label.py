@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from typing import Annotated
 
 import typer
@@ -84,9 +85,15 @@ def label_command(
             help="List the dataset, commit the frame shards and print what a run would compute; starts no Ray.",
         ),
     ] = False,
+    quiet: Annotated[
+        bool, typer.Option("--quiet", "-q", help="No progress and no summary table; errors are still printed.")
+    ] = False,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print the summary as one JSON object (also in RUN/summary.json).")
+    ] = False,
 ) -> None:
     """Label DATASET: propose, anchor, describe, judge and pool every object, then write `annotations/`."""
-    console = Console(stderr=True)
+    console = Console(stderr=True, quiet=quiet)
     try:
         run = build_config(
             {
@@ -116,7 +123,7 @@ def label_command(
     if summary.planned is not None:
         print_plan(summary)
         return
-    finish(summary, run, console)
+    finish(summary, run, quiet, as_json)
 
 
 def print_plan(summary: RunSummary) -> None:
@@ -190,9 +197,14 @@ def _interrupted(run_dir: str) -> None:
     raise typer.Exit(130)
 
 
-def finish(summary: RunSummary, run: RunConfig, console: Console) -> None:
-    """Print the summary; exit 1 if the machine refused writes, shards are unfinished or too many images failed."""
-    print_summary(summary, Console())
+def finish(summary: RunSummary, run: RunConfig, quiet: bool = False, as_json: bool = False) -> None:
+    """Print the summary (a table, one JSON object, or nothing); exit 1 if the machine refused writes, shards
+    are unfinished or too many images failed. The reasons for exit 1 are printed even when quiet."""
+    console = Console(stderr=True)
+    if as_json:
+        typer.echo(json.dumps(summary.to_dict()))
+    elif not quiet:
+        print_summary(summary, Console())
     if summary.faults:
         for line in fault_lines(summary.faults, summary.run_dir):
             typer.echo(line, err=True)
@@ -225,13 +237,19 @@ def resume_command(
     config: Annotated[
         str | None, typer.Option(help="YAML or JSON file whose values override the run's stored config.")
     ] = None,
+    quiet: Annotated[
+        bool, typer.Option("--quiet", "-q", help="No progress and no summary table; errors are still printed.")
+    ] = False,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print the summary as one JSON object (also in RUN/summary.json).")
+    ] = False,
 ) -> None:
     """Continue a run from its run.json: compute what is missing and retry what failed.
 
     Without --failed-only it also finishes shards a crash left undone; with it, only failed records are
     retried and merged into their shards (and the stages after them are brought up to date).
     """
-    console = Console(stderr=True)
+    console = Console(stderr=True, quiet=quiet)
     try:
         run = load_run(run_dir, config)
         summary = label(run, console, retry_failed=True, failed_only=failed_only)
@@ -242,4 +260,4 @@ def resume_command(
         raise typer.Exit(2) from exc
     except OSError as exc:
         _machine_fault(exc, run.run_dir)
-    finish(summary, run, console)
+    finish(summary, run, quiet, as_json)

@@ -6,6 +6,7 @@ crash, a kill or a failed shard, running the same command again computes exactly
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import sys
@@ -32,6 +33,7 @@ from oval.rundir import (
     COMMITS,
     LOGS,
     RUN_FILE,
+    SUMMARY_FILE,
     Markers,
     RunConflict,
     RunFile,
@@ -402,7 +404,7 @@ def label(
                 )
                 with native_stderr_to(os.path.join(log_dir, "ray.log")) as terminal:
                     live = (
-                        Console(file=terminal, force_terminal=interactive, width=width)
+                        Console(file=terminal, force_terminal=interactive, width=width, quiet=console.quiet)
                         if console.file is sys.stderr
                         else console
                     )
@@ -431,6 +433,8 @@ def label(
             summary.faults = sorted({p.split(": ", 1)[1] for p in problems if p.startswith("fault: ")})
             _record_faults(store, summary.faults, fingerprints, epoch)
             summary.fenced = sum(p.startswith("fenced: ") for p in problems)
+            # What the run found, for scripts and dashboards; written last, after every marker it counts.
+            store.write_bytes_atomic(SUMMARY_FILE, json.dumps(summary.to_dict(), indent=1).encode())
             return summary
     except (DatasetError, RunConflict, ValueError):
         # A command rejected before it committed anything leaves nothing behind: no run directory, no .lock.

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import functools
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import duckdb
 import pyarrow.dataset as pads
@@ -42,6 +43,16 @@ class RunSummary:
     faults: list[str] = field(default_factory=list)  # machine faults met by workers (full disk, ...), one line each
     fenced: int = 0  # commits refused because a newer driver took the run over
     planned: dict[str, dict[str, int]] | None = None  # `--plan`: stage -> why -> shards it would compute
+
+    @property
+    def complete(self) -> bool:
+        """Every shard of every stage is committed and nothing refused a write."""
+        return not (self.failed_shards or self.shards_incomplete or self.faults or self.fenced)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The summary as JSON-ready data (`oval label --json`, `R/summary.json`)."""
+        data = {k: v for k, v in asdict(self).items() if k != "planned" or v is not None}
+        return {**data, "complete": self.complete, "objects_per_image": round(self.objects_per_image, 3)}
 
     @property
     def objects_per_image(self) -> float:

@@ -2,6 +2,7 @@
 
 ```
 R/run.json                          the run's config and fingerprints (`RunFile`)
+R/summary.json                      the last `label`/`resume`'s summary (what `oval label --json` prints)
 R/<table>/shard-00000.parquet       data: table folders hold only Parquet, so any Parquet reader can open them
 R/errors/<stage>/shard-00000.parquet
 R/_commits/<table>/shard-00000.json         the commit marker of (table, shard), written last
@@ -20,6 +21,7 @@ from __future__ import annotations
 import re
 
 RUN_FILE = "run.json"
+SUMMARY_FILE = "summary.json"
 LOCK_FILE = ".lock"
 COMMITS = "_commits"
 STRAYS = "_strays"
@@ -87,6 +89,7 @@ __all__ = [
     "REPORTS",
     "RUN_FILE",
     "STRAYS",
+    "SUMMARY_FILE",
     "VERIFIED_FILE",
     "data_file",
     "errors_file",

@@ -1,5 +1,7 @@
 """The label run end to end: the CLI on a tiny demo dataset through the session's Ray instance."""
 
+import json
+
 import duckdb
 import pyarrow.dataset as pads
 import pytest
@@ -83,6 +85,18 @@ def test_plan_says_what_a_run_would_compute_and_computes_nothing(sparse_run, dem
     done = _label(run_dir, demo_root, "--plan")
     assert done.exit_code == 0, done.output
     assert "propose   0 of 3 shards to compute" in done.output and "annotate  0 of 3" in done.output
+
+
+def test_json_prints_the_summary_written_beside_the_run_and_quiet_prints_nothing(sparse_run, demo_root):
+    run_dir, _ = sparse_run
+    result = _label(run_dir, demo_root, "--json")
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.stdout)  # one JSON object and nothing else on stdout
+    assert data["complete"] is True and data["shards_run"] == 0 and data["images"] == 24
+    assert data["objects"] == data["accept"] + data["reject"] + data["skip"] > 24
+    assert json.loads((run_dir / "summary.json").read_text()) == data
+    quiet = _label(run_dir, demo_root, "--quiet")
+    assert quiet.exit_code == 0 and quiet.output == ""
 
 
 def test_two_fresh_runs_give_identical_annotations(sparse_run, demo_root, tmp_path):
