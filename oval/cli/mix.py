@@ -134,11 +134,24 @@ def mix_command(
     allow_partial: Annotated[
         bool, typer.Option("--allow-partial", help="Build from the complete shards of unfinished runs.")
     ] = False,
+    image_root: Annotated[
+        str | None,
+        typer.Option(
+            metavar="DIR",
+            help="Folder (or URI) the image paths are relative to; default: the deepest one holding every run's "
+            "dataset root. Written in the manifest.",
+        ),
+    ] = None,
+    absolute_paths: Annotated[
+        bool, typer.Option("--absolute-paths", help="Write full image paths (or URIs) instead of relative ones.")
+    ] = False,
 ) -> None:
     """Build ADD and EDIT-REMOVE training examples from labeled runs into a mixture folder (the default:
     `oval mix RUN... --out DIR` is `oval mix build RUN... --out DIR`)."""
     if out is None:
         fail(ValueError("--out is required: the mixture folder to write"))
+    if image_root is not None and absolute_paths:
+        fail(ValueError("--image-root and --absolute-paths exclude each other"))
     from oval.cli.reports import check_complete
     from oval.mixtures.driver import build_mixture
     from oval.reports.runs import one_snapshot
@@ -149,7 +162,9 @@ def mix_command(
         values = load_config_file(config) if config else {}
         values.update({k: v for k, v in {"weighting": weighting, "seed": seed}.items() if v is not None})
         cfg = MixConfig.model_validate(values)
-        manifest = build_mixture(runs, out, cfg, ray_address=ray_address)
+        manifest = build_mixture(
+            runs, out, cfg, ray_address=ray_address, image_root=image_root, absolute_paths=absolute_paths
+        )
     except ValidationError as exc:
         fail(ValueError(f"mixture config: {exc}"))
     except (ReportError, ValueError, FileNotFoundError, RunConflict) as exc:

@@ -21,6 +21,7 @@ from oval import __version__
 from oval.config import MixConfig
 from oval.ids import stable_hash
 from oval.mixtures.build import BUILD_VERSION
+from oval.mixtures.paths import common_root, prefix_under
 from oval.mixtures.shard import EXAMPLES, conversations_file, mix_shard
 from oval.mixtures.weighting import dataset_factors
 from oval.pipeline.progress import MarkerProgress
@@ -78,14 +79,29 @@ def _mix_batch(
 
 
 def build_mixture(
-    run_dirs: list[str], out: str, cfg: MixConfig, console: Console | None = None, ray_address: str | None = None
+    run_dirs: list[str],
+    out: str,
+    cfg: MixConfig,
+    console: Console | None = None,
+    ray_address: str | None = None,
+    image_root: str | None = None,
+    absolute_paths: bool = False,
 ) -> dict[str, Any]:
-    """Build (or finish) the mixture in `out`; returns the manifest written to `out/manifest.json`."""
+    """Build (or finish) the mixture in `out`; returns the manifest written to `out/manifest.json`.
+
+    Image paths are relative to `image_root` (default: the deepest folder holding every run's dataset
+    root; see `paths.py`), or full paths with `absolute_paths`."""
     from oval.pipeline.execute import init_ray, map_items
 
     console = console or Console(stderr=True)
     started = time.perf_counter()
     units, inputs = _units(run_dirs)
+    base = None
+    if not absolute_paths:
+        base = image_root if image_root is not None else common_root([u["root"] for u in units])
+        base = base if "://" in base else os.path.abspath(base)
+        for unit in units:
+            unit["prefix"] = prefix_under(unit["root"], base)
     images = _images_per_dataset([u for u in inputs])
     factors = dataset_factors(images, cfg)
     fingerprint = stable_hash(
@@ -95,6 +111,7 @@ def build_mixture(
         json.dumps({r: i["fingerprints"] for r, i in inputs.items()}, sort_keys=True),
         json.dumps([(u["run"], u["shard_id"]) for u in units]),
         json.dumps(factors, sort_keys=True),
+        json.dumps([base, absolute_paths]),
         length=32,
     )
     store = RunStore.open(out)
@@ -139,6 +156,8 @@ def build_mixture(
             "inputs": inputs,
             "images_per_dataset": images,
             "factors": factors,
+            "image_root": base,
+            "image_paths": "absolute" if absolute_paths else "relative",
             "shards": len(units),
             "shards_computed": len(pending),
             "seconds": round(time.perf_counter() - started, 2),

@@ -24,6 +24,7 @@ import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
 from oval.mixtures.driver import MANIFEST
+from oval.mixtures.paths import resolve_image
 from oval.mixtures.shard import EXAMPLES
 from oval.rundir import Markers, RunStore, data_file, read_committed
 
@@ -38,8 +39,10 @@ class MixtureDataset(IterableDataset):
     """The examples of the mixture at `mixture` (a folder or an s3:// URI written by `oval mix`).
 
     Each item is a dict of `FIELDS` (strings), plus `image` when `load_image` is given (called with the
-    image path, inside the worker). `rank` and `world_size` default to torch.distributed's when it is
-    initialised, else 0 and 1. Call `set_epoch(e)` before each epoch, as with `DistributedSampler`.
+    image path, inside the worker); `image_path` is full, resolved against the manifest's `image_root` or
+    the `image_root` given (where the images are on this machine). `rank` and `world_size` default to
+    torch.distributed's when it is initialised, else 0 and 1. Call `set_epoch(e)` before each epoch, as
+    with `DistributedSampler`.
     """
 
     def __init__(
@@ -52,6 +55,7 @@ class MixtureDataset(IterableDataset):
         start_step: int = 0,
         drop_last: bool = False,
         load_image: Callable[[str], Any] | None = None,
+        image_root: str | None = None,
     ) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
@@ -70,6 +74,9 @@ class MixtureDataset(IterableDataset):
             manifest = json.loads(store.read_bytes(MANIFEST))
         except FileNotFoundError as exc:
             raise IncompleteMixture(f"{mixture}: no {MANIFEST}; is this a mixture written by `oval mix`?") from exc
+        # Relative image paths resolve against the manifest's image root, or the one given (images moved).
+        relative = manifest.get("image_paths", "absolute") == "relative"
+        self.image_root = (image_root or manifest.get("image_root")) if relative else None
         markers = Markers.listed(store)
         self._markers = {}
         missing = []
@@ -138,6 +145,8 @@ class MixtureDataset(IterableDataset):
                     table = read_committed(store, rel, self._markers[shard]).select(list(FIELDS))
                     cached = (shard, table.to_pydict())
                 item = {name: cached[1][name][row] for name in FIELDS}
+                if self.image_root:
+                    item["image_path"] = resolve_image(self.image_root, item["image_path"])
                 if self.load_image is not None:
                     item["image"] = self.load_image(item["image_path"])
                 yield item

@@ -9,6 +9,7 @@ from typing import Any
 
 from oval.config import MixConfig
 from oval.mixtures.build import build_example, conversation, label_descriptions
+from oval.mixtures.paths import relative_image
 from oval.mixtures.weighting import repeats
 from oval.rundir import Markers, RunStore, commit_shard, data_file, read_committed
 from oval.schemas import to_table
@@ -55,7 +56,9 @@ def mix_shard(
             "image_id": image_id,
             "dataset": first["dataset"],
             "run": unit["run"],
-            "image_path": image_uri(unit["root"], first["image_path"]),
+            "image_path": relative_image(unit["prefix"], first["image_path"])
+            if "prefix" in unit
+            else image_uri(unit["root"], first["image_path"]),
         }
         for k in range(repeats(image_id, factors.get(first["dataset"], 1.0), cfg.seed)):
             example = build_example(image, objects, cfg, k, descriptions)

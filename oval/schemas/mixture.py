@@ -61,7 +61,10 @@ class ExampleRow(_Row):
     dataset: str = Field(description="Dataset of the image.")
     run: str = Field(description="Run directory the objects came from.")
     image_id: str = Field(description="Image id in that run.")
-    image_path: str = Field(description="Absolute path (or URI) of the image.")
+    image_path: str = Field(
+        description="Image path relative to the manifest's image_root (a full path or URI when the mixture was "
+        "built with --absolute-paths)."
+    )
     task: Literal["add", "edit_remove"] = Field(description="Task family.")
     subtask: str = Field(description="add: empty, crop, subsample; edit_remove: noop, edit, remove, mixed.")
     q: float | None = Field(default=None, description="Per-object corruption probability of the example.")

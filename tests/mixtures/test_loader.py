@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import duckdb
 import pytest
 from torch.utils.data import DataLoader
@@ -70,6 +72,9 @@ def test_images_are_opened_only_when_asked_and_inside_the_workers(mixture):
     ds = MixtureDataset(str(mixture), batch_size=BATCH, rank=0, world_size=1, load_image=len)
     item = next(iter(ds))
     assert item["image"] == len(item["image_path"]) and item["prompt"] and item["answer"]
+    assert os.path.isfile(item["image_path"])  # resolved against the manifest's image root
+    moved = MixtureDataset(str(mixture), batch_size=BATCH, rank=0, world_size=1, image_root="/mnt/images")
+    assert next(iter(moved))["image_path"].startswith("/mnt/images/")
     assert "image" not in next(iter(MixtureDataset(str(mixture), batch_size=BATCH, rank=0, world_size=1)))
 
 

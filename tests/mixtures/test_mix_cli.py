@@ -39,6 +39,40 @@ def test_mix_writes_conversations_a_structured_copy_and_a_manifest(mixture, demo
     assert len({e["example_id"] for e in examples}) == len(examples)
 
 
+def test_image_paths_are_relative_to_the_image_root_in_the_manifest(mixture, demo_run, demo_root, tmp_path):
+    import os
+
+    manifest = json.loads((mixture / "manifest.json").read_text())
+    assert manifest["image_root"] == os.path.abspath(demo_root) and manifest["image_paths"] == "relative"
+    lines = [json.loads(line) for p in sorted((mixture / "conversations").glob("*.jsonl")) for line in p.open()]
+    assert all(not line["image"].startswith("/") for line in lines)
+    assert all(os.path.isfile(os.path.join(manifest["image_root"], line["image"])) for line in lines)
+    # The structured copy agrees, and a mixture built with --image-root one folder up names the extra folder.
+    paths = {r[0] for r in duckdb.sql(f"select image_path from '{mixture}/examples/*.parquet'").fetchall()}
+    assert paths == {line["image"] for line in lines}
+    up = tmp_path / "up"
+    parent = os.path.dirname(os.path.abspath(demo_root))
+    result = runner.invoke(app, ["mix", str(demo_run), "--out", str(up), "--image-root", parent])
+    assert result.exit_code == 0, result.output
+    name = os.path.basename(os.path.abspath(demo_root))
+    first = json.loads((up / "conversations" / "shard-00000.jsonl").read_text().splitlines()[0])
+    assert (
+        first["image"].startswith(f"{name}/")
+        and json.loads((up / "manifest.json").read_text())["image_root"] == parent
+    )
+    full = tmp_path / "full"
+    result = runner.invoke(app, ["mix", str(demo_run), "--out", str(full), "--absolute-paths"])
+    assert result.exit_code == 0, result.output
+    first = json.loads((full / "conversations" / "shard-00000.jsonl").read_text().splitlines()[0])
+    assert os.path.isabs(first["image"]) and os.path.isfile(first["image"])
+    wrong = runner.invoke(app, ["mix", str(demo_run), "--out", str(tmp_path / "w"), "--image-root", str(tmp_path)])
+    assert wrong.exit_code == 2 and f"is not under --image-root {tmp_path}" in wrong.output
+    both = runner.invoke(
+        app, ["mix", str(demo_run), "--out", str(tmp_path / "b"), "--image-root", "/", "--absolute-paths"]
+    )
+    assert both.exit_code == 2 and "exclude each other" in both.output
+
+
 def test_rerun_is_a_no_op_and_a_new_seed_rebuilds(mixture, demo_run):
     before = {e["example_id"] for e in _examples(mixture)}
     result = runner.invoke(app, ["mix", str(demo_run), "--out", str(mixture)])

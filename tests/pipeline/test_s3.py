@@ -159,7 +159,8 @@ def test_a_mixture_from_a_run_on_s3_is_written_to_s3(s3_run):
     assert manifest["stats"]["examples"] == examples > 0
     with fs.open_input_stream(f"{base}/conversations/shard-00000.jsonl") as f:
         first = json.loads(f.read().splitlines()[0])
-    assert first["image"].startswith(f"s3://{BUCKET}/images/")  # the image where the run read it
+    assert manifest["image_root"] == f"s3://{BUCKET}/images"  # where the run read its images
+    assert not first["image"].startswith("s3://") and fs.get_file_info(f"{BUCKET}/images/{first['image']}").size > 0
     stats = runner.invoke(app, ["mix", "stats", out])
     assert stats.exit_code == 0, stats.output
     again = runner.invoke(app, ["mix", s3_run, "--out", out])
