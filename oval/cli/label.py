@@ -230,12 +230,13 @@ def finish(summary: RunSummary, run: RunConfig, quiet: bool = False, as_json: bo
 
 
 def resume_command(
-    run_dir: Annotated[str, typer.Argument(help="Run directory made by `oval label`.")],
+    run_dir: Annotated[str, typer.Argument(metavar="RUN", help="Run directory made by `oval label`.")],
     failed_only: Annotated[
         bool, typer.Option("--failed-only", help="Only retry the records and shards that failed.")
     ] = False,
     config: Annotated[
-        str | None, typer.Option(help="YAML or JSON file whose values override the run's stored config.")
+        str | None,
+        typer.Option(metavar="FILE", help="YAML or JSON file whose values override the run's stored config."),
     ] = None,
     quiet: Annotated[
         bool, typer.Option("--quiet", "-q", help="No progress and no summary table; errors are still printed.")

@@ -52,7 +52,9 @@ def datasets_command() -> None:
 
 @app.command("check-models")
 def check_models_command(
-    config: str = typer.Option("configs/models.example.yaml", help="Models config file (YAML or JSON)."),
+    config: str = typer.Option(
+        "configs/models.example.yaml", metavar="FILE", help="Models config file (YAML or JSON)."
+    ),
 ) -> None:
     """Validate each ONNX model's signature and ping each endpoint with a tiny request."""
     from oval.adapters.real.check import check_models

@@ -118,13 +118,15 @@ def mix_stats_command(
 
 @mix_app.command("build")
 def mix_command(
-    runs: Annotated[list[str], typer.Argument(metavar="RUN...", help="Run directories made by `oval label`.")],
-    out: Annotated[str | None, typer.Option(help="Mixture folder to write.")] = None,
+    runs: Annotated[list[str], typer.Argument(metavar="RUN", help="Run directories made by `oval label`.")],
+    out: Annotated[str | None, typer.Option(metavar="DIR", help="Mixture folder to write.")] = None,
     weighting: Annotated[
         str | None, typer.Option(metavar="default|sqrt|uniform", help=described(MixConfig, "weighting"))
     ] = None,
     seed: Annotated[int | None, typer.Option(metavar="S", help=described(MixConfig, "seed"))] = None,
-    config: Annotated[str | None, typer.Option(help="YAML or JSON file with MixConfig values.")] = None,
+    config: Annotated[
+        str | None, typer.Option(metavar="FILE", help="YAML or JSON file with MixConfig values.")
+    ] = None,
     ray_address: Annotated[
         str | None,
         typer.Option(
@@ -186,9 +188,13 @@ def mix_command(
 
 
 def score_command(
-    mixture: Annotated[str, typer.Argument(help="Mixture folder made by `oval mix`.")],
-    predictions: Annotated[str, typer.Argument(help='JSONL: {"id": example_id, "output": "<answer>"} per line.')],
-    out: Annotated[str | None, typer.Option(help="Folder for score.json; default MIXTURE/reports.")] = None,
+    mixture: Annotated[str, typer.Argument(metavar="MIXTURE", help="Mixture folder made by `oval mix`.")],
+    predictions: Annotated[
+        str, typer.Argument(metavar="FILE", help='JSONL: {"id": example_id, "output": "<answer>"} per line.')
+    ],
+    out: Annotated[
+        str | None, typer.Option(metavar="DIR", help="Folder for score.json; default MIXTURE/reports.")
+    ] = None,
 ) -> None:
     """Score a model's answers on a mixture: ADD R_pos / R_obj / loops, EDIT-REMOVE decision and action metrics."""
     from oval.mixtures.score import score_mixture

@@ -73,12 +73,15 @@ def print_metrics(report: AgreementReport, console: Console, first: str = "slice
 
 @golden_app.command("export")
 def golden_export(
-    runs: Annotated[list[str], typer.Argument(help="Run directories to sample from.")],
-    out: Annotated[str, typer.Option(help="Golden folder to write.")],
+    runs: Annotated[list[str], typer.Argument(metavar="RUN", help="Run directories to sample from.")],
+    out: Annotated[str, typer.Option(metavar="DIR", help="Golden folder to write.")],
     images: Annotated[
-        int, typer.Option(help="Images to sample, stratified by dataset; each brings every run's objects on it.")
+        int,
+        typer.Option(
+            metavar="N", help="Images to sample, stratified by dataset; each brings every run's objects on it."
+        ),
     ] = 100,
-    seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
+    seed: Annotated[int, typer.Option(metavar="N", help="Sampling seed.")] = 0,
     per_dataset: Annotated[
         str | None,
         typer.Option(
@@ -106,13 +109,13 @@ def golden_export(
 
 @golden_app.command("demo")
 def golden_demo(
-    out: Annotated[str, typer.Option(help="Golden folder to write.")] = "golden/demo",
+    out: Annotated[str, typer.Option(metavar="DIR", help="Golden folder to write.")] = "golden/demo",
     runs: Annotated[
         list[str] | None,
-        typer.Option("--run", help="Demo runs to sample (default: runs/demo-sparse, runs/demo-dense)."),
+        typer.Option("--run", metavar="RUN", help="Demo runs to sample (default: runs/demo-sparse, runs/demo-dense)."),
     ] = None,
-    images: Annotated[int, typer.Option(help="Images to sample.")] = 100,
-    seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
+    images: Annotated[int, typer.Option(metavar="N", help="Images to sample.")] = 100,
+    seed: Annotated[int, typer.Option(metavar="N", help="Sampling seed.")] = 0,
 ) -> None:
     """The demo's golden set: "human" verdicts read off the demo's ground truth."""
     from oval.reports.golden import demo_golden
@@ -133,9 +136,11 @@ def golden_demo(
 
 @report_app.command("golden")
 def report_golden(
-    runs: Annotated[list[str], typer.Argument(help="Run directories whose verdicts are measured.")],
-    golden: Annotated[str, typer.Option(help="Golden folder (golden.csv or golden.parquet).")],
-    out: Annotated[str | None, typer.Option(help="Folder for golden.md / golden.json; default RUN/reports.")] = None,
+    runs: Annotated[list[str], typer.Argument(metavar="RUN", help="Run directories whose verdicts are measured.")],
+    golden: Annotated[str, typer.Option(metavar="DIR", help="Golden folder (golden.csv or golden.parquet).")],
+    out: Annotated[
+        str | None, typer.Option(metavar="DIR", help="Folder for golden.md / golden.json; default RUN/reports.")
+    ] = None,
     allow_partial: Annotated[bool, ALLOW_PARTIAL] = False,
 ) -> None:
     """Agreement, kappa, MCC, balanced accuracy, recalls and precision of the judge against human labels."""
@@ -154,12 +159,12 @@ def report_golden(
 
 @report_app.command("judge-ablation")
 def report_judge_ablation(
-    golden: Annotated[str, typer.Option(help="Golden folder with human verdicts.")] = "golden/demo",
+    golden: Annotated[str, typer.Option(metavar="DIR", help="Golden folder with human verdicts.")] = "golden/demo",
     variants: Annotated[
-        str | None, typer.Option(help="Comma-separated variants (default: all); see the README.")
+        str | None, typer.Option(metavar="NAMES", help="Comma-separated variants (default: all); see the README.")
     ] = None,
     out: Annotated[
-        str | None, typer.Option(help="Folder for judge-ablation.md / .json; default GOLDEN/reports.")
+        str | None, typer.Option(metavar="DIR", help="Folder for judge-ablation.md / .json; default GOLDEN/reports.")
     ] = None,
     adapters: Annotated[
         str,
@@ -171,7 +176,7 @@ def report_judge_ablation(
         str | None, typer.Option(metavar="FILE", help="Models config with a judge endpoint (for --adapters real).")
     ] = None,
     ray_address: Annotated[
-        str | None, typer.Option(help="Existing Ray cluster (else RAY_ADDRESS, else local).")
+        str | None, typer.Option(metavar="ADDR", help="Existing Ray cluster (else RAY_ADDRESS, else local).")
     ] = None,
 ) -> None:
     """Re-run the judge on the golden objects under each variant (Ray-parallel, cached) and compare them.
@@ -222,9 +227,11 @@ def report_judge_ablation(
 
 @report_app.command("stats")
 def report_stats(
-    runs: Annotated[list[str], typer.Argument(help="Run directories.")],
-    out: Annotated[str | None, typer.Option(help="Folder for stats.md / stats.json; default RUN/reports.")] = None,
-    dataset: Annotated[str | None, typer.Option(help="Only this dataset.")] = None,
+    runs: Annotated[list[str], typer.Argument(metavar="RUN", help="Run directories.")],
+    out: Annotated[
+        str | None, typer.Option(metavar="DIR", help="Folder for stats.md / stats.json; default RUN/reports.")
+    ] = None,
+    dataset: Annotated[str | None, typer.Option(metavar="NAME", help="Only this dataset.")] = None,
     allow_partial: Annotated[bool, ALLOW_PARTIAL] = False,
 ) -> None:
     """Per dataset and proposer: frames, accepted / rejected objects, objects per image, top rejection reasons."""
@@ -251,10 +258,12 @@ def report_stats(
 
 @report_app.command("view")
 def report_view(
-    run: Annotated[str, typer.Argument(help="Run directory.")],
-    images: Annotated[int, typer.Option(help="Sample images to draw.")] = 24,
-    seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
-    out: Annotated[str | None, typer.Option(help="HTML file to write; default RUN/reports/view.html.")] = None,
+    run: Annotated[str, typer.Argument(metavar="RUN", help="Run directory.")],
+    images: Annotated[int, typer.Option(metavar="N", help="Sample images to draw.")] = 24,
+    seed: Annotated[int, typer.Option(metavar="N", help="Sampling seed.")] = 0,
+    out: Annotated[
+        str | None, typer.Option(metavar="FILE", help="HTML file to write; default RUN/reports/view.html.")
+    ] = None,
     allow_partial: Annotated[bool, ALLOW_PARTIAL] = False,
 ) -> None:
     """A self-contained HTML page: sample images with anchors, labels and reasons, and summary plots."""
@@ -271,12 +280,16 @@ def report_view(
 
 @report_app.command("leakage")
 def report_leakage(
-    run: Annotated[str, typer.Argument(help="Run directory.")],
-    exclude: Annotated[list[str] | None, typer.Option(help="File listing excluded scenes (repeatable).")] = None,
+    run: Annotated[str, typer.Argument(metavar="RUN", help="Run directory.")],
+    exclude: Annotated[
+        list[str] | None, typer.Option(metavar="FILE", help="File listing excluded scenes (repeatable).")
+    ] = None,
     defaults: Annotated[
         bool, typer.Option(help="Also check the lists OVAL ships or finds in the dataset root.")
     ] = True,
-    out: Annotated[str | None, typer.Option(help="Folder for leakage.json; default RUN/reports.")] = None,
+    out: Annotated[
+        str | None, typer.Option(metavar="DIR", help="Folder for leakage.json; default RUN/reports.")
+    ] = None,
     allow_partial: Annotated[bool, ALLOW_PARTIAL] = False,
 ) -> None:
     """Prove that no excluded scene reached any table of a run (exit 1 if one did)."""

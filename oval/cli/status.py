@@ -37,7 +37,7 @@ def print_status(status: RunStatus, console: Console) -> None:
 
 
 def status_command(
-    run_dir: Annotated[str, typer.Argument(help="Run directory made by `oval label`.")],
+    run_dir: Annotated[str, typer.Argument(metavar="RUN", help="Run directory made by `oval label`.")],
     verify: Annotated[bool, typer.Option(help="Also check every committed file against its sha256.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the status as JSON.")] = False,
 ) -> None:

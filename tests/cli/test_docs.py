@@ -54,6 +54,33 @@ def test_every_command_has_help():
     assert {"mix stats", "mix build", "models export yoloe", "models export sam", "report golden"} <= set(seen)
 
 
+def test_help_names_every_value_by_what_it_is_not_by_its_python_type():
+    """Usage lines name arguments in capitals (RUN, DATASET), and every option that takes a value shows a
+    metavar (DIR, FILE, N, ...) instead of `<str>`, `<int>` or `<list[str]>`."""
+    import re
+
+    import click
+    import typer.main
+
+    def walk(command: click.Command, path: list[str]):
+        yield path, command
+        for name, sub in getattr(command, "commands", {}).items():
+            yield from walk(sub, [*path, name])
+
+    bad = []
+    for path, command in walk(typer.main.get_command(app), []):
+        if getattr(command, "commands", None):
+            continue
+        text = runner.invoke(app, [*path, "--help"], prog_name="oval", terminal_width=200).output
+        usage = next(line for line in text.splitlines() if "Usage:" in line)
+        bad += [f"{' '.join(path)}: usage {m}" for m in re.findall(r"\{[a-z_]+\}", usage)]
+        for line in text.splitlines():
+            option = re.match(r"│\s+\*?\s*(--[a-z-]+)(?:\s*,?\s*-\w)?\s+(<[^>]+>)", line)
+            if option and option[2] != "<bool>":
+                bad.append(f"{' '.join(path)}: {option[1]} {option[2]}")
+    assert bad == []
+
+
 def test_the_docs_document_every_column_and_config_key():
     from pathlib import Path
 
