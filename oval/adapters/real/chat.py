@@ -18,6 +18,7 @@ import os
 import random
 from typing import Any, TypeVar
 
+import cv2
 import numpy as np
 from PIL import Image
 from pydantic import BaseModel, SecretStr, ValidationError
@@ -29,12 +30,25 @@ from oval.config import EndpointConfig, RetryConfig
 T = TypeVar("T")
 
 
+# zlib level 1 with the run-length strategy: still lossless, about half of PIL's level-1 time on a
+# 1296x968 RGBA frame and smaller (a mask's alpha channel is long runs); `make bench` part `encode`.
+_PNG_FLAGS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
+
+
+def png_bytes(image: np.ndarray) -> bytes:
+    """A lossless PNG of an RGB or RGBA uint8 array, encoded by OpenCV (which releases the GIL)."""
+    if image.ndim != 3 or image.shape[2] not in (3, 4) or image.dtype != np.uint8:
+        raise ValueError(f"png_bytes needs an HxWx3 or HxWx4 uint8 array, got {image.shape} {image.dtype}")
+    code = cv2.COLOR_RGBA2BGRA if image.shape[2] == 4 else cv2.COLOR_RGB2BGR
+    ok, encoded = cv2.imencode(".png", cv2.cvtColor(image, code), _PNG_FLAGS)
+    if not ok:
+        raise ValueError(f"OpenCV could not encode a {image.shape} image as PNG")
+    return encoded.tobytes()
+
+
 def png_data_url(image: np.ndarray) -> str:
     """A PNG data URL of an RGB or RGBA uint8 array (lossless: DAM reads the mask from the alpha channel)."""
-    buf = io.BytesIO()
-    # Level 1: still lossless, several times faster than the default 6; the bytes go over a local network.
-    Image.fromarray(image).save(buf, "PNG", compress_level=1)
-    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
+    return "data:image/png;base64," + base64.b64encode(png_bytes(image)).decode()
 
 
 def jpeg_data_url(image: np.ndarray, quality: int = 92) -> str:
@@ -164,4 +178,12 @@ def user_message(text: str, image_url: str | None = None) -> list[dict[str, Any]
     return [{"role": "user", "content": content}]
 
 
-__all__ = ["ChatClient", "TransientModelError", "jpeg_data_url", "json_schema_format", "png_data_url", "user_message"]
+__all__ = [
+    "ChatClient",
+    "TransientModelError",
+    "jpeg_data_url",
+    "json_schema_format",
+    "png_bytes",
+    "png_data_url",
+    "user_message",
+]
