@@ -50,7 +50,7 @@ class RunStore:
 
     def read_bytes(self, rel: str) -> bytes:
         if self.is_s3:  # one GET (pyarrow's input streams send a HEAD first)
-            return _s3_call(self.path(rel), "get_object", *self._key(rel))["Body"].read()
+            return _s3_read(self.path(rel), *self._key(rel))
         with self.fs.open_input_stream(self.path(rel)) as f:
             return f.read()
 
@@ -121,9 +121,7 @@ class RunStore:
         read itself tells whether the object exists, and at most MAX_JSON_BYTES + 1 bytes are read."""
         try:
             if self.is_s3:
-                body = _s3_call(self.path(rel), "get_object", *self._key(rel))["Body"]
-                with contextlib.closing(body):  # the stream is read lazily: never more than the limit
-                    data = body.read(MAX_JSON_BYTES + 1)
+                data = _s3_read(self.path(rel), *self._key(rel), limit=MAX_JSON_BYTES + 1)
             else:
                 with self.fs.open_input_stream(self.path(rel)) as f:
                     data = f.read(MAX_JSON_BYTES + 1)
@@ -155,6 +153,18 @@ def _s3_call(path: str, method: str, bucket: str, key: str, **kwargs: Any) -> An
         raise OSError(f"s3://{path}: {method} failed ({exc})") from exc
     except BotoCoreError as exc:
         raise OSError(f"s3://{path}: {method} failed ({exc})") from exc
+
+
+def _s3_read(path: str, bucket: str, key: str, limit: int | None = None) -> bytes:
+    """The object's bytes (at most `limit`: the body is streamed, never read past it), errors as OSErrors."""
+    from botocore.exceptions import BotoCoreError
+
+    body = _s3_call(path, "get_object", bucket, key)["Body"]
+    try:
+        with contextlib.closing(body):
+            return body.read(limit) if limit is not None else body.read()
+    except BotoCoreError as exc:  # the connection broke while the body streamed
+        raise OSError(f"s3://{path}: reading failed ({exc})") from exc
 
 
 __all__ = ["RunStore"]
