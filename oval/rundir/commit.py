@@ -147,8 +147,9 @@ def check_files(store: RunStore, marker: Marker, deep: bool = True, listing: Lis
     """Why the files a marker lists no longer match it (None when they all do). Content only when `deep`.
 
     With a `listing`, sizes come from it (no request per file), and on S3 a deep check compares the listed
-    ETag with the MD5 the marker recorded, so the bytes need not be downloaded; a file without that pair
-    (a multipart upload, a marker from before MD5s were kept) is read and its sha256 compared."""
+    ETag with the MD5 the marker recorded, so the bytes need not be downloaded when they agree; otherwise
+    (no MD5 recorded, a multipart ETag, an encrypted object whose ETag is not its MD5, or a changed file)
+    the file is read and its sha256 decides."""
     for rel, entry in marker.files.items():
         listed = listing.file(rel) if listing is not None else None
         problem = size_problem(rel, listed if listing is not None else store.info(rel), entry)
@@ -156,10 +157,11 @@ def check_files(store: RunStore, marker: Marker, deep: bool = True, listing: Lis
             return problem
         if not deep:
             continue
-        if listed is not None and listed.md5 and entry.md5:
-            if listed.md5 != entry.md5:
-                return sha_problem(rel)
-        elif hashlib.sha256(store.read_bytes(rel)).hexdigest() != entry.sha256:
+        if listed is not None and listed.md5 and listed.md5 == entry.md5:
+            continue  # the store's own MD5 of the object is the one the marker recorded
+        # No MD5 to compare, or another one: the sha256 decides. An ETag is not always the MD5 (SSE-KMS and
+        # SSE-C encrypted objects on AWS), so a differing ETag alone never condemns a file.
+        if hashlib.sha256(store.read_bytes(rel)).hexdigest() != entry.sha256:
             return sha_problem(rel)
     return None
 

@@ -96,3 +96,15 @@ def test_on_s3_an_unchanged_marker_comes_from_the_index_and_a_rewritten_one_is_r
     store.write_bytes_atomic(index_file(TABLE), json.dumps({"not": "an index"}).encode())
     fourth = Markers.listed(store)
     assert len(fourth.readable([TABLE])) == 20 and fourth.reads == 20
+
+
+def test_an_etag_that_is_not_the_md5_never_condemns_a_file_the_sha256_vouches_for(store):
+    """AWS lists SSE-KMS and SSE-C encrypted objects with an ETag that is not their MD5."""
+    _commit(store, 0)
+    marker = Markers(store).get(TABLE, 0)
+    entry = marker.files[data_file(TABLE, 0)]
+    other_md5 = marker.model_copy(update={"files": {entry.path: entry.model_copy(update={"md5": "0" * 32})}})
+    listed = Markers.listed(store)
+    assert listed.files_problem(other_md5, deep=True) is None  # read, and its sha256 matches
+    store.write_bytes_atomic(entry.path, bytes(b ^ 1 for b in store.read_bytes(entry.path)))
+    assert "does not match its sha256" in Markers.listed(store).files_problem(other_md5, deep=True)
