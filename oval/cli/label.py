@@ -17,6 +17,14 @@ from oval.pipeline.summary import RunSummary
 from oval.pipeline.worker import MACHINE_ERRNOS, machine_fault, parse_fault
 from oval.rundir import RunConflict, shard_name
 
+# The output options `label` and `resume` share.
+Quiet = Annotated[
+    bool, typer.Option("--quiet", "-q", help="No progress and no summary table; errors are still printed.")
+]
+AsJson = Annotated[
+    bool, typer.Option("--json", help="Print the summary as one JSON object (also in RUN/summary.json).")
+]
+
 
 def print_summary(s: RunSummary, console: Console) -> None:
     table = Table(title=f"OVAL run: {s.run_dir}", show_header=False)
@@ -85,12 +93,8 @@ def label_command(
             help="List the dataset, commit the frame shards and print what a run would compute; starts no Ray.",
         ),
     ] = False,
-    quiet: Annotated[
-        bool, typer.Option("--quiet", "-q", help="No progress and no summary table; errors are still printed.")
-    ] = False,
-    as_json: Annotated[
-        bool, typer.Option("--json", help="Print the summary as one JSON object (also in RUN/summary.json).")
-    ] = False,
+    quiet: Quiet = False,
+    as_json: AsJson = False,
 ) -> None:
     """Label DATASET: propose, anchor, describe, judge and pool every object, then write `annotations/`."""
     console = Console(stderr=True, quiet=quiet)
@@ -238,12 +242,8 @@ def resume_command(
         str | None,
         typer.Option(metavar="FILE", help="YAML or JSON file whose values override the run's stored config."),
     ] = None,
-    quiet: Annotated[
-        bool, typer.Option("--quiet", "-q", help="No progress and no summary table; errors are still printed.")
-    ] = False,
-    as_json: Annotated[
-        bool, typer.Option("--json", help="Print the summary as one JSON object (also in RUN/summary.json).")
-    ] = False,
+    quiet: Quiet = False,
+    as_json: AsJson = False,
 ) -> None:
     """Continue a run from its run.json: compute what is missing and retry what failed.
 

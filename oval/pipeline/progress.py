@@ -84,11 +84,10 @@ class MarkerProgress:
     def poll(self, final: bool = False) -> None:
         """One listing of `_commits/<table>/` per table; a marker is read only when it is new or changed since
         the last poll, so an idle poll of a 40k-shard run on S3 costs one paginated LIST per table and no GET."""
-        wanted = self._wanted
         for table, seen in self.done.items():
             self.markers.refresh(table)
             for shard_id in self.markers.shards(table):
-                if shard_id in seen or shard_id not in wanted:
+                if shard_id in seen or shard_id not in self._wanted:
                     continue
                 marker = self.markers.current(table, shard_id, self.fingerprints[table])
                 if marker is None:

@@ -130,7 +130,7 @@ def _same_assignment(markers: Markers, ids: list[str], fingerprint: str, shard_s
         marker = markers.current("frames", shard_id, fingerprint)
         if marker is None or marker.stats.get("ids_hash") != _ids_hash(ids, positions):
             return None
-    return [list(p) for p in fresh]
+    return fresh
 
 
 def commit_frames(

@@ -131,6 +131,10 @@ class RunStore:
             if self.info(rel).type != pafs.FileType.File:  # a folder, or gone between listing and read
                 return None
             raise exc
+        return self.decode_json(rel, data)
+
+    def decode_json(self, rel: str, data: bytes) -> Any:
+        """The JSON in `data` (the bytes of `rel`); ValueError naming the file when it is too large or not JSON."""
         if len(data) > MAX_JSON_BYTES:
             raise ValueError(f"{self.path(rel)}: more than {MAX_JSON_BYTES} bytes, too large for an OVAL JSON file")
         try:

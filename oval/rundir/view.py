@@ -8,7 +8,6 @@ read?); they ask them here, through `RunDir` and `Markers`, never by opening mar
 from __future__ import annotations
 
 import hashlib
-import json
 import threading
 from dataclasses import dataclass, field
 
@@ -90,7 +89,7 @@ class Markers:
                 else:
                     self._remember(table, shard_id, hit)
                     return marker
-        if listed.size > MAX_JSON_BYTES:
+        if listed.size > MAX_JSON_BYTES:  # refused from the listing, before a download
             return BadMarker(f"{self.store.path(rel)}: {listed.size} bytes, too large for a commit marker")
         try:
             data = self.store.read_bytes(rel)
@@ -98,11 +97,11 @@ class Markers:
             return None  # removed since the listing
         self.reads += 1
         try:
-            marker = validate_marker(self.store, rel, json.loads(data))
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            return BadMarker(f"{self.store.path(rel)}: not valid JSON ({exc})")
+            marker = validate_marker(self.store, rel, self.store.decode_json(rel, data))
         except BadMarker as exc:
             return exc
+        except ValueError as exc:  # what parse_marker says of a marker that is not JSON
+            return BadMarker(str(exc))
         # Indexed only when the bytes read are the listed object's (its ETag is their MD5): never an entry
         # whose content and ETag belong to two different writes.
         if self._indexed and listed.md5 and hashlib.md5(data, usedforsecurity=False).hexdigest() == listed.md5:

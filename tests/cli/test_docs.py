@@ -17,6 +17,18 @@ def _models(model: type[BaseModel]) -> list[type[BaseModel]]:
     return found
 
 
+def _commands():
+    """(path, click command) of every command and subcommand of `oval`, however deep."""
+    import typer.main
+
+    def walk(command, path: list[str]):
+        yield path, command
+        for name, sub in getattr(command, "commands", {}).items():
+            yield from walk(sub, [*path, name])
+
+    yield from walk(typer.main.get_command(app), [])
+
+
 def test_every_config_field_has_a_description():
     missing = [
         f"{m.__name__}.{name}"
@@ -35,16 +47,8 @@ def test_configs_are_frozen_and_forbid_unknown_keys():
 def test_every_command_has_help():
     """Every command and subcommand, however deep, has help text, and `--help` prints its own usage (so
     `oval mix stats --help` is about `mix stats`, not `mix`)."""
-    import click
-    import typer.main
-
-    def walk(command: click.Command, path: list[str]):
-        yield path, command
-        for name, sub in getattr(command, "commands", {}).items():
-            yield from walk(sub, [*path, name])
-
     seen = []
-    for path, command in walk(typer.main.get_command(app), []):
+    for path, command in _commands():
         if not path:
             continue
         assert command.help, path
@@ -59,16 +63,8 @@ def test_help_names_every_value_by_what_it_is_not_by_its_python_type():
     metavar (DIR, FILE, N, ...) instead of `<str>`, `<int>` or `<list[str]>`."""
     import re
 
-    import click
-    import typer.main
-
-    def walk(command: click.Command, path: list[str]):
-        yield path, command
-        for name, sub in getattr(command, "commands", {}).items():
-            yield from walk(sub, [*path, name])
-
     bad = []
-    for path, command in walk(typer.main.get_command(app), []):
+    for path, command in _commands():
         if getattr(command, "commands", None):
             continue
         text = runner.invoke(app, [*path, "--help"], prog_name="oval", terminal_width=200).output
