@@ -33,11 +33,30 @@ class Resources(_Config):
 
 class ProposeConfig(_Config):
     sparse_min_area: int = Field(default=400, ge=1, description="Sparse: smallest detection kept, in pixels.")
-    sparse_max_detections: int = Field(default=12, ge=1, description="Sparse: most detections per image.")
+    sparse_max_detections: int | None = Field(
+        default=None,
+        ge=1,
+        description="Sparse: most detections kept per image (none = no cap; the paper reports 11.56 on COCO).",
+    )
     dense_budget: int = Field(default=40, ge=1, description="Dense: proposal budget per image.")
     dense_min_area: int = Field(default=60, ge=1, description="Dense: smallest uncovered region worth a query point.")
-    dense_points_per_round: int = Field(default=8, ge=1, description="Dense: query points sent per round.")
-    dense_max_rounds: int = Field(default=12, ge=1, description="Dense: rounds of prompting before stopping.")
+    dense_points_per_round: int = Field(
+        default=8, ge=1, description="Dense: query points sampled per round in the uncovered regions."
+    )
+    dense_point_spacing: float = Field(
+        default=1 / 32,
+        gt=0,
+        le=1,
+        description="Dense: least distance between two query points of a round, as a fraction of the image's "
+        "longer side (SAM's automatic mask generator prompts a 32x32 grid).",
+    )
+    dense_seed: int = Field(default=0, description="Dense: seed of the query-point sampler.")
+    dense_max_rounds: int = Field(
+        default=200,
+        ge=1,
+        description="Dense: safety bound on rounds; the loop ends at the budget or when no uncovered region "
+        "of dense_min_area is left.",
+    )
     dense_max_overlap: float = Field(
         default=0.5, gt=0, le=1, description="Dense: a mask overlapping covered pixels more than this is dropped."
     )

@@ -195,21 +195,51 @@ def score_command(
     out: Annotated[
         str | None, typer.Option(metavar="DIR", help="Folder for score.json; default MIXTURE/reports.")
     ] = None,
+    truth: Annotated[
+        str | None,
+        typer.Option(
+            metavar="DATASET",
+            help="Score ADD as the paper does, against this dataset's ground-truth instances (coco, nuimages, demo).",
+        ),
+    ] = None,
+    root: Annotated[
+        str | None, typer.Option(metavar="DIR", help="The --truth dataset's root (its annotation files).")
+    ] = None,
+    annotations: Annotated[
+        list[str] | None,
+        typer.Option(
+            metavar="FILE", help="--truth coco: a COCO-style instances JSON instead (e.g. LVIS); repeatable."
+        ),
+    ] = None,
 ) -> None:
     """Score a model's answers on a mixture: ADD R_pos / R_obj / loops, EDIT-REMOVE decision and action metrics."""
+    from oval.datasets.base import DatasetError
+    from oval.datasets.truth import open_truth
     from oval.mixtures.score import score_mixture
 
+    if (truth is None) != (root is None):
+        fail(ReportError("--truth and --root go together: the dataset and the folder its annotations are in"))
+    if annotations and truth is None:
+        fail(ReportError("--annotations needs --truth coco --root DIR"))
     try:
-        result = score_mixture(mixture, _manifest(mixture), predictions)
-    except (ReportError, OSError, RunConflict) as exc:
+        gt = open_truth(truth, root, annotations) if truth and root else None
+        result = score_mixture(mixture, _manifest(mixture), predictions, gt)
+    except (ReportError, DatasetError, OSError, RunConflict) as exc:
         fail(exc)
     table = Table(title=f"{predictions} on {mixture}: {result['scored']} of {result['examples']} examples scored")
     table.add_column("task")
     table.add_column("metric")
     table.add_column("value", justify="right")
-    for task in ("add", "edit_remove"):
-        for metric, value in result[task].items():
-            table.add_row(task, metric, fmt(value))
+    if result["add"] is None:
+        table.add_row("add", "r_pos, r_obj", "pass --truth: the paper scores ADD on ground truth")
+    else:
+        for metric, value in result["add"].items():
+            table.add_row("add", metric, value if isinstance(value, str) else fmt(value))
+    for part, block in result["add_pseudo"].items():
+        for metric, value in block.items():
+            table.add_row(f"add vs pseudo-labels ({part})", metric, fmt(value))
+    for metric, value in result["edit_remove"].items():
+        table.add_row("edit_remove", metric, fmt(value))
     for problem, n in result["problems"].items():
         table.add_row("answers", problem, str(n))
     Console(width=120).print(table)

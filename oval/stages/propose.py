@@ -13,31 +13,57 @@ from oval.ids import object_id
 from oval.imaging import ImageDecodeError
 from oval.masks import bbox, encode_rle
 from oval.schemas import ProposalRow
-from oval.stages.anchor import interior_point
 from oval.stages.base import ShardBatch, ShardResult, Stage
 
 
-def dense_proposals(image: np.ndarray, segmentor: Segmentor, cfg: ProposeConfig) -> list[Mask] | ModelError:
-    """Prompt the segmentor at the interior point of each large uncovered region until the budget is spent.
+def query_points(free: np.ndarray, cfg: ProposeConfig, rng: np.random.Generator) -> list[tuple[int, int]]:
+    """Up to dense_points_per_round query points (x, y) in the uncovered regions of at least dense_min_area.
 
-    Every round looks at what no accepted mask covers yet; a region whose prompt gave nothing usable is
-    marked as tried, so the loop always ends (budget, rounds, or nothing uncovered left).
+    Points are drawn uniformly over those regions' pixels (so a large region gets several and a small one
+    its share), kept off region borders where the region is thick enough, and at least dense_point_spacing
+    apart. Erosion rather than a distance transform: integer morphology gives every worker the same points.
+    """
+    n, comp, stats, _ = cv2.connectedComponentsWithStats(free.astype(np.uint8), connectivity=4)
+    keep = stats[:, cv2.CC_STAT_AREA] >= cfg.dense_min_area
+    keep[0] = False  # label 0 is what is already covered or tried
+    if not keep.any():
+        return []
+    regions = keep[comp]
+    core = cv2.erode(regions.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    pool = np.flatnonzero(core)
+    if not pool.size:  # every region is thin: any of its pixels will do
+        pool = np.flatnonzero(regions)
+    h, w = free.shape
+    spacing = cfg.dense_point_spacing * max(h, w)
+    chosen: list[tuple[int, int]] = []
+    for flat in rng.choice(pool, size=min(pool.size, 64 * cfg.dense_points_per_round)):
+        y, x = divmod(int(flat), w)
+        if all((x - cx) ** 2 + (y - cy) ** 2 >= spacing**2 for cx, cy in chosen):
+            chosen.append((x, y))
+            if len(chosen) == cfg.dense_points_per_round:
+                break
+    return chosen
+
+
+def dense_proposals(image: np.ndarray, segmentor: Segmentor, cfg: ProposeConfig) -> list[Mask] | ModelError:
+    """The paper's dense proposer: sample query points in regions no mask covers yet, prompt the segmentor,
+    and repeat until the proposal budget is reached.
+
+    A prompt whose mask is unusable (too small, low quality, mostly on covered pixels) marks what it reached
+    and the neighbourhood of its point as tried, so every prompt shrinks the free area: the loop ends at the
+    budget or when no uncovered region of dense_min_area is left. dense_max_rounds is only a safety bound.
     """
     h, w = image.shape[:2]
     prepared = segmentor.prepare(image)
+    rng = np.random.default_rng(cfg.dense_seed)
     covered = np.zeros((h, w), bool)
     tried = np.zeros((h, w), np.uint8)  # uint8 so cv2 can draw into it
+    radius = max(3, int(cfg.dense_point_spacing * max(h, w) / 2))
     accepted: list[Mask] = []
     for _ in range(cfg.dense_max_rounds):
-        n, comp, stats, _ = cv2.connectedComponentsWithStats(
-            (~(covered | tried.astype(bool))).astype(np.uint8), connectivity=4
-        )
-        regions = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= cfg.dense_min_area]
-        if not regions:
+        points = query_points(~(covered | tried.astype(bool)), cfg, rng)
+        if not points:
             break
-        regions.sort(key=lambda k: (-int(stats[k, cv2.CC_STAT_AREA]), k))
-        regions = regions[: cfg.dense_points_per_round]
-        points = [interior_point(comp == k) for k in regions]
         for point, result in zip(points, segmentor.segment(prepared, points), strict=True):
             if isinstance(result, ModelError):
                 return result
@@ -45,22 +71,21 @@ def dense_proposals(image: np.ndarray, segmentor: Segmentor, cfg: ProposeConfig)
             area = int(mask.sum())
             overlap = float((mask & covered).sum()) / area if area else 1.0
             if area < cfg.dense_min_area or result.score < cfg.dense_min_score or overlap > cfg.dense_max_overlap:
-                # Mark what this prompt reached (and the point itself) as tried, not the whole uncovered
-                # region: the rest of the region may still hold good objects for the next round.
+                # Mark what this prompt reached (and around the point), not the whole uncovered region:
+                # the rest of the region may still hold good objects for the next round.
                 tried[mask] = 1
-                cv2.circle(tried, point, 3, 1, -1)
+                cv2.circle(tried, point, radius, 1, -1)
                 continue
-            if len(accepted) < cfg.dense_budget:
-                accepted.append(Mask(mask=mask & ~covered, score=result.score))
-                covered |= mask
-            else:
+            accepted.append(Mask(mask=mask & ~covered, score=result.score))
+            covered |= mask
+            if len(accepted) == cfg.dense_budget:
                 return accepted
     return accepted
 
 
 class ProposeStage(Stage):
     name = "propose"
-    version = 2  # 2: dense query points use the deterministic interior point
+    version = 3  # 3: dense query points sampled in uncovered regions until the budget; sparse uncapped
     output_table = "proposals"
     output_model = ProposalRow
     needs_pixels = True
@@ -96,7 +121,8 @@ class ProposeStage(Stage):
             if isinstance(result, ModelError):
                 return result
             kept = [d for d in result if int(d.mask.sum()) >= self.run.propose.sparse_min_area]
-            return [(d.mask, d.score, d.label) for d in kept[: self.run.propose.sparse_max_detections]]
+            cap = self.run.propose.sparse_max_detections
+            return [(d.mask, d.score, d.label) for d in (kept if cap is None else kept[:cap])]
         result = dense_proposals(image, self.adapters["segmentor"], self.run.propose)  # type: ignore[arg-type]
         if isinstance(result, ModelError):
             return result

@@ -90,10 +90,10 @@ def test_mix_stats_shows_the_recipe_beside_the_realised_values(mixture):
         assert text in result.output
 
 
-def _score(mixture, tmp_path, answers: dict[str, list]) -> dict:
+def _score(mixture, tmp_path, answers: dict[str, list], *args: str) -> dict:
     path = tmp_path / "pred.jsonl"
     path.write_text("".join(json.dumps({"id": k, "output": json.dumps(v)}) + "\n" for k, v in answers.items()))
-    result = runner.invoke(app, ["score", str(mixture), str(path), "--out", str(tmp_path)])
+    result = runner.invoke(app, ["score", str(mixture), str(path), "--out", str(tmp_path), *args])
     assert result.exit_code == 0, result.output
     return json.loads((tmp_path / "score.json").read_text())
 
@@ -116,8 +116,10 @@ def test_a_perfect_model_scores_perfectly(mixture, tmp_path):
     examples = _examples(mixture)
     result = _score(mixture, tmp_path, {e["example_id"]: _ops(e["target"]) for e in examples})
     assert result["coverage"] == 1.0
-    add, fix = result["add"], result["edit_remove"]
-    assert add["r_pos"] == 1.0 and add["r_obj"] == 1.0 and add["loop_rate"] == 0.0
+    fix = result["edit_remove"]
+    assert result["add"] is None  # no --truth: the paper's ADD numbers need ground truth
+    for add in result["add_pseudo"].values():
+        assert add["r_pos"] == 1.0 and add["r_obj"] == 1.0 and add["loop_rate"] == 0.0
     if any(e["target"] for e in examples if e["task"] == "edit_remove"):
         assert fix["dec_p"] == fix["dec_r"] == fix["dec_f1"] == 1.0
     assert fix["false_touch"] == 0.0
@@ -144,8 +146,60 @@ def test_a_model_that_touches_everything_and_one_that_never_removes(mixture, tmp
 def test_a_looping_model_is_caught(mixture, tmp_path):
     add = [e for e in _examples(mixture) if e["task"] == "add" and e["target"]]
     looping = {e["example_id"]: _ops(e["target"])[:1] * 3 for e in add}
-    result = _score(mixture, tmp_path, looping)["add"]
-    assert result["loop_rate"] == 1.0 and result["objects_per_example"] == 3.0
+    result = _score(mixture, tmp_path, looping)["add_pseudo"]
+    n = result["empty"]["examples"] + result["partial"]["examples"]
+    loops = sum(b["loop_rate"] * b["examples"] for b in result.values() if b["examples"])
+    assert loops == n and all(b["objects_per_example"] == 3.0 for b in result.values() if b["examples"])
+
+
+def test_add_on_the_demos_ground_truth_through_the_cli(mixture, demo_root, tmp_path):
+    """Answering every empty-map ADD example with its image's ground-truth instances (at their interior
+    points, with their names) is perfect; the pseudo-labels themselves are not, and R_obj <= R_pos."""
+    from oval.datasets.truth import open_truth
+    from oval.stages.anchor import interior_point
+
+    truth = open_truth("demo", str(demo_root))
+    rows = duckdb.sql(
+        f"select example_id, image_id, target from '{mixture}/examples/*.parquet' "
+        "where task = 'add' and subtask = 'empty'"
+    ).fetchall()
+    assert rows
+    answers, instances = {}, 0
+    for eid, iid, _ in rows:
+        ops = []
+        for inst in truth.instances(iid):
+            x, y = interior_point(inst.mask)
+            ops.append(
+                {
+                    "op": "add",
+                    "label": inst.category,
+                    "point": [round((x + 0.5) * 1000 / 640), round((y + 0.5) * 1000 / 480)],
+                }
+            )
+            instances += 1
+        answers[eid] = ops
+    path = tmp_path / "gt.jsonl"
+    path.write_text("".join(json.dumps({"id": k, "operations": v}) + "\n" for k, v in answers.items()))
+    result = runner.invoke(
+        app, ["score", str(mixture), str(path), "--truth", "demo", "--root", str(demo_root), "--out", str(tmp_path)]
+    )
+    assert result.exit_code == 0, result.output
+    add = json.loads((tmp_path / "score.json").read_text())["add"]
+    assert add["examples"] == len(rows) and add["instances"] == instances
+    assert add["r_pos"] == add["r_obj"] == 1.0
+    assert "r_obj" in result.output and "add vs pseudo-labels (empty)" in result.output
+
+    pseudo = {eid: _ops(target) for eid, _, target in rows}
+    add = _score(mixture, tmp_path, pseudo, "--truth", "demo", "--root", str(demo_root))["add"]
+    assert 0 < add["r_obj"] <= add["r_pos"] < 1.0
+
+    for args, message in (
+        (["--truth", "demo"], "--truth and --root go together"),
+        (["--truth", "scannet", "--root", str(tmp_path)], "dataset 'scannet' has no instance ground truth"),
+        (["--truth", "coco", "--root", str(tmp_path)], "no annotations/instances_<split>.json under"),
+    ):
+        result = runner.invoke(app, ["score", str(mixture), str(path), *args])
+        assert result.exit_code != 0 and message in result.output, result.output
 
 
 def test_scoring_names_bad_prediction_files(mixture, tmp_path):

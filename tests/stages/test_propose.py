@@ -107,3 +107,77 @@ def test_detections_that_do_not_fit_the_image_are_errors_not_labels(demo_images)
         result = stage.process(batch([image]))
         assert result.rows == [] and len(result.errors) == 1
         assert result.errors[0]["error_kind"] == "parse" and why in result.errors[0]["message"]
+
+
+class _Disks:
+    """A segmentor that answers every point with a disk of radius 20: a plain background never becomes one mask."""
+
+    def identity(self) -> dict:
+        return {"kind": "disks"}
+
+    def prepare(self, image):
+        return image
+
+    def segment(self, prepared, points):
+        import cv2
+
+        from oval.adapters.base import Mask
+
+        out = []
+        for x, y in points:
+            disk = np.zeros(prepared.shape[:2], np.uint8)
+            cv2.circle(disk, (x, y), 20, 1, -1)
+            out.append(Mask(mask=disk.astype(bool), score=0.9))
+        return out
+
+
+def test_a_plain_image_with_one_large_background_reaches_the_budget():
+    # The paper: "repeats until a fixed proposal budget is reached". One uncovered region must still get
+    # several spaced points per round, and the round bound must not bind first.
+    from oval.config import ProposeConfig
+    from oval.stages.propose import dense_proposals
+
+    image = np.full((480, 640, 3), 128, np.uint8)
+    masks = dense_proposals(image, _Disks(), ProposeConfig())
+    assert len(masks) == ProposeConfig().dense_budget == 40
+    again = dense_proposals(image, _Disks(), ProposeConfig())
+    assert [m.mask.tobytes() for m in masks] == [m.mask.tobytes() for m in again]  # seeded
+
+
+def test_query_points_are_spread_over_a_large_region_and_skip_small_ones():
+    from oval.config import ProposeConfig
+    from oval.stages.propose import query_points
+
+    free = np.zeros((480, 640), bool)
+    free[:, :400] = True  # one large uncovered region
+    free[10:15, 500:505] = True  # 25 px: below dense_min_area (60)
+    cfg = ProposeConfig()
+    points = query_points(free, cfg, np.random.default_rng(0))
+    assert len(points) == cfg.dense_points_per_round
+    assert all(x < 400 for x, _ in points)
+    spacing = cfg.dense_point_spacing * 640
+    assert min(np.hypot(a[0] - b[0], a[1] - b[1]) for i, a in enumerate(points) for b in points[i + 1 :]) >= spacing
+    assert query_points(np.zeros((480, 640), bool), cfg, np.random.default_rng(0)) == []
+
+
+def test_the_dense_loop_ends_when_no_uncovered_region_is_left(demo_images):
+    from oval.adapters.fake import FakeSegmentor
+    from oval.config import ProposeConfig
+    from oval.stages.propose import dense_proposals
+
+    masks = dense_proposals(demo_images[2], FakeSegmentor(), ProposeConfig(dense_budget=1000))
+    assert 10 < len(masks) < 1000  # stopped by coverage, not by the budget or the round bound
+    assert np.stack([m.mask for m in masks]).any(axis=0).mean() > 0.85
+
+
+def test_sparse_keeps_every_detection_by_default():
+    # The paper's COCO average is 11.56 objects per image, so a cap of 12 would bind; by default there is none.
+    image = np.full((480, 640, 3), (128, 128, 128), np.uint8)
+    colours = [(200, 40, 40), (40, 200, 40), (40, 40, 200), (200, 200, 40)]
+    for k in range(16):
+        r, c = divmod(k, 4)
+        image[20 + r * 110 : 90 + r * 110, 20 + c * 150 : 120 + c * 150] = colours[(r + c) % 4]
+    rows = make_stage(ProposeStage).process(batch([image])).rows
+    assert len(rows) == 16
+    capped = make_stage(ProposeStage, propose={"sparse_max_detections": 5}).process(batch([image])).rows
+    assert len(capped) == 5

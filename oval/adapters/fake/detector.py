@@ -12,7 +12,7 @@ from oval.adapters.fake.vision import category_scores, features, quantize
 
 
 class FakeDetector:
-    def __init__(self, min_area: int = 400, max_area_fraction: float = 0.2, max_detections: int = 12) -> None:
+    def __init__(self, min_area: int = 400, max_area_fraction: float = 0.2, max_detections: int | None = None) -> None:
         self.min_area = min_area
         self.max_area_fraction = max_area_fraction
         self.max_detections = max_detections
