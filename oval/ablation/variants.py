@@ -23,6 +23,8 @@ from oval.adapters import build_adapter
 from oval.config import JudgeConfig, ModelsConfig, RunConfig
 from oval.ids import stable_hash
 from oval.imaging import ImageDecodeError, read_image
+from oval.reports.agreement import BOOTSTRAP
+from oval.reports.bootstrap import RESAMPLES, SEED, counts_by_image, paired_difference
 from oval.reports.golden import load_golden, pixel_of
 from oval.reports.runs import ReportError
 from oval.schemas import GoldenRow, JudgmentRow, to_table
@@ -186,6 +188,7 @@ __all__ = [
 
 
 ABLATION_COLUMNS = ("balanced_accuracy", "recall_bad", "recall_good", "kappa", "agreement", "mcc", "coverage", "n")
+LEAD_METRIC = "balanced_accuracy"  # the paper's table leads with it
 
 
 def ablation_report(golden_dir: str, verdicts: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
@@ -207,16 +210,39 @@ def ablation_report(golden_dir: str, verdicts: dict[str, list[dict[str, Any]]]) 
     )
     con.register("variant_verdicts", table)
     con.execute(
-        "CREATE TEMP TABLE judged AS SELECT g.human_correct AS good, v.variant, v.verdict "
+        "CREATE TEMP TABLE judged AS SELECT g.human_correct AS good, g.image_id, v.variant, v.verdict "
         "FROM golden_rows g JOIN variant_verdicts v USING (object_id) WHERE g.human_correct IS NOT NULL"
     )
     by_variant = {r["variant"]: r for r in agreement(con, "judged", ("variant",))}
-    rows = [
-        {"variant": name, "change": DESCRIPTIONS.get(name, ""), **by_variant[name]}
-        for name in verdicts
-        if name in by_variant
-    ]
-    return {"golden": golden_dir, "golden_objects": sum(r.human_correct is not None for r in golden), "variants": rows}
+    per_image = counts_by_image(con, "judged", "variant")
+    rows = []
+    for name in verdicts:
+        if name not in by_variant:
+            continue
+        row = {"variant": name, "change": DESCRIPTIONS.get(name, ""), **by_variant[name]}
+        if name != "base" and "base" in per_image:
+            # Paired over the same golden images: is this variant's difference from base real?
+            row["vs_base"] = paired_difference(per_image["base"], per_image.get(name, {}))
+        rows.append(row)
+    return {
+        "golden": golden_dir,
+        "golden_objects": sum(r.human_correct is not None for r in golden),
+        "variants": rows,
+        "significance": {
+            **BOOTSTRAP,
+            "test": "paired bootstrap over images, variant - base; significant when the 95% interval excludes 0",
+        },
+    }
+
+
+def versus_base(row: dict[str, Any], metric: str = LEAD_METRIC) -> tuple[str, str]:
+    """The lead metric's difference from base with its interval, and whether it is significant."""
+    diff = row.get("vs_base", {}).get(metric)
+    if not diff or diff["difference"] is None:
+        return "", ""
+    ci = diff["ci"]
+    text = f"{diff['difference']:+.3f}" + (f" [{ci[0]:+.3f}, {ci[1]:+.3f}]" if ci else "")
+    return text, "yes" if diff["significant"] else "no"
 
 
 def ablation_markdown(report: dict[str, Any]) -> str:
@@ -225,11 +251,15 @@ def ablation_markdown(report: dict[str, Any]) -> str:
     lines = [
         f"# Judge ablation on {report['golden']} ({report['golden_objects']} judged objects)",
         "",
-        "| variant | change | " + " | ".join(ABLATION_COLUMNS) + " |",
-        "|---|---|" + "---:|" * len(ABLATION_COLUMNS),
+        "| variant | change | " + " | ".join(ABLATION_COLUMNS) + f" | {LEAD_METRIC} vs base | significant |",
+        "|---|---|" + "---:|" * len(ABLATION_COLUMNS) + "---:|---|",
     ]
     for row in report["variants"]:
+        diff, significant = versus_base(row)
         lines.append(
-            f"| {row['variant']} | {row['change']} | " + " | ".join(fmt(row[c]) for c in ABLATION_COLUMNS) + " |"
+            f"| {row['variant']} | {row['change']} | "
+            + " | ".join(fmt(row[c]) for c in ABLATION_COLUMNS)
+            + f" | {diff} | {significant} |"
         )
+    lines += ["", f"Differences from base: {report['significance']['test']} ({RESAMPLES} resamples, seed {SEED})."]
     return "\n".join(lines) + "\n"

@@ -11,7 +11,15 @@ from rich.console import Console
 from rich.table import Table
 
 from oval.cli.errors import fail
-from oval.reports.agreement import AgreementReport, fmt, golden_report, write_json_report, write_report
+from oval.reports.agreement import (
+    INTERVALS_NOTE,
+    AgreementReport,
+    cell,
+    fmt,
+    golden_report,
+    write_json_report,
+    write_report,
+)
 from oval.reports.metrics import METRICS
 from oval.reports.runs import PartialRun, ReportError, one_snapshot, require_complete
 
@@ -67,8 +75,9 @@ def print_metrics(report: AgreementReport, console: Console, first: str = "slice
     for m in METRICS:
         table.add_column(m, justify="right")
     for name, row in report.rows():
-        table.add_row(name, *(fmt(row.get(m)) for m in METRICS))
+        table.add_row(name, *(cell(row, m, "\n") for m in METRICS))
     console.print(table)
+    console.print(INTERVALS_NOTE)
 
 
 @golden_app.command("export")
@@ -184,7 +193,15 @@ def report_judge_ablation(
     Exits 1 when some objects could not be judged (after the judge's retries): the report says which variants
     are incomplete, and the next run retries exactly those variants."""
     from oval.ablation.run import run_ablation
-    from oval.ablation.variants import ABLATION_COLUMNS, VARIANTS, JudgeBackend, ablation_markdown, ablation_report
+    from oval.ablation.variants import (
+        ABLATION_COLUMNS,
+        LEAD_METRIC,
+        VARIANTS,
+        JudgeBackend,
+        ablation_markdown,
+        ablation_report,
+        versus_base,
+    )
     from oval.config import ModelsConfig, load_models_config
 
     if adapters not in ("fake", "real"):
@@ -213,10 +230,15 @@ def report_judge_ablation(
     table.add_column("change")
     for c in ABLATION_COLUMNS:
         table.add_column(c, justify="right")
+    table.add_column(f"{LEAD_METRIC} vs base", justify="right")
+    table.add_column("significant")
     for row in report["variants"]:
         mark = " (incomplete)" if row["variant"] in result.failed else ""
-        table.add_row(row["variant"] + mark, row["change"], *(fmt(row[c]) for c in ABLATION_COLUMNS))
-    Console(width=200).print(table)
+        cells = (fmt(row[c]) for c in ABLATION_COLUMNS)
+        table.add_row(row["variant"] + mark, row["change"], *cells, *versus_base(row))
+    console = Console(width=220)
+    console.print(table)
+    console.print(f"vs base: {report['significance']['test']} ({report['significance']['resamples']} resamples)")
     folder = out or os.path.join(golden, "reports")
     md, js = write_report(folder, "judge-ablation", with_banner(ablation_markdown(report), banner), report)
     cached = len(names) - len(result.computed)

@@ -1,7 +1,8 @@
 """`oval report golden`: the judge's verdicts in runs against the humans' verdicts in a golden set.
 
 Overall and per slice (proposer, dataset, anchor method), every metric of `metrics.py`, computed by DuckDB
-over the committed annotation shards joined with the golden table on `object_id`.
+over the committed annotation shards joined with the golden table on `object_id`, each with a 95% interval
+from a bootstrap over the golden set's images (`bootstrap.py`).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from typing import Any
 import duckdb
 import pyarrow as pa
 
+from oval.reports.bootstrap import LEVEL, RESAMPLES, SEED, counts_by_image, intervals
 from oval.reports.db import report_connection
 from oval.reports.golden import load_golden
 from oval.reports.metrics import METRICS, agreement
@@ -38,6 +40,7 @@ class AgreementReport:
             "matched": self.matched,
             "overall": self.overall,
             **{f"by_{k}": v for k, v in self.slices.items()},
+            "intervals": BOOTSTRAP,
         }
 
     def rows(self) -> list[tuple[str, dict[str, Any]]]:
@@ -50,13 +53,23 @@ class AgreementReport:
         lines = [
             f"# {self.title}",
             "",
-            f"{self.matched} of {self.golden_objects} golden objects matched a judged object.",
+            f"{self.matched} of {self.golden_objects} golden objects matched a judged object. {INTERVALS_NOTE}",
             "",
             "| slice | " + " | ".join(METRICS) + " |",
             "|---|" + "---:|" * len(METRICS),
         ]
-        lines += [f"| {name} | " + " | ".join(fmt(row.get(m)) for m in METRICS) + " |" for name, row in self.rows()]
+        lines += [f"| {name} | " + " | ".join(cell(row, m) for m in METRICS) + " |" for name, row in self.rows()]
         return "\n".join(lines) + "\n"
+
+
+BOOTSTRAP = {"level": LEVEL, "resamples": RESAMPLES, "seed": SEED, "unit": "image"}
+INTERVALS_NOTE = f"[95% intervals: {RESAMPLES} bootstrap resamples of the golden images, seed {SEED}]"
+
+
+def cell(row: dict[str, Any], metric: str, sep: str = " ") -> str:
+    """A metric's value with its interval, when it has one: '0.718 [0.662, 0.771]'."""
+    ci = row.get("ci", {}).get(metric)
+    return fmt(row.get(metric)) + (f"{sep}[{ci[0]:.3f}, {ci[1]:.3f}]" if ci else "")
 
 
 def fmt(value: Any) -> str:
@@ -92,13 +105,18 @@ def agreement_report(
     """Metrics of `verdicts` (a table with object_id, verdict and the slice columns) against `golden`."""
     con.register("golden_rows", golden_table(golden))
     con.execute(
-        f"CREATE OR REPLACE TEMP TABLE judged AS SELECT g.human_correct AS good, v.* "
+        f"CREATE OR REPLACE TEMP TABLE judged AS SELECT g.human_correct AS good, g.image_id, v.* "
         f"FROM golden_rows g JOIN {verdicts} v USING (object_id) WHERE g.human_correct IS NOT NULL"
     )
     matched = con.execute("SELECT count(*) FROM judged").fetchone()[0]
     judged_columns = {d[0] for d in con.execute("SELECT * FROM judged LIMIT 0").description}
     slices = {s: agreement(con, "judged", (s,)) for s in SLICES if s in judged_columns}
     (overall,) = agreement(con, "judged")
+    overall["ci"] = intervals(counts_by_image(con, "judged").get(None, {}))
+    for key, groups in slices.items():
+        per_group = counts_by_image(con, "judged", key)
+        for g in groups:
+            g["ci"] = intervals(per_group.get(g[key], {}))
     return AgreementReport(title, sum(r.human_correct is not None for r in golden), matched, overall, slices)
 
 
@@ -141,6 +159,7 @@ def write_report(out_dir: str, name: str, markdown: str, data: dict[str, Any]) -
 __all__ = [
     "AgreementReport",
     "agreement_report",
+    "cell",
     "fmt",
     "golden_report",
     "golden_table",

@@ -28,6 +28,14 @@ def test_the_deployed_variant_reproduces_the_runs_verdicts_and_variants_differ(g
         assert rows["deployed"][key] == pytest.approx(overall[key]), key
     assert rows["base"]["balanced_accuracy"] != rows["deployed"]["balanced_accuracy"]
     assert rows["plain"]["recall_bad"] != rows["base"]["recall_bad"]
+    # Each variant's difference from base is tested, paired over the same golden images.
+    assert "vs_base" not in rows["base"]
+    for name in ("deployed", "plain"):
+        diff = rows[name]["vs_base"]["balanced_accuracy"]
+        assert diff["difference"] == pytest.approx(rows[name]["balanced_accuracy"] - rows["base"]["balanced_accuracy"])
+        lo, hi = diff["ci"]
+        assert lo <= diff["difference"] <= hi and diff["significant"] == (lo > 0 or hi < 0)
+    assert "balanced_accuracy vs base" in output and "paired bootstrap over images" in output
 
 
 def test_variants_are_cached_by_fingerprint(golden):

@@ -76,7 +76,11 @@ def test_report_golden_matches_sklearn_on_the_joined_verdicts(golden, demo_run, 
     assert result.exit_code == 0, result.output
     assert "balanced_accuracy" in result.output and "proposer=sparse" in result.output
     report = json.loads((tmp_path / "golden.json").read_text())
-    assert set(report["overall"]) == set(METRICS)
+    assert set(report["overall"]) == {*METRICS, "ci"} and report["intervals"]["unit"] == "image"
+    assert "95% intervals: 1000 bootstrap resamples of the golden images" in result.output
+    for row in [report["overall"], *report["by_proposer"]]:
+        for metric, ci in row["ci"].items():  # every defined metric's interval holds its own point estimate
+            assert ci is None or ci[0] - 1e-9 <= row[metric] <= ci[1] + 1e-9, (metric, ci)
     assert (tmp_path / "golden.md").read_text().startswith("# Judge vs. human golden labels")
     verdicts = dict(duckdb.sql(f"select object_id, verdict from '{demo_run}/annotations/*.parquet'").fetchall())
     pairs = [(r.human_correct, verdicts[r.object_id]) for r in load_golden(str(golden))]
