@@ -98,7 +98,9 @@ class JudgeConfig(_Config):
     zoom: float | None = Field(
         default=None, gt=0, le=1, description="Crop around the object to this share of the frame."
     )
-    super_resolution: bool = Field(default=False, description="Upscale small crops before judging.")
+    super_resolution: bool = Field(
+        default=False, description="Upscale the judge's view 2x (bicubic) before judging, with or without zoom."
+    )
     pixel_grounding: bool = Field(default=True, description="Give the anchor's pixel coordinates in the prompt.")
     votes: int = Field(default=1, ge=1, description="Majority vote over this many samples.")
     dedup: bool = Field(default=True, description="Reject near-duplicates of an image's objects without a judge call.")

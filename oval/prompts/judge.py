@@ -14,8 +14,9 @@ from oval.adapters.base import JudgeRequest
 from oval.config import JudgeConfig
 from oval.prompts import render
 
-# A view (zoomed crop or whole image) with a shorter long side is upscaled 2x by super-resolution.
-SMALL_CROP = 448
+# How views are drawn and scaled; part of the real judge's identity, so a change recomputes cached verdicts.
+# 2: super-resolution upscales every view, not only views under 448 px.
+VIEW_VERSION = 2
 
 
 def verdict_model(cfg: JudgeConfig) -> type[BaseModel]:
@@ -47,9 +48,9 @@ def judge_view(
             view = image[y0 : y0 + ch, x0 : x0 + cw]
         px, py, scale = x - x0, y - y0, 1
         vh, vw = view.shape[:2]
-        # Super-resolution is its own switch: small pictures (the point's whole view, zoomed or not) are
-        # upscaled 2x whether or not zoom is on.
-        if cfg.super_resolution and max(vh, vw) < SMALL_CROP:
+        # Super-resolution is its own switch (the paper's ablation flips it alone, without zoom): the view,
+        # whole image or zoom crop, is upscaled 2x whatever its size.
+        if cfg.super_resolution:
             view = cv2.resize(view, (vw * 2, vh * 2), interpolation=cv2.INTER_CUBIC)
             scale = 2
         point = (int(px * scale + (scale - 1) / 2), int(py * scale + (scale - 1) / 2))
@@ -98,7 +99,7 @@ def image_view(
     number when the image is annotated. Only the number of calls differs from per-object requests."""
     h, w = image.shape[:2]
     view, scale = image, 1
-    if cfg.super_resolution and max(h, w) < SMALL_CROP:
+    if cfg.super_resolution:
         view, scale = cv2.resize(image, (w * 2, h * 2), interpolation=cv2.INTER_CUBIC), 2
     points = [
         (int(r.anchor_px[0] * scale + (scale - 1) / 2), int(r.anchor_px[1] * scale + (scale - 1) / 2))
@@ -149,7 +150,7 @@ def image_answer_model(cfg: JudgeConfig, n: int) -> type[BaseModel]:
 
 
 __all__ = [
-    "SMALL_CROP",
+    "VIEW_VERSION",
     "grounding",
     "image_answer_model",
     "image_prompt",

@@ -116,3 +116,105 @@ def test_each_row_flips_one_choice_off_the_papers_base():
         assert len(changed) == 1, (name, changed)
     deployed = variant_config("deployed")
     assert deployed.dedup and deployed.image == "plain" and deployed.reasoning == "first" and deployed.pixel_grounding
+
+
+def _schema_answer(schema: dict) -> dict:
+    """An answer that fits a verdict schema (per object, or a batch of numbered verdicts)."""
+    props = schema["properties"]
+    if "verdicts" in props:
+        item = schema["$defs"]["Item"]
+        n = props["verdicts"]["minItems"]
+        return {"verdicts": [{**_schema_answer(item), "index": i} for i in range(1, n + 1)]}
+    answer = {"verdict": "accept"}
+    if "reason" in props:
+        answer["reason"] = "the label names the chair that is visible at the point"
+    return answer
+
+
+# What each row's switch names, and so the only parts of the traffic it may change (paper, appendix
+# "Quality Check": "each row flips one design choice off the base configuration").
+WIRE_CHANGES = {
+    "batch": {"calls", "image", "text", "schema"},  # one call per image: all points drawn, numbered
+    "plain": {"image", "text"},  # no dot drawn, and the prompt no longer points at one
+    "reason-none": {"text", "schema"},
+    "reason-first": {"text", "schema"},
+    "abstain": {"text", "schema"},
+    "zoom-0.25": {"image"},
+    "zoom-0.50": {"image"},
+    "super-resolution": {"image"},
+    "pixel-grounding": {"text"},
+    "votes-5": {"calls", "sampling"},
+}
+
+
+def test_every_row_changes_on_the_wire_exactly_what_its_switch_names(golden, tmp_path):
+    """`oval report judge-ablation --adapters real`, one variant at a time against the loopback server, on
+    the same objects: each variant's captured requests differ from base's in exactly its part."""
+    import csv
+    import hashlib
+    from collections import Counter
+
+    import yaml
+
+    from oval.ablation.variants import VARIANTS
+    from oval.reports.golden import pixel_of
+    from tests.adapters.loopback import Loopback, chat_answer, image_of, text_of
+
+    folder = tmp_path / "golden"
+    shutil.copytree(golden, folder, ignore=shutil.ignore_patterns("ablation", "reports"))
+    with open(folder / "golden.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    first = rows[0]["image_id"]
+    kept = [r for r in rows if r["image_id"] == first]
+    with open(folder / "golden.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(kept)
+
+    def answer(path, req, headers):
+        return chat_answer(json.dumps(_schema_answer(req["response_format"]["json_schema"]["schema"])))
+
+    traffic = {}
+    with Loopback(answer) as server:
+        (tmp_path / "models.yaml").write_text(
+            yaml.safe_dump({"judge": {"base_url": server.url + "/v1", "model": "qwen3-vl", "max_concurrency": 8}})
+        )
+        for name in ["base", *WIRE_CHANGES]:
+            before = len(server.requests)
+            args = ["report", "judge-ablation", "--golden", str(folder), "--variants", name, "--adapters", "real"]
+            result = runner.invoke(app, [*args, "--models-config", str(tmp_path / "models.yaml")])
+            assert result.exit_code == 0, result.output
+            traffic[name] = [req for _, req, _ in server.requests[before:]]
+    assert set(WIRE_CHANGES) | {"base", "deployed"} == set(VARIANTS)
+
+    def parts(requests: list[dict]) -> dict:
+        def image_digest(req):
+            url = next(p for p in req["messages"][-1]["content"] if p.get("type") == "image_url")["image_url"]["url"]
+            return hashlib.sha256(url.encode()).hexdigest()
+
+        return {
+            "calls": len(requests),
+            "image": Counter(image_digest(r) for r in requests),
+            "text": Counter(text_of(r) for r in requests),
+            "schema": {json.dumps(r["response_format"], sort_keys=True) for r in requests},
+            "sampling": {(r["temperature"], r["max_tokens"]) for r in requests},
+        }
+
+    base = parts(traffic["base"])
+    assert base["calls"] == len(kept)
+    for name, expected in WIRE_CHANGES.items():
+        got = parts(traffic[name])
+        if name == "votes-5":  # the same requests, each sent five times
+            assert got["calls"] == 5 * base["calls"]
+            assert got["image"] == Counter({k: 5 * v for k, v in base["image"].items()})
+            got = {**got, "image": base["image"], "text": base["text"]}
+        changed = {part for part in base if got[part] != base[part]}
+        assert changed == expected, (name, changed)
+
+    # Super-resolution upscales the whole image although zoom is off; pixel grounding names real pixels.
+    (_, plain_pixels), (_, sr_pixels) = image_of(traffic["base"][0]), image_of(traffic["super-resolution"][0])
+    assert plain_pixels.shape[:2] == (480, 640) and sr_pixels.shape[:2] == (960, 1280)
+    texts = " ".join(text_of(r) for r in traffic["pixel-grounding"])
+    for row in kept:
+        px, py = pixel_of(int(row["anchor_x"]), 640), pixel_of(int(row["anchor_y"]), 480)
+        assert f"pixel ({px}, {py}) of this 640x480 image" in texts

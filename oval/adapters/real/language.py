@@ -13,6 +13,7 @@ from oval.adapters.real.chat import ChatClient, jpeg_data_url, png_data_url, use
 from oval.config import EndpointConfig, JudgeConfig, RetryConfig
 from oval.prompts import prompt_hash, render
 from oval.prompts.judge import (
+    VIEW_VERSION,
     image_answer_model,
     image_prompt,
     image_view,
@@ -117,6 +118,7 @@ class QwenJudge(Judge):
             "kind": "qwen-judge",
             **self.client.identity(),
             "prompt": prompt_hash(name),
+            "views": VIEW_VERSION,
             "config": self.config.model_dump(),
         }
 
