@@ -70,6 +70,9 @@ DESCRIPTIONS = {
 }
 
 
+CACHE_FORMAT = 2  # 2: verdict rows carry the golden row's anchor method
+
+
 def variant_config(name: str) -> JudgeConfig:
     if name not in VARIANTS:
         raise ReportError(f"unknown judge variant {name!r}; known: {', '.join(VARIANTS)}")
@@ -110,6 +113,7 @@ def variant_fingerprint(
     identity = build_adapter("judge", backend.adapters, judge=judge, models=backend.models).identity()
     return stable_hash(
         "ablation",
+        CACHE_FORMAT,
         JudgeStage.version,
         judge.model_dump_json(),
         json.dumps(identity, sort_keys=True),
@@ -128,13 +132,15 @@ def judge_golden(
     backend = backend or JudgeBackend()
     stage = JudgeStage(_run_config(golden_dir, judge, backend))  # the stage reads only its judge slice
     stage.setup({"judge": build_adapter("judge", backend.adapters, judge=judge, models=backend.models)})
-    groups: dict[tuple[str, str], list[GoldenRow]] = defaultdict(list)
+    # As in the runs: each run's objects of an image judged together (an interior and a centre run of the
+    # same images share object ids, so their anchor method keeps them apart).
+    groups: dict[tuple[str, str, str | None], list[GoldenRow]] = defaultdict(list)
     for r in rows:
-        groups[(r.image_id, r.proposer)].append(r)
+        groups[(r.image_id, r.proposer, r.anchor_method)].append(r)
     out: list[dict[str, Any]] = []
     errors: list[dict[str, Any]] = []
     images: dict[str, Any] = {}
-    for (image_id, _), objs in groups.items():
+    for (image_id, _, method), objs in groups.items():
         if image_id not in images:
             try:
                 images[image_id] = read_image(golden_dir, objs[0].image_path)  # checked by load_golden
@@ -159,8 +165,8 @@ def judge_golden(
             images={image_id: images[image_id]},
         )
         result = stage.process(batch)
-        out += result.rows
-        errors += result.errors
+        out += [{**r, "anchor_method": method} for r in result.rows]
+        errors += [{**e, "anchor_method": method} for e in result.errors]
     return out, errors
 
 
@@ -171,7 +177,9 @@ def cache_path(golden_dir: str, name: str, fingerprint: str) -> str:
 def write_cache(path: str, rows: list[dict[str, Any]]) -> None:
     os.makedirs(os.path.dirname(path), exist_ok=True)
     tmp = f"{os.path.dirname(path)}/.{os.path.basename(path)}.tmp-{os.getpid()}"
-    pq.write_table(to_table(JudgmentRow, rows), tmp)
+    table = to_table(JudgmentRow, [{k: v for k, v in r.items() if k != "anchor_method"} for r in rows])
+    table = table.append_column("anchor_method", pa.array([r.get("anchor_method") for r in rows], pa.string()))
+    pq.write_table(table, tmp)
     os.replace(tmp, path)
 
 
@@ -205,13 +213,22 @@ def ablation_report(golden_dir: str, verdicts: dict[str, list[dict[str, Any]]]) 
             "variant": [name for name, rows in verdicts.items() for _ in rows],
             "object_id": [r["object_id"] for rows in verdicts.values() for r in rows],
             "verdict": [r["verdict"] for rows in verdicts.values() for r in rows],
+            "anchor_method": [r.get("anchor_method") for rows in verdicts.values() for r in rows],
         },
-        schema=pa.schema([("variant", pa.string()), ("object_id", pa.string()), ("verdict", pa.string())]),
+        schema=pa.schema(
+            [
+                ("variant", pa.string()),
+                ("object_id", pa.string()),
+                ("verdict", pa.string()),
+                ("anchor_method", pa.string()),
+            ]
+        ),
     )
     con.register("variant_verdicts", table)
     con.execute(
         "CREATE TEMP TABLE judged AS SELECT g.human_correct AS good, g.image_id, v.variant, v.verdict "
-        "FROM golden_rows g JOIN variant_verdicts v USING (object_id) WHERE g.human_correct IS NOT NULL"
+        "FROM golden_rows g JOIN variant_verdicts v ON g.object_id = v.object_id "
+        "AND g.anchor_method IS NOT DISTINCT FROM v.anchor_method WHERE g.human_correct IS NOT NULL"
     )
     by_variant = {r["variant"]: r for r in agreement(con, "judged", ("variant",))}
     per_image = counts_by_image(con, "judged", "variant")

@@ -106,7 +106,9 @@ def agreement_report(
     con.register("golden_rows", golden_table(golden))
     con.execute(
         f"CREATE OR REPLACE TEMP TABLE judged AS SELECT g.human_correct AS good, g.image_id, v.* "
-        f"FROM golden_rows g JOIN {verdicts} v USING (object_id) WHERE g.human_correct IS NOT NULL"
+        f"FROM golden_rows g JOIN {verdicts} v ON g.object_id = v.object_id "
+        # A golden row names its run's anchor method: an interior and a centre run share object ids.
+        f"AND (g.anchor_method IS NULL OR g.anchor_method = v.anchor_method) WHERE g.human_correct IS NOT NULL"
     )
     matched = con.execute("SELECT count(*) FROM judged").fetchone()[0]
     judged_columns = {d[0] for d in con.execute("SELECT * FROM judged LIMIT 0").description}

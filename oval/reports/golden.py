@@ -57,7 +57,7 @@ def load_golden(folder: str) -> list[GoldenRow]:
     path, raw = _read_rows(folder)
     rows: list[GoldenRow] = []
     problems: list[str] = []
-    seen: set[str] = set()
+    seen: set[tuple[str, str | None]] = set()
     for line, values in enumerate(raw, start=2 if path.endswith(".csv") else 1):  # CSV line 1 is the header
         where = f"row {line}" + (f" ({values.get('object_id')})" if values.get("object_id") else "")
         unknown = [k for k in values if k not in GoldenRow.model_fields and k is not None]
@@ -72,9 +72,13 @@ def load_golden(folder: str) -> list[GoldenRow]:
             continue
         if unknown:
             problems.append(f"{where}: unknown column(s) {unknown}")
-        if row.object_id in seen:
-            problems.append(f"{where}: object_id {row.object_id} appears twice")
-        seen.add(row.object_id)
+        # One object of an interior and of a centre run shares its id (same proposal): the anchor method
+        # tells them apart, so one golden folder holds both.
+        key = (row.object_id, row.anchor_method)
+        if key in seen:
+            of = f" (anchor_method {row.anchor_method})" if row.anchor_method else ""
+            problems.append(f"{where}: object_id {row.object_id}{of} appears twice")
+        seen.add(key)
         rows.append(row)
     if problems:
         shown = "\n  ".join(problems[:MAX_ROW_ERRORS])

@@ -135,3 +135,48 @@ def test_the_golden_protocol_is_the_papers(demo_run, tmp_path):
             app, ["golden", "export", str(demo_run), "--out", str(tmp_path / "x"), "--per-dataset", spec]
         )
         assert bad.exit_code == 2 and message in bad.output, (spec, bad.output)
+
+
+def test_one_golden_folder_holds_an_interior_and_a_centre_run_of_the_same_images(demo_run, demo_root, tmp_path):
+    """Paper, "Pseudo-label quality": "interior anchors are cleaner than center points". Both runs share
+    their object ids (the same proposals), so golden rows name their anchor method, and one golden folder
+    compares the two on the same images."""
+    (tmp_path / "center.yaml").write_text("anchor:\n  method: center\n")
+    center = tmp_path / "demo-center"
+    args = ["label", "demo", "--root", demo_root, "--run-dir", str(center), "--shard-size", "8"]
+    result = runner.invoke(app, [*args, "--config", str(tmp_path / "center.yaml")])
+    assert result.exit_code == 0, result.output
+    golden = tmp_path / "golden"
+    args = ["golden", "demo", "--run", str(demo_run), "--run", str(center), "--out", str(golden), "--images", "6"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    rows = load_golden(str(golden))
+    by_method = {m: {r.object_id for r in rows if r.anchor_method == m} for m in ("interior", "center")}
+    assert by_method["interior"] == by_method["center"] and by_method["interior"]  # the same objects, twice
+    moved = sum(
+        (a.anchor_x, a.anchor_y) != (b.anchor_x, b.anchor_y)
+        for a in rows
+        for b in rows
+        if a.object_id == b.object_id and a.anchor_method == "interior" and b.anchor_method == "center"
+    )
+    assert moved > 0  # the centre run's points are elsewhere, so its verdicts are its own
+
+    result = runner.invoke(
+        app, ["report", "golden", str(demo_run), str(center), "--golden", str(golden), "--out", str(tmp_path)]
+    )
+    assert result.exit_code == 0, result.output
+    report = json.loads((tmp_path / "golden.json").read_text())
+    judged = sum(r.human_correct is not None for r in rows)
+    assert report["matched"] == judged  # each golden row joined to its own run's verdict, once
+    assert "anchor_method=interior" in result.output and "anchor_method=center" in result.output
+    slices = {s["anchor_method"]: s for s in report["by_anchor_method"]}
+    assert set(slices) == {"interior", "center"}
+    for method, s in slices.items():
+        mine = [r for r in rows if r.anchor_method == method and r.human_correct is not None]
+        assert s["label_accuracy"] == pytest.approx(sum(r.human_correct for r in mine) / len(mine))
+
+    result = runner.invoke(app, ["report", "judge-ablation", "--golden", str(golden), "--variants", "deployed"])
+    assert result.exit_code == 0, result.output
+    (deployed,) = json.loads((golden / "reports" / "judge-ablation.json").read_text())["variants"]
+    assert deployed["n"] == report["overall"]["n"]  # no object judged twice or joined to the other run
+    assert deployed["balanced_accuracy"] == pytest.approx(report["overall"]["balanced_accuracy"])
