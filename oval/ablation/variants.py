@@ -63,7 +63,7 @@ DESCRIPTIONS = {
     "abstain": "abstention: allow skip",
     "zoom-0.25": "zoom on object: crop 0.25",
     "zoom-0.50": "zoom on object: crop 0.50",
-    "super-resolution": "super-resolution of small views (2x)",
+    "super-resolution": "super-resolution: the view upscaled 2x",
     "pixel-grounding": "pixel coordinates in the prompt",
     "votes-5": "majority of 5 votes",
     "deployed": "OVAL's default judge (plain, reason first, pixel grounding, dedup)",
