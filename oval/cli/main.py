@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import typer
 
+from oval.cli.interchange import export_app
 from oval.cli.label import label_command, resume_command
 from oval.cli.mix import mix_app, score_command
 from oval.cli.models import models_app
@@ -36,6 +37,7 @@ app.command("score")(score_command)
 app.add_typer(golden_app, name="golden")
 app.add_typer(report_app, name="report")
 app.add_typer(models_app, name="models")
+app.add_typer(export_app, name="export")
 
 
 @app.command("datasets")

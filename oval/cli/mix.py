@@ -221,8 +221,10 @@ def score_command(
         fail(ReportError("--truth and --root go together: the dataset and the folder its annotations are in"))
     if annotations and truth is None:
         fail(ReportError("--annotations needs --truth coco --root DIR"))
+    # An --annotations path is the user's (relative to the working directory), not the dataset root's.
+    files = [a if "://" in a else os.path.abspath(a) for a in annotations] if annotations else None
     try:
-        gt = open_truth(truth, root, annotations) if truth and root else None
+        gt = open_truth(truth, root, files) if truth and root else None
         result = score_mixture(mixture, _manifest(mixture), predictions, gt)
     except (ReportError, DatasetError, OSError, RunConflict) as exc:
         fail(exc)

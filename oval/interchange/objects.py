@@ -1,0 +1,80 @@
+"""The objects of complete runs, with each image's path relative to one image root, for the exports."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from oval.mixtures.paths import common_root, prefix_under, relative_image
+from oval.reports.db import report_connection
+from oval.reports.runs import ReportError, anchor_method, run_meta, table_files
+
+COLUMNS = (
+    "object_id",
+    "image_id",
+    "image_path",
+    "dataset",
+    "proposer",
+    "width",
+    "height",
+    "anchor_x",
+    "anchor_y",
+    "box_x0",
+    "box_y0",
+    "box_x1",
+    "box_y1",
+    "area_fraction",
+    "score",
+    "label",
+    "description",
+    "verdict",
+    "reason",
+)
+
+
+@dataclass
+class RunObjects:
+    image_root: str
+    objects: list[dict[str, Any]]  # AnnotationRow columns + run, anchor_method, rel (path under image_root)
+
+
+def dataset_root(run_dir: str) -> str:
+    meta = run_meta(run_dir)
+    if not meta:
+        raise ReportError(f"{run_dir}: not an OVAL run directory (no run.json); `oval label` makes one")
+    root = meta.get("config", {}).get("root")
+    if not root:
+        raise ReportError(f"{run_dir}/run.json: no dataset root recorded; cannot name its images")
+    return str(root)
+
+
+def read_objects(run_dirs: list[str], verdicts: tuple[str, ...] | None = None) -> RunObjects:
+    """Every object of the runs' verified annotation shards (only `verdicts` when given), in a stable order."""
+    roots = {run: dataset_root(run) for run in run_dirs}
+    image_root = common_root(list(roots.values()))
+    objects: list[dict[str, Any]] = []
+    for run in run_dirs:
+        files = table_files(run, "annotations")
+        if not files:
+            raise ReportError(f"{run}: no complete annotation shards")
+        con = report_connection(run)
+        where = f" WHERE verdict IN ({', '.join('?' * len(verdicts))})" if verdicts else ""
+        cursor = con.execute(
+            f"SELECT {', '.join(COLUMNS)} FROM read_parquet(?, union_by_name = true){where} "
+            "ORDER BY image_path, proposer, object_id",
+            [files, *(verdicts or ())],
+        )
+        prefix, method = prefix_under(roots[run], image_root), anchor_method(run)
+        for values in cursor.fetchall():
+            row = dict(zip(COLUMNS, values, strict=True))
+            row.update(run=run, anchor_method=method, rel=relative_image(prefix, row["image_path"]))
+            objects.append(row)
+    return RunObjects(image_root, objects)
+
+
+def pixel(coord: int, size: int) -> float:
+    """A 0-1000 coordinate as a pixel position (the centre of the pixel it names)."""
+    return round(coord * size / 1000.0, 2)
+
+
+__all__ = ["RunObjects", "dataset_root", "pixel", "read_objects"]
