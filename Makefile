@@ -29,7 +29,16 @@ $(BIN)/.installed: pyproject.toml
 	$(BIN)/pip install -e '.[test]'
 	touch $@
 
-install: $(BIN)/.installed
+# Label Studio for the review round-trip tests: a server process with many pins of its own, so its own venv
+# (sentry-sdk 3 crashes it at start).
+LS_VENV ?= .venv-labelstudio
+$(LS_VENV)/bin/.installed:
+	$(PYTHON) -m venv $(LS_VENV)
+	$(LS_VENV)/bin/pip install --upgrade pip
+	$(LS_VENV)/bin/pip install 'label-studio==1.23.2' 'sentry-sdk<3'
+	touch $@
+
+install: $(BIN)/.installed $(LS_VENV)/bin/.installed
 
 label: install
 	$(BIN)/oval label $(DATASET) $(LABEL_ARGS)

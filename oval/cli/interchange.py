@@ -58,3 +58,60 @@ def export_coco(
         f"{len(document['annotations'])} objects on {len(document['images'])} images, "
         f"{len(document['categories'])} categories -> {path} (file_name relative to {found.image_root})"
     )
+
+
+@export_app.command("labelstudio")
+def export_labelstudio(
+    source: Annotated[str, typer.Argument(metavar="RUN|GOLDEN", help="A run directory or a golden folder.")],
+    out: Annotated[str, typer.Option(metavar="DIR", help="Folder for tasks.json and labeling-config.xml.")],
+    url_prefix: Annotated[
+        str | None,
+        typer.Option(
+            metavar="URL",
+            help="Image URLs under this prefix; default Label Studio's local-files endpoint (see docs/reports.md).",
+        ),
+    ] = None,
+    verdict: VERDICTS = "all",
+    allow_partial: Annotated[bool, ALLOW_PARTIAL] = False,
+) -> None:
+    """Label Studio tasks with OVAL's objects as predictions (anchor keypoints with label, description,
+    verdict and reason per region), and the labeling config to create the project with."""
+    import os
+
+    from oval.interchange.labelstudio import golden_tasks, run_tasks, write_project
+    from oval.interchange.objects import read_objects
+    from oval.reports.golden import GOLDEN_CSV, GOLDEN_PARQUET, GoldenError
+
+    is_golden = any(os.path.exists(os.path.join(source, name)) for name in (GOLDEN_CSV, GOLDEN_PARQUET))
+    try:
+        if is_golden:
+            task_list, root = golden_tasks(source, url_prefix), source
+        else:
+            check_complete([source], allow_partial)
+            found = read_objects([source], _verdicts(verdict))
+            task_list, root = run_tasks(found.objects, url_prefix), found.image_root
+        tasks_path, config_path = write_project(out, task_list)
+    except (ReportError, GoldenError, NoCommonRoot, OSError) as exc:
+        fail(exc)
+    regions = sum(1 for t in task_list for r in t["predictions"][0]["result"] if r["from_name"] == "anchor")
+    typer.echo(f"{regions} objects on {len(task_list)} images -> {tasks_path} and {config_path}")
+    if not url_prefix:
+        typer.echo(
+            "images as local files: start Label Studio with LABEL_STUDIO_LOCAL_FILES_SERVING_ENABLED=true and "
+            f"LABEL_STUDIO_LOCAL_FILES_DOCUMENT_ROOT={os.path.abspath(root)}"
+        )
+
+
+def golden_import_labelstudio(
+    export: Annotated[str, typer.Argument(metavar="EXPORT.json", help="Label Studio JSON export of the tasks.")],
+    golden: Annotated[str, typer.Option(metavar="DIR", help="The golden folder the tasks were exported from.")],
+) -> None:
+    """Fill a golden set's human_correct from a Label Studio review of its `oval export labelstudio` tasks."""
+    from oval.interchange.labelstudio import import_review
+    from oval.reports.golden import GoldenError
+
+    try:
+        answered, empty = import_review(export, golden)
+    except (GoldenError, OSError) as exc:
+        fail(exc)
+    typer.echo(f"{answered} objects answered from {export}, {empty} still empty -> {golden}")

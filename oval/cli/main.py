@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from oval.cli.interchange import export_app
+from oval.cli.interchange import export_app, golden_import_labelstudio
 from oval.cli.label import label_command, resume_command
 from oval.cli.mix import mix_app, score_command
 from oval.cli.models import models_app
@@ -34,6 +34,7 @@ app.command("resume")(resume_command)
 app.command("status")(status_command)
 app.add_typer(mix_app, name="mix")
 app.command("score")(score_command)
+golden_app.command("import-labelstudio")(golden_import_labelstudio)
 app.add_typer(golden_app, name="golden")
 app.add_typer(report_app, name="report")
 app.add_typer(models_app, name="models")
