@@ -98,7 +98,8 @@ def export_labelstudio(
     if not url_prefix:
         typer.echo(
             "images as local files: start Label Studio with LABEL_STUDIO_LOCAL_FILES_SERVING_ENABLED=true and "
-            f"LABEL_STUDIO_LOCAL_FILES_DOCUMENT_ROOT={os.path.abspath(root)}"
+            f"LABEL_STUDIO_LOCAL_FILES_DOCUMENT_ROOT={os.path.abspath(root)}, and add a local-files storage on "
+            "that folder (or the folder of the images) to the project"
         )
 
 
