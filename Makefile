@@ -38,7 +38,16 @@ $(LS_VENV)/bin/.installed:
 	$(LS_VENV)/bin/pip install 'label-studio==1.23.2' 'sentry-sdk<3'
 	touch $@
 
-install: $(BIN)/.installed $(LS_VENV)/bin/.installed
+# FiftyOne's own COCO importer reads `oval export coco` in the tests. Its database (MongoDB) cannot run here:
+# fiftyone-db downloads it at run time, so the tests use the importer without a database (docs/reports.md).
+FO_VENV ?= .venv-fiftyone
+$(FO_VENV)/bin/.installed:
+	$(PYTHON) -m venv $(FO_VENV)
+	$(FO_VENV)/bin/pip install --upgrade pip
+	$(FO_VENV)/bin/pip install 'fiftyone==1.22.1' 'pycocotools>=2.0.8'
+	touch $@
+
+install: $(BIN)/.installed $(LS_VENV)/bin/.installed $(FO_VENV)/bin/.installed
 
 label: install
 	$(BIN)/oval label $(DATASET) $(LABEL_ARGS)

@@ -286,14 +286,18 @@ def report_view(
     out: Annotated[
         str | None, typer.Option(metavar="FILE", help="HTML file to write; default RUN/reports/view.html.")
     ] = None,
+    image: Annotated[
+        str | None, typer.Option(metavar="IMAGE_ID", help="Draw only this image (its id, as the page shows it).")
+    ] = None,
     allow_partial: Annotated[bool, ALLOW_PARTIAL] = False,
 ) -> None:
-    """A self-contained HTML page: sample images with anchors, labels and reasons, and summary plots."""
+    """A self-contained HTML page to review labels: sample images with boxes, anchors, labels and reasons,
+    filters by verdict, label, dataset and proposer, and summary plots."""
     from oval.reports.view import write_view
 
     banner = check_complete([run], allow_partial)
     try:
-        path = write_view(run, out, images, seed, banner)
+        path = write_view(run, out, images, seed, banner, image)
     except (ReportError, ValueError) as exc:
         fail(exc)
     size = f" ({os.path.getsize(path) // 1024} KiB)" if "://" not in path else ""

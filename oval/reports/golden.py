@@ -100,6 +100,9 @@ def write_golden(folder: str, rows: list[GoldenRow]) -> str:
             values["human_correct"] = "" if row.human_correct is None else str(row.human_correct).lower()
             writer.writerow({k: "" if v is None else v for k, v in values.items()})
     os.replace(tmp, path)
+    from oval.reports.golden_page import write_golden_index
+
+    write_golden_index(folder, rows)  # the page shows the table as it now is
     return path
 
 
@@ -121,13 +124,31 @@ def _allocate(counts: dict[str, int], total: int) -> dict[str, int]:
 
 
 def _draw_overlay(image: np.ndarray, points: list[tuple[int, int, int]]) -> np.ndarray:
-    """Numbered markers at the anchors, in one neutral colour: the overlay must not hint at the judge's verdict."""
+    """Numbered markers at the anchors, in one neutral colour: the overlay must not hint at the judge's verdict.
+    Numbers are white on a black outline (readable on light walls and dark floors) and always inside the
+    picture; sizes follow the image width."""
+    from oval.reports.view import number_position
+
     canvas = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    h, w = canvas.shape[:2]
+    unit = max(1.0, w / 640)
+    font, scale = cv2.FONT_HERSHEY_SIMPLEX, 0.6 * unit
     for x, y, number in points:
-        cv2.circle(canvas, (x, y), 7, (0, 0, 0), -1)
-        cv2.circle(canvas, (x, y), 5, (0, 230, 255), -1)
-        cv2.putText(canvas, str(number), (x + 8, y - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
-        cv2.putText(canvas, str(number), (x + 8, y - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 230, 255), 1, cv2.LINE_AA)
+        cv2.circle(canvas, (x, y), round(7 * unit), (0, 0, 0), -1)
+        cv2.circle(canvas, (x, y), round(5 * unit), (0, 230, 255), -1)
+        (tw, th), _ = cv2.getTextSize(str(number), font, scale, 2)
+        nx, ny = number_position(x, y, w, h, size=max(tw / 2, th))
+        org = (round(nx), round(ny))
+        # The outline is the number drawn in black at small offsets: OpenCV 5 caps the stroke thickness, so a
+        # thick black pass under the white one would not show.
+        r = max(2, round(2 * unit))
+        for dx in range(-r, r + 1):
+            for dy in range(-r, r + 1):
+                if dx * dx + dy * dy <= r * r:
+                    cv2.putText(
+                        canvas, str(number), (org[0] + dx, org[1] + dy), font, scale, (0, 0, 0), 2, cv2.LINE_AA
+                    )
+        cv2.putText(canvas, str(number), org, font, scale, (255, 255, 255), 2, cv2.LINE_AA)
     return canvas
 
 

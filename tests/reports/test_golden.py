@@ -44,6 +44,10 @@ def test_golden_demo_samples_whole_images_with_verdicts_and_overlays(golden, dem
         duckdb.sql(f"select image_id, count(*) from '{demo_run}/annotations/*.parquet' group by 1").fetchall()
     )
     assert all(per_image[i] == sum(r.image_id == i for r in rows) for i in images)
+    # index.html: each overlay embedded beside its rows, every row there with its current verdict.
+    page = (golden / "index.html").read_text()
+    assert page.count('<section id="img-') == 12 and page.count("data:image/jpeg;base64,") == 12
+    assert page.count("<tr><td>") == len(rows) and "default-src 'none'" in page and "<script" not in page
 
 
 def test_export_leaves_verdicts_empty_and_import_reports_every_bad_row(demo_run, tmp_path):
@@ -180,3 +184,20 @@ def test_one_golden_folder_holds_an_interior_and_a_centre_run_of_the_same_images
     (deployed,) = json.loads((golden / "reports" / "judge-ablation.json").read_text())["variants"]
     assert deployed["n"] == report["overall"]["n"]  # no object judged twice or joined to the other run
     assert deployed["balanced_accuracy"] == pytest.approx(report["overall"]["balanced_accuracy"])
+
+
+def test_overlay_numbers_are_white_on_black_and_inside_the_picture():
+    """A marker near the right edge of a white image: its number is drawn left of it, inside, in white with a
+    black outline (readable on light walls), and the marker colour is the same for every object."""
+    import numpy as np
+
+    from oval.reports.golden import _draw_overlay
+
+    image = np.full((480, 640, 3), 255, np.uint8)
+    canvas = _draw_overlay(image, [(636, 4, 17)])
+    bgr = canvas.astype(int)
+    black = (bgr.sum(axis=2) < 60).sum()
+    assert black > 80  # the outline and the marker's ring
+    text = canvas[:, 560:628]  # left of the marker: where the number had to go
+    assert ((text.astype(int).sum(axis=2) < 60).sum()) > 20
+    assert canvas[4, 636].tolist() == [0, 230, 255]  # the marker: one neutral colour (BGR), no verdict hint

@@ -41,9 +41,48 @@ def test_view_is_self_contained_and_escapes_model_text(demo_run, tmp_path):
     result = runner.invoke(app, ["report", "view", str(run_dir), "--images", "24"])
     assert result.exit_code == 0, result.output
     page = (run_dir / "reports" / "view.html").read_text()
-    assert "<script" not in page and "onerror=alert(1)>" not in page
+    assert page.count("<script") == 1 and 'alert("x")</script>' not in page and "onerror=alert(1)>" not in page
     assert "&lt;script&gt;" in page and "http" not in page.replace("http-equiv", "")  # nothing fetched from a network
-    assert page.count('<div class="card">') == 24 and page.count("data:image/jpeg;base64,") == 24
+    assert page.count('<div class="card" id="img-') == 24 and page.count("data:image/jpeg;base64,") == 24
+    # The one inline script (the filters) is allowed by its hash; the policy allows nothing else.
+    import base64
+    import hashlib
+    import re
+
+    (script,) = re.findall(r"<script>(.*?)</script>", page, re.S)
+    digest = base64.b64encode(hashlib.sha256(script.encode()).digest()).decode()
+    assert f"script-src 'sha256-{digest}'" in page and "default-src 'none'" in page
+    for control in ("f-verdict", "f-dataset", "f-proposer", "f-label", "f-boxes"):
+        assert f'id="{control}"' in page
+    # Every drawn object has its box, its number and the data the filters read.
+    drawn = page.count('<g class="obj" data-verdict=')
+    assert drawn == page.count('<rect class="box"') == page.count('<li class="obj"') > 24
+
+
+def test_view_of_one_image_and_an_image_that_is_not_in_the_run(demo_run, tmp_path):
+    import duckdb
+
+    ((image_id, n),) = duckdb.sql(
+        f"select image_id, count(*) from '{demo_run}/annotations/*.parquet' group by 1 order by 2 desc limit 1"
+    ).fetchall()
+    out = tmp_path / "one.html"
+    result = runner.invoke(app, ["report", "view", str(demo_run), "--image", image_id, "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    page = out.read_text()
+    assert page.count('<div class="card" id="img-') == 1 and f'id="img-{image_id}"' in page
+    assert page.count('<li class="obj"') == n
+    result = runner.invoke(app, ["report", "view", str(demo_run), "--image", "nope", "--out", str(out)])
+    assert result.exit_code == 2 and "--image nope: no object of" in result.output
+
+
+def test_anchor_numbers_stay_inside_the_picture():
+    from oval.reports.view import number_position
+
+    w, h, size = 480, 360, 12
+    for x, y in [(2, 2), (478, 2), (2, 358), (478, 358), (240, 180), (470, 100)]:
+        nx, ny = number_position(x, y, w, h, size)
+        assert 0 < nx and nx + 2 * size <= w and ny - size >= 0 and ny <= h, (x, y, nx, ny)
+    assert number_position(240, 180, w, h, size) == (248, 174)  # away from the edges: up and right
 
 
 def test_the_view_of_a_folder_that_is_not_a_run_says_so(tmp_path):
