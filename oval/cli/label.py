@@ -12,6 +12,7 @@ from rich.table import Table
 from oval.cli.help import described
 from oval.config import RunConfig, build_config, load_models_config
 from oval.datasets import DatasetError, resolve_root
+from oval.home import default_path
 from oval.pipeline.run import label, load_run
 from oval.pipeline.summary import RunSummary
 from oval.pipeline.worker import MACHINE_ERRNOS, machine_fault, parse_fault
@@ -104,7 +105,7 @@ def label_command(
                 "dataset": dataset,
                 "proposer": proposer,
                 "root": resolve_root(dataset, root),
-                "run_dir": run_dir or f"runs/{dataset}-{proposer}",
+                "run_dir": run_dir or default_path(f"runs/{dataset}-{proposer}"),
                 "limit": limit,
                 "frame_step": frame_step,
                 "min_travel": min_travel,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import typer
 
 from oval.cli.interchange import export_app, golden_import_labelstudio
@@ -45,23 +47,33 @@ app.add_typer(export_app, name="export")
 def datasets_command() -> None:
     """List the dataset readers, the layout each expects, and where it looks for its root."""
     from oval.datasets import DEFAULT_ROOTS, READERS
+    from oval.home import default_path
     from oval.datasets.exclusions import shipped
 
     for name, reader in sorted(READERS.items()):
-        default = DEFAULT_ROOTS.get(name, "(none)")
+        default = default_path(DEFAULT_ROOTS[name]) if name in DEFAULT_ROOTS else "(none)"
         excluded = f"; {len(shipped(name))} evaluation scene patterns excluded" if shipped(name) else ""
         typer.echo(f"{name:<13}{reader.layout}\n{'':13}root: --root, ${reader.root_env}, default {default}{excluded}")
 
 
 @app.command("check-models")
 def check_models_command(
-    config: str = typer.Option(
-        "configs/models.example.yaml", metavar="FILE", help="Models config file (YAML or JSON)."
+    config: str | None = typer.Option(
+        None,
+        metavar="FILE",
+        help="Models config file (YAML or JSON). Default: configs/models.example.yaml (under OVAL_HOME if set).",
     ),
 ) -> None:
     """Validate each ONNX model's signature and ping each endpoint with a tiny request."""
     from oval.adapters.real.check import check_models
     from oval.config import ModelsConfig, load_models_config
+    from oval.home import default_path, missing_default
+
+    if config is None:
+        config = default_path("configs/models.example.yaml")
+        if not os.path.exists(config):
+            typer.echo(f"error: {missing_default('configs/models.example.yaml', '--config FILE')}", err=True)
+            raise typer.Exit(2)
 
     try:
         models = ModelsConfig.model_validate(load_models_config(config))

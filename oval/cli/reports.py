@@ -11,6 +11,7 @@ from rich.console import Console
 from rich.table import Table
 
 from oval.cli.errors import fail
+from oval.home import default_path, missing_default
 from oval.reports.agreement import (
     INTERVALS_NOTE,
     AgreementReport,
@@ -26,7 +27,7 @@ from oval.reports.runs import PartialRun, ReportError, one_snapshot, require_com
 golden_app = typer.Typer(help="Golden sets: human verdicts to measure the judge against.", no_args_is_help=True)
 report_app = typer.Typer(help="Reports over runs and golden sets, computed with DuckDB.", no_args_is_help=True)
 
-DEMO_RUNS = ["runs/demo-sparse", "runs/demo-dense"]
+DEMO_RUNS = ["runs/demo-sparse", "runs/demo-dense"]  # under OVAL_HOME when set
 
 
 @golden_app.callback()
@@ -118,7 +119,9 @@ def golden_export(
 
 @golden_app.command("demo")
 def golden_demo(
-    out: Annotated[str, typer.Option(metavar="DIR", help="Golden folder to write.")] = "golden/demo",
+    out: Annotated[
+        str | None, typer.Option(metavar="DIR", help="Golden folder to write. Default: golden/demo.")
+    ] = None,
     runs: Annotated[
         list[str] | None,
         typer.Option("--run", metavar="RUN", help="Demo runs to sample (default: runs/demo-sparse, runs/demo-dense)."),
@@ -129,9 +132,10 @@ def golden_demo(
     """The demo's golden set: "human" verdicts read off the demo's ground truth."""
     from oval.reports.golden import demo_golden
 
-    runs = runs or [r for r in DEMO_RUNS if os.path.isdir(r)]
+    out = out or default_path("golden/demo")
+    runs = runs or [default_path(r) for r in DEMO_RUNS if os.path.isdir(default_path(r))]
     if not runs:
-        fail(ReportError("no demo runs found: run `make label` (and `make label PROPOSER=dense`) first"))
+        fail(ReportError(missing_default("runs/demo-sparse", "--run RUN (run `make label` first)")))
     try:
         rows = demo_golden(runs, out, images, seed)
     except (ReportError, ValueError, FileNotFoundError) as exc:
@@ -168,7 +172,9 @@ def report_golden(
 
 @report_app.command("judge-ablation")
 def report_judge_ablation(
-    golden: Annotated[str, typer.Option(metavar="DIR", help="Golden folder with human verdicts.")] = "golden/demo",
+    golden: Annotated[
+        str | None, typer.Option(metavar="DIR", help="Golden folder with human verdicts. Default: golden/demo.")
+    ] = None,
     variants: Annotated[
         str | None, typer.Option(metavar="NAMES", help="Comma-separated variants (default: all); see the README.")
     ] = None,
@@ -204,6 +210,10 @@ def report_judge_ablation(
     )
     from oval.config import ModelsConfig, load_models_config
 
+    if golden is None:
+        golden = default_path("golden/demo")
+        if not os.path.isdir(golden):
+            fail(ReportError(missing_default("golden/demo", "--golden DIR (or run `make golden-demo`)")))
     if adapters not in ("fake", "real"):
         fail(ValueError(f"--adapters {adapters!r}: choose fake or real"))
     names = [v.strip() for v in variants.split(",") if v.strip()] if variants else list(VARIANTS)

@@ -12,6 +12,7 @@ from oval.datasets.manifest import ManifestReader
 from oval.datasets.nuscenes import NuImagesReader, NuScenesReader
 from oval.datasets.rendered import GRANDTOUR, HM3D, MATTERPORT3D, NAVILA, ODIN, SUNRGBD
 from oval.datasets.scannet import ScanNetReader
+from oval.home import default_path
 
 READERS: dict[str, type] = {
     r.name: r
@@ -31,7 +32,7 @@ READERS: dict[str, type] = {
         GRANDTOUR,
     )
 }
-DEFAULT_ROOTS = {"demo": "data/demo"}
+DEFAULT_ROOTS = {"demo": "data/demo"}  # under OVAL_HOME when it is set (oval/home.py)
 
 
 def get_reader(name: str) -> DatasetReader:
@@ -49,7 +50,8 @@ def image_root(name: str, root: str) -> str:
 def resolve_root(name: str, root: str | None) -> str:
     """--root, else the reader's environment variable, else its default; a clear error says what to set."""
     reader = get_reader(name)
-    chosen = root or os.environ.get(reader.root_env) or DEFAULT_ROOTS.get(name)
+    default = DEFAULT_ROOTS.get(name)
+    chosen = root or os.environ.get(reader.root_env) or (default_path(default) if default else None)
     if not chosen:
         raise DatasetError(f"dataset {name!r}: no data root; pass --root DIR or set {reader.root_env}")
     return chosen

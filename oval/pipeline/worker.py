@@ -99,6 +99,13 @@ def _keep(table: pa.Table, column: str, values: set[str]) -> pa.Table:
     return table.filter(pc.is_in(table.column(column), pa.array(sorted(values), pa.string())))
 
 
+def _with_metadata(table: pa.Table, extra: dict[str, str]) -> pa.Table:
+    if not extra:
+        return table
+    merged = {**(table.schema.metadata or {}), **{k.encode(): v.encode() for k, v in extra.items()}}
+    return table.replace_schema_metadata(merged)
+
+
 def _order(records: list[str]) -> dict[str, int]:
     order: dict[str, int] = {}
     for i, key in enumerate(records):
@@ -282,7 +289,10 @@ class ShardWorker:
             table,
             shard_id,
             fps[table],
-            {data_rel: to_table(stage.output_model, rows), errors_rel: to_table(ErrorRow, errors)},
+            {
+                data_rel: _with_metadata(to_table(stage.output_model, rows), stage.file_metadata()),
+                errors_rel: to_table(ErrorRow, errors),
+            },
             stats,
             inputs=state.inputs,
             lineage=lineage,

@@ -18,6 +18,17 @@ class AnnotateStage(Stage):
     version = 2  # 2: mask bounding boxes
     retry_scope = "shard"
 
+    def file_metadata(self) -> dict[str, str]:
+        # `image_path` is relative to the dataset root: each annotations file names it, so a tool that reads
+        # the table folder alone (polars, datasets, DuckDB's parquet_kv_metadata) can find the images.
+        from oval.datasets import image_root
+
+        return {
+            "oval.dataset": self.run.dataset,
+            "oval.dataset_root": self.run.root,
+            "oval.image_root": image_root(self.run.dataset, self.run.root),
+        }
+
     def shard_stats(self, rows: list[dict[str, Any]]) -> dict[str, int]:
         """Verdicts and labeled images too, so the end-of-run summary is read from the markers alone."""
         verdicts = Counter(r["verdict"] for r in rows)

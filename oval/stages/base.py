@@ -99,6 +99,10 @@ class Stage(ABC):
     def process(self, batch: ShardBatch) -> ShardResult:
         """Compute the stage's rows for one shard."""
 
+    def file_metadata(self) -> dict[str, str]:
+        """Key-value metadata written into each output Parquet file's schema (readers of the files see it)."""
+        return {}
+
     def shard_stats(self, rows: list[dict[str, Any]]) -> dict[str, int]:
         """Counters of a whole shard, computed from all its rows (after a delta too, so nothing is counted
         twice); the worker records them in the shard's marker. Every stage's rows are objects."""

@@ -126,6 +126,41 @@ def test_resuming_into_a_run_of_another_proposer_is_refused(sparse_run, demo_roo
     assert "proposer: 'sparse' -> 'dense'" in result.output and "run.json" in result.output
 
 
+def test_each_annotations_file_names_its_dataset_root(sparse_run, demo_root):
+    """image_path is relative to the dataset root, so the table folder alone says where the images are."""
+    import os
+
+    import pyarrow.parquet as pq
+
+    run_dir, _ = sparse_run
+    for path in sorted((run_dir / "annotations").glob("*.parquet")):
+        meta = pq.read_schema(path).metadata
+        assert meta[b"oval.dataset"] == b"demo" and meta[b"oval.dataset_root"].decode() == demo_root
+        root = meta[b"oval.image_root"].decode()
+        for rel in pq.read_table(path, columns=["image_path"]).column("image_path").to_pylist():
+            assert os.path.isfile(os.path.join(root, rel))
+    kv = duckdb.sql(
+        f"select value from parquet_kv_metadata('{run_dir}/annotations/*.parquet') where key = 'oval.dataset_root'"
+    ).fetchall()
+    assert {v.decode() for (v,) in kv} == {demo_root}
+
+
+def test_defaults_live_under_oval_home_and_a_missing_one_says_where_it_looked(tmp_path, monkeypatch):
+    monkeypatch.setenv("OVAL_HOME", str(tmp_path / "project"))
+    result = runner.invoke(app, ["check-models"])
+    assert result.exit_code == 2
+    assert f"{tmp_path / 'project'}/configs/models.example.yaml: not found under OVAL_HOME=" in result.output
+    result = runner.invoke(app, ["report", "judge-ablation"])
+    assert result.exit_code == 2 and "golden/demo: not found under OVAL_HOME=" in result.output
+    from oval.datasets import resolve_root
+    from oval.home import default_path
+
+    assert resolve_root("demo", None) == str(tmp_path / "project" / "data" / "demo")
+    assert default_path("runs/demo-sparse") == str(tmp_path / "project" / "runs" / "demo-sparse")
+    monkeypatch.delenv("OVAL_HOME")
+    assert resolve_root("demo", None) == "data/demo"  # relative to where the command runs, as printed
+
+
 def test_unknown_dataset_and_missing_root_are_one_line_errors(tmp_path):
     result = runner.invoke(app, ["label", "nosuch", "--run-dir", str(tmp_path / "x")])
     assert result.exit_code == 2 and "unknown dataset 'nosuch'" in result.output
