@@ -47,8 +47,8 @@ app.add_typer(export_app, name="export")
 def datasets_command() -> None:
     """List the dataset readers, the layout each expects, and where it looks for its root."""
     from oval.datasets import DEFAULT_ROOTS, READERS
-    from oval.home import default_path
     from oval.datasets.exclusions import shipped
+    from oval.home import default_path
 
     for name, reader in sorted(READERS.items()):
         default = default_path(DEFAULT_ROOTS[name]) if name in DEFAULT_ROOTS else "(none)"
