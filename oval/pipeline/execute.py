@@ -57,10 +57,18 @@ class _StageActor:
     machine faults and fenced commits travel with the row to the driver, which reports them once."""
 
     def __init__(
-        self, stage_name: str, run_json: str, fingerprints: dict[str, str], retry_failed: bool, epoch: int | None
+        self,
+        stage_name: str,
+        run_json: str,
+        fingerprints: dict[str, str],
+        retry_failed: bool,
+        epoch: int | None,
+        board: Any = None,
     ) -> None:
         run = RunConfig.model_validate_json(run_json)
         self.worker = ShardWorker(stage_name, run, fingerprints, retry_failed, epoch)
+        if board is not None:  # fire and forget: the driver reads the board, the worker never waits on it
+            self.worker.on_commit = lambda table, shard_id, stats: board.committed.remote(table, shard_id, stats)
 
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, Any]:
         problems = []
@@ -112,6 +120,7 @@ def run_stages(
     shard_ids: list[int],
     retry_failed: bool = False,
     epoch: int | None = None,
+    progress: Any = None,
 ) -> list[str]:
     """Run `stage_names` in order over `shard_ids` on Ray; returns when every shard went through all, with
     the machine faults and fenced commits met on the way ('fault: ...' / 'fenced: ...', one per line).
@@ -121,10 +130,17 @@ def run_stages(
     max_restarts=-1 and max_task_retries=-1, which tests/pipeline/test_faults.py relies on); the commit
     protocol makes the second attempt rewrite the same files.
     """
+    import ray
     import ray.data
+
+    from oval.pipeline.board import ProgressBoard
 
     init_ray(run.ray_address)
     quiet_data_context()
+    board = None
+    if progress is not None:  # `progress.attach(fetch)`: the live display reads the workers' commit events
+        board = ray.remote(num_cpus=0)(ProgressBoard).remote()
+        progress.attach(lambda cursor: ray.get(board.since.remote(cursor)))
     rows = [{"shard_id": s, "problems": ""} for s in shard_ids]
     ds = ray.data.from_items(rows, override_num_blocks=max(1, len(shard_ids)))
     run_json = run.model_dump_json()
@@ -138,6 +154,7 @@ def run_stages(
                 "fingerprints": fingerprints,
                 "retry_failed": retry_failed,
                 "epoch": epoch,
+                "board": board,
             },
             batch_size=1,
             compute=ray.data.ActorPoolStrategy(size=res.concurrency),
@@ -145,6 +162,10 @@ def run_stages(
             num_gpus=res.num_gpus or None,
         )
     problems = []
-    for row in ds.iter_rows():
-        problems += [line for line in str(row["problems"]).splitlines() if line]
+    try:
+        for row in ds.iter_rows():
+            problems += [line for line in str(row["problems"]).splitlines() if line]
+    finally:
+        if progress is not None:
+            progress.detach()
     return problems

@@ -408,7 +408,9 @@ def label(
                         if console.file is sys.stderr
                         else console
                     )
-                    with MarkerProgress(store, tables, fingerprints, shard_ids, live, work.shards_to_run):
+                    with MarkerProgress(
+                        store, tables, fingerprints, shard_ids, live, work.shards_to_run, events=True
+                    ) as progress:
                         problems = run_stages(
                             run,
                             fingerprints,
@@ -416,6 +418,7 @@ def label(
                             work.shards_to_run,
                             retry_failed or failed_only,
                             epoch,
+                            progress,
                         )
             if work.stages_to_run:  # the workers changed the run: a new snapshot for the summary
                 markers = Markers.listed(store)

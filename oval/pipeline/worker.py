@@ -13,6 +13,7 @@ import logging
 import time
 import traceback
 from collections import Counter
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -134,6 +135,8 @@ class ShardWorker:
         self.stage: Stage = STAGES_BY_NAME[stage_name](run)
         self.adapters = build_adapters(self.stage.adapter_kinds, run)
         self.stage.setup(self.adapters)
+        # Told of every commit (the live progress board, when the driver has one); never fails a shard.
+        self.on_commit: Callable[[str, int, dict[str, Any]], None] | None = None
 
     def _images(
         self, frames: list[dict[str, Any]], wanted: set[str] | None
@@ -298,6 +301,11 @@ class ShardWorker:
             lineage=lineage,
             epoch=self.epoch,
         )
+        if self.on_commit is not None:
+            try:
+                self.on_commit(table, shard_id, stats)
+            except Exception as exc:  # progress is a convenience: the commit above is what counts
+                log.warning("could not post progress for %s shard %d: %s", table, shard_id, exc)
 
     @staticmethod
     def _stats(

@@ -60,3 +60,43 @@ def test_progress_is_plain_lines_when_stderr_is_not_a_terminal(demo_root, tmp_pa
     assert not ANSI.search(result.stderr), "escape codes in a log"
     lines = [line for line in result.stderr.splitlines() if line.startswith("annotate ")]
     assert lines and re.match(r"annotate\s+6/6 shards\s+\d+ rows\s+0 fail\s+\d+ acc\s+\d+ rej", lines[-1]), lines
+
+
+def test_live_progress_reads_the_workers_commit_events_not_the_markers(ray_session, demo_root, tmp_path, monkeypatch):
+    """While a run works, each poll reads only the commits posted since the last one (O(new events)); the
+    markers are listed once before the run and once after it, however long it takes."""
+    from typer.testing import CliRunner
+
+    from oval.cli.main import app
+    from oval.pipeline import progress as progress_module
+    from oval.rundir.view import Markers
+
+    refreshed, fetched = [], []
+    original_refresh = Markers.refresh
+
+    def counting_refresh(self, table):
+        refreshed.append(table)
+        return original_refresh(self, table)
+
+    original_attach = progress_module.MarkerProgress.attach
+
+    def counting_attach(self, fetch):
+        def spy(cursor):
+            events, nxt = fetch(cursor)
+            fetched.extend(events)
+            return events, nxt
+
+        original_attach(self, spy)
+
+    monkeypatch.setattr(Markers, "refresh", counting_refresh)
+    monkeypatch.setattr(progress_module.MarkerProgress, "attach", counting_attach)
+    args = ["label", "demo", "--root", demo_root, "--run-dir", str(tmp_path / "run"), "--limit", "24"]
+    result = CliRunner().invoke(app, [*args, "--shard-size", "4"])
+    assert result.exit_code == 0, result.output
+    tables = 6
+    assert len(refreshed) == 2 * tables, len(refreshed)  # the listing before and the one after, nothing between
+    # Every commit of this run reached the board: 6 shards x 6 stages, each once.
+    assert sorted({(t, s) for t, s, _ in fetched}) == sorted(
+        (t, s) for t in ("proposals", "objects", "descriptions", "judgments", "pools", "annotations") for s in range(6)
+    )
+    assert "0 failed" in result.output
