@@ -39,7 +39,7 @@ class MarkerProgress:
         shard_ids: list[int],
         console: Console,
         to_run: list[int] | None = None,
-        interval: float = 1.0,
+        interval: float = 2.0,
         plain_every: float = 10.0,
         events: bool = False,
     ) -> None:
