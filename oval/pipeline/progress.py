@@ -53,8 +53,9 @@ class MarkerProgress:
         self.since = time.time()
         self.done: dict[str, dict[int, dict[str, Any]]] = {t: {} for t in tables}
         self.totals: dict[str, dict[str, int]] = {t: dict.fromkeys(COUNTED, 0) for t in tables}
-        # One listed snapshot for the whole run: each poll re-lists `_commits/<table>/` and reads only the
-        # markers that appeared or changed since the last poll (on S3, unchanged ones come from the index).
+        # One listed snapshot for the whole run, listed at its start and its end (and at every poll when no
+        # board is attached): a listing reads only the markers that appeared or changed since the last one
+        # (on S3, unchanged ones come from the index).
         self.markers = Markers.listed(store)
         self._wanted = set(shard_ids)
         self._stop = threading.Event()
