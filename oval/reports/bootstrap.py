@@ -18,21 +18,13 @@ from typing import Any
 import duckdb
 import numpy as np
 
+from oval.reports.metrics import METRICS
+
 RESAMPLES = 1000
 SEED = 0
 LEVEL = 0.95
 COUNTS = ("tp", "fp", "tn", "fn", "n_all", "good_all")
-INTERVAL_METRICS = (
-    "agreement",
-    "kappa",
-    "mcc",
-    "balanced_accuracy",
-    "recall_bad",
-    "recall_good",
-    "precision_kept",
-    "label_accuracy",
-    "coverage",
-)
+INTERVAL_METRICS = tuple(m for m in METRICS if m != "n")  # a count has no interval
 
 
 def _ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:

@@ -227,12 +227,10 @@ def view_report(
     run_dir: str, images: int = 24, seed: int = 0, banner: str | None = None, image_id: str | None = None
 ) -> str:
     """The HTML page as a string: `images` sampled images, or only `image_id`."""
+    from oval.interchange.objects import dataset_root
+
     meta = run_meta(run_dir)
-    if not meta:
-        raise ReportError(f"{run_dir}: not an OVAL run directory (no run.json); `oval label` makes one")
-    root = meta.get("config", {}).get("root")
-    if not root:
-        raise ReportError(f"{run_dir}/run.json: no dataset root recorded; cannot draw its images")
+    root = dataset_root(run_dir)  # names a folder that is not a run, or a run with no root recorded
     con = report_connection(run_dir, root)
     files = table_files(run_dir, "annotations")
     cursor = con.execute(
