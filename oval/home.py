@@ -26,7 +26,7 @@ def default_path(rel: str) -> str:
 def missing_default(rel: str, what: str) -> str:
     """The error for a default that is not there, saying where it looked and what to pass instead."""
     where = os.environ.get(ENV)
-    place = f"{ENV}={where}" if where else f"the current directory ({os.getcwd()}; {ENV} is not set)"
+    place = f"{ENV}={where}" if where else f"the current directory ({ENV} is not set)"
     return f"{default_path(rel)}: not found under {place}; pass {what}, or set {ENV} to the project folder"
 
 

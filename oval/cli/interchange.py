@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from typing import Annotated
 
 import typer
@@ -20,6 +21,20 @@ VERDICTS = Annotated[
         help="Which objects: the accepted ones (default), one other verdict, or all (negatives included).",
     ),
 ]
+
+
+def _shown(path: str) -> str:
+    """A folder as a user should see it: relative to where the command runs when it is under it."""
+    if "://" in path:
+        return path
+    rel = os.path.relpath(os.path.abspath(path))
+    return path if rel.startswith("..") else rel
+
+
+def _env_path(path: str) -> str:
+    """An absolute folder for an environment variable, written `$PWD/...` when it is under the current one."""
+    shown = _shown(path)
+    return shown if os.path.isabs(shown) else f"$PWD/{shown}"
 
 
 def _verdicts(value: str) -> tuple[str, ...] | None:
@@ -56,7 +71,7 @@ def export_coco(
         fail(exc)
     typer.echo(
         f"{len(document['annotations'])} objects on {len(document['images'])} images, "
-        f"{len(document['categories'])} categories -> {path} (file_name relative to {found.image_root})"
+        f"{len(document['categories'])} categories -> {path} (file_name relative to {_shown(found.image_root)})"
     )
 
 
@@ -76,8 +91,6 @@ def export_labelstudio(
 ) -> None:
     """Label Studio tasks with OVAL's objects as predictions (anchor keypoints with label, description,
     verdict and reason per region), and the labeling config to create the project with."""
-    import os
-
     from oval.interchange.labelstudio import golden_tasks, run_tasks, write_project
     from oval.interchange.objects import read_objects
     from oval.reports.golden import GOLDEN_CSV, GOLDEN_PARQUET, GoldenError
@@ -98,7 +111,7 @@ def export_labelstudio(
     if not url_prefix:
         typer.echo(
             "images as local files: start Label Studio with LABEL_STUDIO_LOCAL_FILES_SERVING_ENABLED=true and "
-            f"LABEL_STUDIO_LOCAL_FILES_DOCUMENT_ROOT={os.path.abspath(root)}, and add a local-files storage on "
+            f'LABEL_STUDIO_LOCAL_FILES_DOCUMENT_ROOT="{_env_path(root)}", and add a local-files storage on '
             "that folder (or the folder of the images) to the project"
         )
 
