@@ -263,8 +263,8 @@ class CaptionerEndpointConfig(EndpointConfig):
         default=2,
         ge=1,
         description=(
-            "Threads per worker encoding request images while earlier requests are in flight (OpenCV releases "
-            "the GIL); give the describe workers as many CPUs (resources.describe.num_cpus)."
+            "Threads per worker encoding request images while earlier requests are in flight (the PNG encoder "
+            "releases the GIL); give the describe workers as many CPUs (resources.describe.num_cpus)."
         ),
     )
 

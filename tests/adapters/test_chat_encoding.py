@@ -4,10 +4,9 @@ import base64
 import io
 
 import numpy as np
-import pytest
 from PIL import Image
 
-from oval.adapters.real.chat import png_bytes, png_data_url
+from oval.adapters.real.chat import png_data_url
 
 
 def _frame(h: int = 968, w: int = 1296) -> np.ndarray:
@@ -24,12 +23,3 @@ def test_an_rgba_png_decodes_to_the_same_pixels_and_mask_as_pil_reads_it():
     decoded = Image.open(io.BytesIO(base64.b64decode(url.split(",", 1)[1])))
     assert url.startswith("data:image/png;base64,") and decoded.mode == "RGBA"  # what DAM's server asserts
     assert np.array_equal(np.asarray(decoded), rgba)
-
-
-def test_an_rgb_png_is_lossless_and_bad_arrays_are_refused():
-    image = _frame(31, 17)
-    assert np.array_equal(np.asarray(Image.open(io.BytesIO(png_bytes(image)))), image)
-    with pytest.raises(ValueError, match=r"needs an HxWx3 or HxWx4 uint8 array, got \(4, 4\) uint8"):
-        png_bytes(np.zeros((4, 4), np.uint8))
-    with pytest.raises(ValueError, match="float32"):
-        png_bytes(np.zeros((4, 4, 3), np.float32))

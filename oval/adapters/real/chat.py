@@ -19,50 +19,23 @@ import os
 import random
 import threading
 from collections.abc import Callable
-from typing import Any, Literal, TypeVar
+from typing import Any, TypeVar
 
-import cv2
 import numpy as np
 from PIL import Image
 from pydantic import BaseModel, SecretStr, ValidationError
 
 from oval.adapters.base import ModelError
+from oval.adapters.real.png import encode_png
 from oval.adapters.retry import PermanentModelError, TransientModelError, call_with_retries_async
 from oval.config import EndpointConfig, RetryConfig
 
 T = TypeVar("T")
 
 
-# zlib level 1, Huffman coding only, every row with PNG's "average" filter: still lossless. The encoder's
-# default tries all five filters on every row and keeps the best, which was half of its time; one fixed
-# filter costs 1% in size on photo-like frames (2.58 against 2.55 MB at 1296x968) and 44% less CPU
-# (60 against 107 ms; 14 against 22 ms at 640x480). Measured side by side by `make bench` part `encode`.
-_PNG_FLAGS = [
-    cv2.IMWRITE_PNG_COMPRESSION,
-    1,
-    cv2.IMWRITE_PNG_STRATEGY,
-    cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,
-    cv2.IMWRITE_PNG_FILTER,
-    cv2.IMWRITE_PNG_FILTER_AVG,
-]
-
-
-def png_bytes(image: np.ndarray, order: Literal["RGB", "BGR"] = "RGB") -> bytes:
-    """A lossless PNG of an HxWx3 or HxWx4 uint8 array, encoded by OpenCV (which releases the GIL); `order`
-    is "RGB" (RGB or RGBA) or "BGR" (BGR or BGRA as OpenCV holds them, encoded without a conversion)."""
-    if image.ndim != 3 or image.shape[2] not in (3, 4) or image.dtype != np.uint8:
-        raise ValueError(f"png_bytes needs an HxWx3 or HxWx4 uint8 array, got {image.shape} {image.dtype}")
-    if order == "RGB":
-        image = cv2.cvtColor(image, cv2.COLOR_RGBA2BGRA if image.shape[2] == 4 else cv2.COLOR_RGB2BGR)
-    ok, encoded = cv2.imencode(".png", image, _PNG_FLAGS)
-    if not ok:
-        raise ValueError(f"OpenCV could not encode a {image.shape} image as PNG")
-    return encoded.tobytes()
-
-
-def png_data_url(image: np.ndarray, order: Literal["RGB", "BGR"] = "RGB") -> str:
-    """A PNG data URL of an RGB(A) or BGR(A) uint8 array (lossless: DAM reads the mask from the alpha)."""
-    return "data:image/png;base64," + base64.b64encode(png_bytes(image, order)).decode()
+def png_data_url(image: np.ndarray) -> str:
+    """A PNG data URL of an RGB(A) uint8 array (lossless: DAM reads the mask from the alpha)."""
+    return "data:image/png;base64," + base64.b64encode(encode_png(image)).decode()
 
 
 def jpeg_data_url(image: np.ndarray, quality: int = 92) -> str:
@@ -276,7 +249,6 @@ __all__ = [
     "TransientModelError",
     "jpeg_data_url",
     "json_schema_format",
-    "png_bytes",
     "png_data_url",
     "user_message",
 ]

@@ -61,9 +61,10 @@ def request_image_url(image: np.ndarray, mask: np.ndarray, view_size: int | None
     from oval.adapters.real.chat import png_data_url
 
     image, mask = dam_view(image, mask, view_size)
-    bgra = cv2.cvtColor(image, cv2.COLOR_RGB2BGRA)  # one pass to OpenCV's order, alpha then set in place
-    bgra[..., 3] = mask.view(np.uint8) * 255 if mask.dtype == bool else np.where(mask, 255, 0)
-    return png_data_url(bgra, order="BGR")
+    rgba = np.empty((*mask.shape, 4), np.uint8)
+    rgba[..., :3] = image
+    rgba[..., 3] = mask.view(np.uint8) * 255 if mask.dtype == bool else np.where(mask, 255, 0)
+    return png_data_url(rgba)
 
 
 __all__ = ["MIN_BOX", "dam_view", "focal_crop", "request_image_url", "view_scale"]
