@@ -287,6 +287,14 @@ class StageResources(_Config):
     judge: Resources = Field(default_factory=Resources, description="Workers of the judge stage.")
     pools: Resources = Field(default_factory=Resources, description="Workers of the pools stage.")
     annotate: Resources = Field(default_factory=Resources, description="Workers that assemble the annotations table.")
+    fuse: list[Literal["anchor", "describe", "judge", "pools", "annotate"]] = Field(
+        default_factory=list,
+        description="Stages that run in the workers of the stage before them instead of in workers of their own, "
+        "each shard through one stage after the other (e.g. [anchor, judge, pools, annotate]: three worker "
+        "pools instead of six). Fused stages that need pixels share one decode of each image (describe and "
+        "judge), and a run starts fewer Ray actors. A fused stage's own resources are not used: leave them "
+        "unset, and size the pool it joins for both stages' work.",
+    )
 
     @model_validator(mode="after")
     def _threads_only_where_safe(self) -> StageResources:
@@ -298,7 +306,27 @@ class StageResources(_Config):
                     f"{name}.shards_in_flight is {getattr(self, name).shards_in_flight}: only describe and judge "
                     "work on several shards at once"
                 )
+        for name in self.fuse:
+            if getattr(self, name) != Resources():
+                raise ValueError(
+                    f"{name} is fused into the workers of {self.pool_of(name)}, so its own resources are not used: "
+                    f"remove resources.{name}, or {name} from resources.fuse"
+                )
+            if name in ("pools", "annotate") and getattr(self, self.pool_of(name)).shards_in_flight != 1:
+                raise ValueError(
+                    f"{name} is fused into {self.pool_of(name)}, whose workers take several shards at once: "
+                    f"{name} works on one shard at a time"
+                )
         return self
+
+    def pool_of(self, stage: str) -> str:
+        """The stage whose workers run `stage`: the nearest stage before it that is not fused (itself if it is
+        not fused)."""
+        order = [name for name in type(self).model_fields if name != "fuse"]  # the stages, in pipeline order
+        i = order.index(stage)
+        while order[i] in self.fuse:
+            i -= 1
+        return order[i]
 
 
 class RunConfig(_Config):

@@ -51,14 +51,16 @@ def init_ray(address: str | None) -> None:
 
 
 class _StageActor:
-    """Ray Data callable class: builds the stage and its adapters once per actor.
+    """Ray Data callable class: builds its stages and their adapters once per actor.
 
-    Each row is a shard id and the problems met on it so far (`problems`, one line each, newline-joined):
-    machine faults and fenced commits travel with the row to the driver, which reports them once."""
+    An actor runs one stage, or several fused ones (`resources.fuse`) shard by shard, one after the other,
+    sharing the shard's decoded images. Each row is a shard id and the problems met on it so far
+    (`problems`, one line each, newline-joined): machine faults and fenced commits travel with the row to
+    the driver, which reports them once."""
 
     def __init__(
         self,
-        stage_name: str,
+        stage_names: list[str],
         run_json: str,
         fingerprints: dict[str, str],
         retry_failed: bool,
@@ -66,20 +68,38 @@ class _StageActor:
         board: Any = None,
     ) -> None:
         run = RunConfig.model_validate_json(run_json)
-        self.worker = ShardWorker(stage_name, run, fingerprints, retry_failed, epoch)
+        self.workers = [ShardWorker(name, run, fingerprints, retry_failed, epoch) for name in stage_names]
         if board is not None:  # fire and forget: the driver reads the board, the worker never waits on it
-            self.worker.on_commit = lambda table, shard_id, stats: board.committed.remote(table, shard_id, stats)
-            self.worker.on_progress = lambda table, shard_id, done, total: board.progress.remote(
-                table, shard_id, done, total
-            )
+            for worker in self.workers:
+                worker.on_commit = lambda table, shard_id, stats: board.committed.remote(table, shard_id, stats)
+                worker.on_progress = lambda table, shard_id, done, total: board.progress.remote(
+                    table, shard_id, done, total
+                )
 
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, Any]:
         problems = []
         for shard_id, before in zip(batch["shard_id"], batch["problems"], strict=True):
-            outcome = self.worker.run_shard(int(shard_id))
-            line = {"fault": outcome.get("fault"), "fenced": outcome["reason"]}.get(outcome["action"])
-            problems.append("\n".join(p for p in (str(before), f"{outcome['action']}: {line}" if line else "") if p))
+            lines = [str(before)] if before else []
+            images: dict[str, Any] = {}  # this shard's decoded images, shared by the fused stages
+            for worker in self.workers:
+                outcome = worker.run_shard(int(shard_id), images if len(self.workers) > 1 else None)
+                line = {"fault": outcome.get("fault"), "fenced": outcome["reason"]}.get(outcome["action"])
+                if line:
+                    lines.append(f"{outcome['action']}: {line}")
+            problems.append("\n".join(lines))
         return {"shard_id": batch["shard_id"], "problems": np.array(problems, dtype=object)}
+
+
+def stage_pools(run: RunConfig, stage_names: list[str]) -> list[list[str]]:
+    """`stage_names` (in pipeline order) grouped into the worker pools that run them: a fused stage joins the
+    pool before it (`resources.fuse`); a run that starts at a fused stage gives it the pool it joins."""
+    pools: list[list[str]] = []
+    for name in stage_names:
+        if pools and run.resources.pool_of(name) == run.resources.pool_of(pools[-1][0]):
+            pools[-1].append(name)
+        else:
+            pools.append([name])
+    return pools
 
 
 def quiet_data_context() -> None:
@@ -135,12 +155,12 @@ def run_stages(
     rows = [{"shard_id": s, "problems": ""} for s in shard_ids]
     ds = ray.data.from_items(rows, override_num_blocks=max(1, len(shard_ids)))
     run_json = run.model_dump_json()
-    for name in stage_names:
-        res = getattr(run.resources, name)
+    for names in stage_pools(run, stage_names):
+        res = getattr(run.resources, run.resources.pool_of(names[0]))
         ds = ds.map_batches(
             _StageActor,
             fn_constructor_kwargs={
-                "stage_name": name,
+                "stage_names": names,
                 "run_json": run_json,
                 "fingerprints": fingerprints,
                 "retry_failed": retry_failed,

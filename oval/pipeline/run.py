@@ -386,7 +386,7 @@ def label(
     shards that have failures or are behind (see `needs_work`). A fault of the machine met by a worker
     (full disk, read-only folder, no permission) is in `summary.faults`; other shards' work is kept.
     """
-    from oval.pipeline.execute import run_stages
+    from oval.pipeline.execute import run_stages, stage_pools
 
     console = console or Console(stderr=True)
     started = time.perf_counter()
@@ -428,7 +428,7 @@ def label(
                 where = run.ray_address or os.environ.get("RAY_ADDRESS") or "a local Ray instance"
                 console.print(
                     f"{len(work.shards_to_run)} of {len(shard_ids)} shards to compute; starting {where} and "
-                    f"{len(work.stages_to_run)} stage worker pool(s)...",
+                    f"{len(stage_pools(run, work.stages_to_run))} stage worker pool(s)...",
                     highlight=False,
                     soft_wrap=True,
                 )

@@ -45,6 +45,7 @@ from oval.schemas import ErrorRow, to_table
 from oval.stages import STAGES, ShardBatch, Stage
 
 log = logging.getLogger(__name__)
+Images = dict[str, np.ndarray | ImageDecodeError]  # decoded pixels (or why not) by image id
 STAGES_BY_NAME = {s.name: s for s in STAGES}
 # Faults of the machine, not of the data: every shard would hit them, so they stop the run with one clear
 # line (see `machine_fault`) instead of being recorded shard after shard as if the shard were at fault.
@@ -163,12 +164,20 @@ class ShardWorker:
         self.progress_every = 1.0  # seconds between two posts of a shard's records done
 
     def _images(
-        self, frames: list[dict[str, Any]], wanted: set[str] | None
-    ) -> dict[str, np.ndarray | ImageDecodeError]:
-        images: dict[str, np.ndarray | ImageDecodeError] = {}
+        self, frames: list[dict[str, Any]], wanted: set[str] | None, shared: Images | None = None
+    ) -> tuple[Images, int]:
+        """The decoded images of `frames` (those in `wanted`), and how many were decoded here: an image already
+        in `shared` (decoded by a stage before, in the same worker) is taken from it, and a decoded one is
+        added to it. Decoded frames are read-only arrays, so no stage can change another's pixels."""
+        images: Images = {}
+        decoded = 0
         for frame in frames:
             if wanted is not None and frame["image_id"] not in wanted:
                 continue
+            if shared is not None and frame["image_id"] in shared:
+                images[frame["image_id"]] = shared[frame["image_id"]]
+                continue
+            decoded += 1
             try:
                 if self.check_paths:  # a symlink in the dataset must not lead the run to files outside it
                     try:
@@ -180,10 +189,15 @@ class ShardWorker:
                 )
             except ImageDecodeError as exc:
                 images[frame["image_id"]] = exc
-        return images
+            if shared is not None:
+                shared[frame["image_id"]] = images[frame["image_id"]]
+        return images, decoded
 
-    def run_shard(self, shard_id: int) -> dict[str, Any]:
+    def run_shard(self, shard_id: int, shared_images: Images | None = None) -> dict[str, Any]:
         """Bring one shard of the stage up to date. Returns what happened; raises nothing a shard can cause.
+
+        `shared_images` is the shard's decoded images that stages run one after the other in this worker
+        share (see `resources.fuse`): this stage takes what an earlier one decoded and adds what it decodes.
 
         `action` is skip, blocked, full, delta, failed (the stage raised: recorded, retried by the next run),
         fault (the machine refused a write: `fault` holds one line for the user) or fenced (a newer driver
@@ -198,7 +212,7 @@ class ShardWorker:
             return outcome
         table = stage.output_table
         try:
-            self._compute(shard_id, state)
+            self._compute(shard_id, state, shared_images)
             clear_failure(self.store, table, shard_id)
         except Fenced as exc:
             return {**outcome, "action": "fenced", "reason": str(exc)}
@@ -259,7 +273,7 @@ class ShardWorker:
         frames = [f for f in batch.frames if f["image_id"] in images]
         return ShardBatch(batch.shard_id, frames, tables), objects | todo
 
-    def _compute(self, shard_id: int, state: ShardState) -> None:
+    def _compute(self, shard_id: int, state: ShardState, shared_images: Images | None = None) -> None:
         stage, store, fps = self.stage, self.store, self.fingerprints
         table, key = stage.output_table, stage.record_key
         data_rel, errors_rel = data_file(table, shard_id), errors_file(stage.name, shard_id)
@@ -285,8 +299,10 @@ class ShardWorker:
         if stage.needs_pixels:
             # Decode only images that still have work: an image with no objects is not decoded again.
             wanted = set(batch.tables[stage.reads[0]].column("image_id").to_pylist()) if stage.reads else None
-            batch.images = self._images(batch.frames, wanted)
+            batch.images, decoded = self._images(batch.frames, wanted, shared_images)
         result = stage.process(batch)
+        if stage.needs_pixels:
+            result.count("images_decoded", decoded)
         errors = [{**e, "stage": stage.name, "shard_id": shard_id} for e in result.errors]
         if state.action == "delta":
             tried = Counter()
@@ -311,7 +327,7 @@ class ShardWorker:
         # CPU time of this worker process (its Ray threads included, so an upper bound): what the benchmark's
         # projection to 1.3M images charges each stage, independent of how many actors shared the cores. A
         # worker with several shards in flight cannot tell whose CPU it was, so it records none.
-        if getattr(self.run.resources, stage.name).shards_in_flight == 1:
+        if getattr(self.run.resources, self.run.resources.pool_of(stage.name)).shards_in_flight == 1:
             stats["cpu_seconds"] = round(before.get("cpu_seconds", 0.0) + time.process_time() - cpu_started, 4)
         runtime = {k: a.runtime() for k, a in sorted(self.adapters.items()) if isinstance(a, ReportsRuntime)}
         if any(runtime.values()):  # e.g. {"detector": {"provider": "CUDAExecutionProvider"}}

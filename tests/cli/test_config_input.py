@@ -54,6 +54,20 @@ def test_an_oversized_config_file_is_refused(tmp_path, demo_root):
             "resources: {pools: {shards_in_flight: 2}}\n",
             "resources: pools.shards_in_flight is 2: only describe and judge work on several shards at once",
         ),
+        (
+            "resources: {fuse: [judge], judge: {concurrency: 4}}\n",
+            "resources: judge is fused into the workers of describe, so its own resources are not used: remove "
+            "resources.judge, or judge from resources.fuse",
+        ),
+        (
+            "resources: {fuse: [judge, pools], describe: {shards_in_flight: 2}}\n",
+            "resources: pools is fused into describe, whose workers take several shards at once: pools works on "
+            "one shard at a time",
+        ),
+        (
+            "resources: {fuse: [propose]}\n",
+            "resources.fuse.0: 'propose' is not one of anchor, describe, judge, pools, annotate",
+        ),
     ],
 )
 def test_a_wrong_config_key_is_one_line_naming_the_file_and_the_key(tmp_path, demo_root, yaml_text, message):

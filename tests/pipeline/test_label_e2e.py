@@ -168,3 +168,30 @@ def test_unknown_dataset_and_missing_root_are_one_line_errors(tmp_path):
         app, ["label", "folder", "--root", str(tmp_path / "missing"), "--run-dir", str(tmp_path / "y")]
     )
     assert result.exit_code == 2 and "does not exist" in result.output and "OVAL_FOLDER_ROOT" in result.output
+
+
+def test_fused_stages_write_the_same_files_and_judge_decodes_no_image(sparse_run, demo_root, tmp_path):
+    from oval.rundir import Markers, RunStore
+
+    from .serial import digests
+
+    config = tmp_path / "fused.yaml"
+    config.write_text("resources:\n  fuse: [anchor, judge, pools, annotate]\n")
+    run_dir = tmp_path / "fused"
+    result = _label(run_dir, demo_root, "--config", str(config))
+    assert result.exit_code == 0, result.output
+    assert "and 2 stage worker pool(s)" in result.output  # propose with anchor; describe with the rest
+    tables = ("proposals", "objects", "descriptions", "judgments", "pools", "annotations", "errors")
+
+    def files(run) -> dict[str, str]:
+        return {rel: sha for rel, sha in digests(run).items() if rel.split("/")[0] in tables}
+
+    assert len(files(run_dir)) == 2 * 6 * 3 and files(run_dir) == files(sparse_run[0])  # data, errors; 3 shards
+
+    def decoded(run) -> dict[str, int]:
+        markers = Markers(RunStore.open(str(run), create=False))
+        return {t: sum(m.stats["images_decoded"] for m in markers.readable([t])) for t in ("proposals", "judgments")}
+
+    images_with_objects = len(duckdb.sql(f"select distinct image_id from '{run_dir}/objects/*.parquet'").fetchall())
+    assert decoded(sparse_run[0]) == {"proposals": 24, "judgments": images_with_objects}
+    assert decoded(run_dir) == {"proposals": 24, "judgments": 0}  # the describe stage's decodes, shared

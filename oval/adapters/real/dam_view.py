@@ -61,9 +61,10 @@ def request_image_url(image: np.ndarray, mask: np.ndarray, view_size: int | None
     from oval.adapters.real.chat import png_data_url
 
     image, mask = dam_view(image, mask, view_size)
-    rgba = np.empty((*mask.shape, 4), np.uint8)
-    rgba[..., :3] = image
-    rgba[..., 3] = mask.view(np.uint8) * 255 if mask.dtype == bool else np.where(mask, 255, 0)
+    alpha = mask.view(np.uint8) * 255 if mask.dtype == bool else np.where(mask, 255, 0).astype(np.uint8)
+    # OpenCV's SIMD passes: a fourth channel, then the alpha into it (numpy's strided copies took 5x longer).
+    rgba = cv2.cvtColor(image, cv2.COLOR_RGB2RGBA)
+    cv2.insertChannel(alpha, rgba, 3)
     return png_data_url(rgba)
 
 

@@ -1,17 +1,17 @@
 """The lossless PNGs OVAL sends to model servers (DAM's RGBA request image), encoded for CPU, not for size.
 
-DAM reads its region from the PNG's alpha, so the image must be lossless; any PNG decoder reads it. What
-costs CPU in a PNG is choosing filters and compressing. OpenCV's encoder (libpng with its bundled zlib)
-took 11-12 ms per 640x480 RGBA frame with zlib level 1, Huffman coding only and one fixed filter; PIL's
-level 1 took 42. Here every row uses PNG's "up" filter, computed by numpy in one pass, and the filtered
-rows are deflated with Huffman coding only by zlib-ng (zlib's SIMD successor, `zlib-ng` on PyPI): about
-5 ms at 640x480 and 21 at 1296x968, for 3% more bytes than OpenCV's (`make bench` part `encode` measures
-all three side by side). numpy and zlib-ng release the GIL, so the adapter's encode threads run in parallel
-(two threads encode 1296x968 frames 1.6x as fast as one on this 2-core machine). LZ77 matching (any zlib level's default strategy) costs 2-4x the CPU and saves
-little on camera frames, whose noise leaves few repeated strings.
+DAM reads its region from the PNG's alpha, so the image must be lossless; any PNG decoder reads it. What costs
+CPU in a PNG is choosing filters and compressing. OpenCV's encoder (libpng with its bundled zlib) took 11-12
+ms per 640x480 RGBA frame with zlib level 1, Huffman coding only and one fixed filter; PIL's level 1 took 42.
+Here every row uses PNG's "up" filter, computed by numpy in one pass, and the filtered rows are deflated with
+Huffman coding only by zlib-ng (zlib's SIMD successor, `zlib-ng` on PyPI): about 5 ms at 640x480 and 21 at
+1296x968, for 3% more bytes than OpenCV's (`make bench` part `encode` measures all three side by side). numpy
+and zlib-ng release the GIL, so the adapter's encode threads run in parallel (two threads encode 1296x968
+frames 1.6x as fast as one on this 2-core machine). LZ77 matching (any zlib level's default strategy) costs
+2-4x the CPU and saves little on camera frames, whose noise leaves few repeated strings.
 
-The container is the PNG specification's minimum: the signature, IHDR, one IDAT and IEND, each chunk with
-its CRC-32; 8 bits per channel, no interlacing.
+The container is the PNG specification's minimum: the signature, IHDR, one IDAT and IEND, each chunk with its
+CRC-32; 8 bits per channel, no interlacing.
 """
 
 from __future__ import annotations

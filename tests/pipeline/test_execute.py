@@ -1,0 +1,33 @@
+"""How the stages of a run are grouped into Ray worker pools (`resources.fuse`)."""
+
+from oval.config import RunConfig
+from oval.pipeline.execute import stage_pools
+
+ALL = ["propose", "anchor", "describe", "judge", "pools", "annotate"]
+
+
+def _run(**resources) -> RunConfig:
+    return RunConfig.model_validate({"dataset": "demo", "root": "r", "run_dir": "d", "resources": resources})
+
+
+def test_each_stage_has_its_pool_unless_fused_into_the_one_before():
+    assert stage_pools(_run(), ALL) == [[name] for name in ALL]
+    fused = _run(fuse=["anchor", "judge", "pools", "annotate"])
+    assert stage_pools(fused, ALL) == [["propose", "anchor"], ["describe", "judge", "pools", "annotate"]]
+    assert stage_pools(_run(fuse=["pools"]), ALL) == [
+        ["propose"],
+        ["anchor"],
+        ["describe"],
+        ["judge", "pools"],
+        ["annotate"],
+    ]
+
+
+def test_a_run_that_starts_at_a_fused_stage_runs_it_in_the_pool_it_joins():
+    fused = _run(fuse=["judge", "pools"], describe={"concurrency": 3, "num_cpus": 1.0})
+    assert stage_pools(fused, ["judge", "pools", "annotate"]) == [["judge", "pools"], ["annotate"]]
+    assert [fused.resources.pool_of(name) for name in ("judge", "pools", "annotate")] == [
+        "describe",
+        "describe",
+        "annotate",
+    ]
