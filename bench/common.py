@@ -67,25 +67,22 @@ def project(run_dir: Path, frame: str, proposer: str) -> list[dict[str, Any]]:
     return rows
 
 
-def zero_cost_config(values: dict[str, Any], run_dir: Path) -> Any:
-    """A label run with the instant fakes and the overhead part's resources, into a fresh `run_dir`."""
+def zero_cost_config(values: dict[str, Any], run_dir: Path, fuse: tuple[str, ...] = ()) -> Any:
+    """A label run with the instant fakes and the overhead part's resources, into a fresh `run_dir`; the
+    stages in `fuse` run in the pool before them (`resources.fuse`), with no resources of their own."""
     from oval.config import build_config
 
     shutil.rmtree(run_dir, ignore_errors=True)
-    return build_config(
-        {
-            **values,
-            "run_dir": str(run_dir),
-            "fake": {"instant": True},
-            # Two describe actors (the encoding-heavy stage), one of each other stage: 2.0 CPUs reserved.
-            "resources": {
-                **{
-                    s: {"concurrency": 1, "num_cpus": 0.2} for s in ("propose", "anchor", "judge", "pools", "annotate")
-                },
-                "describe": {"concurrency": 2, "num_cpus": 0.5},
-            },
-        }
-    )
+    # Two describe actors (the encoding-heavy stage), one of each other stage: 2.0 CPUs reserved.
+    resources: dict[str, Any] = {
+        s: {"concurrency": 1, "num_cpus": 0.2} for s in ("propose", "anchor", "judge", "pools", "annotate")
+    }
+    resources["describe"] = {"concurrency": 2, "num_cpus": 0.5}
+    for stage in fuse:
+        del resources[stage]
+    if fuse:
+        resources["fuse"] = list(fuse)
+    return build_config({**values, "run_dir": str(run_dir), "fake": {"instant": True}, "resources": resources})
 
 
 def timed_label(run: Any) -> float:
@@ -95,6 +92,21 @@ def timed_label(run: Any) -> float:
     started = time.perf_counter()
     label(run, Console(file=open(os.devnull, "w")))
     return time.perf_counter() - started
+
+
+def stop_ray() -> None:
+    """Shut down the Ray instance an earlier label run in this process started, so that the next run's time
+    includes Ray's start as a user's `oval label` does."""
+    import ray
+
+    if ray.is_initialized():
+        ray.shutdown()
+
+
+def first_commit_s(run_dir: Path, since: float) -> float:
+    """Seconds from `since` (a Unix time) to the run's first committed propose shard: Ray's start, the actors'
+    start and one shard of work."""
+    return min(m.committed_at for m in readable_markers(run_dir, "proposals")) - since
 
 
 def photo_frame(w: int, h: int, seed: int = 0) -> np.ndarray:
@@ -128,6 +140,15 @@ def s3_server() -> Any:
 
 def fmt_requests(counts: dict[str, int]) -> str:
     return ", ".join(f"{k} {v}" for k, v in sorted(counts.items())) or "none"
+
+
+def peak_rss_mib() -> float:
+    """This process's peak resident set (VmHWM). Not `getrusage`'s ru_maxrss: a child started by fork and
+    exec (multiprocessing's spawn, subprocess) inherits its parent's RSS at the fork as its ru_maxrss, so a
+    worker of a 1 GB bench process would report at least 1 GB whatever it used."""
+    with open("/proc/self/status") as f:
+        kib = next(line for line in f if line.startswith("VmHWM:")).split()[1]
+    return int(kib) / 1024
 
 
 def machine_busy_s() -> float:

@@ -43,7 +43,8 @@ def _to_rgb(img: Image.Image) -> np.ndarray:
         rgba = img.convert("RGBA")
         background = Image.new("RGBA", rgba.size, (128, 128, 128, 255))
         return np.asarray(Image.alpha_composite(background, rgba).convert("RGB"))
-    return np.asarray(img.convert("RGB"))
+    # np.asarray copies the pixels out of Pillow once; convert() would copy them first even to the same mode.
+    return np.asarray(img if mode == "RGB" else img.convert("RGB"))
 
 
 def decode_image(data: bytes, name: str) -> np.ndarray:
@@ -63,7 +64,8 @@ def decode_image(data: bytes, name: str) -> np.ndarray:
                     "decompression_bomb", f"{name}: {img.width}x{img.height} pixels exceeds the {MAX_PIXELS} cap"
                 )
             img.load()
-            img = ImageOps.exif_transpose(img)
+            # In place: without an orientation tag, exif_transpose would return a copy of every frame.
+            ImageOps.exif_transpose(img, in_place=True)
             return _to_rgb(img)
     except ImageDecodeError:
         raise

@@ -7,7 +7,7 @@ import resource
 import time
 from typing import Any
 
-from bench.common import object_masks, photo_frame
+from bench.common import object_masks, peak_rss_mib, photo_frame
 from bench.results import PartResults
 
 
@@ -33,7 +33,7 @@ def _describe_peak(url: str, images: int, per_image: int) -> dict[str, Any]:
     answers = [a for group in dam.describe_many([(frame, masks)] * images) for a in group]
     seconds = time.perf_counter() - started
     dam.client.close()
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+    peak = peak_rss_mib()
     return {"before": before, "peak": peak, "answered": sum(isinstance(a, str) for a in answers), "s": seconds}
 
 
@@ -41,7 +41,8 @@ def run(images: int = 12, per_image: int = 8, factor: int = 10) -> PartResults:
     """Peak memory of one describe worker's DAM adapter (`DamCaptioner`, max_concurrency 32, 2 encode
     threads) sending `images * per_image` requests of 1296x968 frames (objects of 0.1-40% of the frame,
     DAM's 384-px views), and `factor` times as many, to the vLLM-like loopback server of part saturation
-    (in its own process). Each size runs in a fresh process; its peak RSS is the kernel's high-water mark.
+    (in its own process). Each size runs in a fresh process; its peak RSS is the kernel's high-water mark
+    of that process's memory (VmHWM).
     The smaller size already exceeds the adapter's bound (2 x max_concurrency = 64 encoded requests held),
     so the comparison is of steady states, not of a partly filled window against a full one."""
     results = PartResults("dam-memory")

@@ -14,7 +14,9 @@ import pyarrow.parquet as pq
 from bench.common import (
     ROOT,
     TMP,
+    first_commit_s,
     project,
+    stop_ray,
     timed_label,
     zero_cost_config,
 )
@@ -68,7 +70,10 @@ def run() -> PartResults:
     encoding_ms = 1000 * sum(e for _, e in parts) / len(loop_rows)  # per object: a PNG each, a JPEG per image
     run_dir = TMP / "overhead"
     run = zero_cost_config({"dataset": "demo", "root": str(ROOT)}, run_dir)
+    stop_ray()
+    since = time.time()
     oval = timed_label(run)
+    first = first_commit_s(run_dir, since)
     rows = project(run_dir, "640x480", "sparse")
     results.projection += rows
     ms = {p["stage"]: p["cpu_ms_per_unit"] for p in rows}
@@ -93,7 +98,28 @@ def run() -> PartResults:
         ratio,
         "<= 1.5",
         ratio <= 1.5,
-        f"OVAL {oval:.1f} s incl. Ray start, loop {loop:.1f} s ({len(paths)} images, 7 objects each)",
+        f"OVAL {oval:.1f} s incl. Ray start (its first shard committed after {first:.1f} s: Ray's and seven actors' "
+        f"start, one shard), loop {loop:.1f} s ({len(paths)} images, 7 objects each)",
+    )
+    fused_dir = TMP / "overhead-fused"
+    fused_run = zero_cost_config(
+        {"dataset": "demo", "root": str(ROOT)}, fused_dir, ("anchor", "judge", "pools", "annotate")
+    )
+    stop_ray()  # a fresh Ray, as for the run above
+    since = time.time()
+    fused = timed_label(fused_run)
+    fused_first = first_commit_s(fused_dir, since)
+    fused_ms = {p["stage"]: p["cpu_ms_per_unit"] for p in project(fused_dir, "640x480", "sparse")}
+    results.record(
+        "pipeline overhead with fused stages (OVAL time / serial loop time, resources.fuse: anchor, judge, pools, "
+        "annotate)",
+        fused / loop,
+        "cost, no target",
+        True,
+        f"OVAL {fused:.1f} s incl. Ray start (first shard after {fused_first:.1f} s), loop {loop:.1f} s (the same "
+        "300 images): two worker pools "
+        f"(propose with anchor; describe with judge, pools and annotate) against six; the judge's CPU "
+        f"{fused_ms['judge']:.2f} ms per object fused (it decodes no image) against {ms['judge']:.2f} unfused",
     )
     rerun = timed_label(run)
     results.record(

@@ -43,10 +43,13 @@ def run(frames: int = 1_300_000, shard_size: int = 32) -> PartResults:
         cmd = ["label", "manifest", "--root", "s3://plan/manifest.parquet", "--run-dir", "s3://plan/runs/p",
                "--shard-size", str(shard_size), "--plan"]  # fmt: skip
         probe = (
-            "import resource, runpy, sys\n"
+            "import runpy, sys\n"
             f"sys.argv = ['oval', *{cmd!r}]\n"
             "try:\n    runpy.run_module('oval.cli.main', run_name='__main__')\n"
-            "finally:\n    print('maxrss_kb', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\n"
+            # VmHWM, not ru_maxrss: a child inherits its parent's RSS at the fork as its ru_maxrss (see
+            # bench.common.peak_rss_mib, not imported here so that no import adds to the peak).
+            "finally:\n    kib = [l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM:')][0]\n"
+            "    print('peak_mib', int(kib) / 1024, file=sys.stderr)\n"
         )
         runs = []
         for _ in range(2):
@@ -55,7 +58,7 @@ def run(frames: int = 1_300_000, shard_size: int = 32) -> PartResults:
             out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=3600)
             wall = time.perf_counter() - t
             assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
-            rss = int(out.stderr.rsplit("maxrss_kb", 1)[1].split()[0]) / 2**20
+            rss = float(out.stderr.rsplit("peak_mib", 1)[1].split()[0]) / 1024  # GiB
             runs.append((wall, rss, server.snapshot(), out.stdout.strip().splitlines()[0]))
     finally:
         server.stop()

@@ -64,6 +64,7 @@ def _decode_share(results: PartResults, root: Path) -> None:
         f"{decode_ms:.1f} ms per JPEG frame (read_image, CPU), decoded by {len(pixels)} stages ({', '.join(pixels)}) "
         f"against {per_image:.0f} ms of OVAL's own CPU per image ({objects_per_image:.1f} objects, sparse, from this "
         f"part's run): sharing one decoded image would save at most {decode_ms * (len(pixels) - 1):.0f} ms per "
-        "image, and needs the stages fused into one actor or the pixels (3.8 MB a frame) passed through Ray's "
-        "object store",
+        f"image. `resources.fuse: [judge]` saves {decode_ms:.0f} of them (the judge takes describe's decode; part "
+        "overhead measures it); fusing describe into propose's pool saves the rest, but on a GPU run that pool "
+        "is the GPU actors, which would then wait on the captioner",
     )
