@@ -290,8 +290,8 @@ class StageResources(_Config):
     fuse: list[Literal["anchor", "describe", "judge", "pools", "annotate"]] = Field(
         default_factory=list,
         description="Stages that run in the workers of the stage before them instead of in workers of their own, "
-        "each shard through one stage after the other (e.g. [anchor, judge, pools, annotate]: three worker "
-        "pools instead of six). Fused stages that need pixels share one decode of each image (describe and "
+        "each shard through one stage after the other (e.g. [anchor, judge, pools, annotate]: two worker pools "
+        "instead of six). Fused stages that need pixels share one decode of each image (describe and "
         "judge), and a run starts fewer Ray actors. A fused stage's own resources are not used: leave them "
         "unset, and size the pool it joins for both stages' work.",
     )

@@ -66,7 +66,9 @@ def decode_image(data: bytes, name: str) -> np.ndarray:
             img.load()
             # In place: without an orientation tag, exif_transpose would return a copy of every frame.
             ImageOps.exif_transpose(img, in_place=True)
-            return _to_rgb(img)
+            rgb = _to_rgb(img)
+            rgb.flags.writeable = False  # stages that share a decoded frame (resources.fuse) cannot change it
+            return rgb
     except ImageDecodeError:
         raise
     except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:

@@ -43,3 +43,19 @@ def test_exif_rotation_gives_the_upright_image():
     exif[0x0112] = 6  # rotate 90 degrees clockwise to display
     out = decode_image(_encode(img, "JPEG", exif=exif), "r.jpg")
     assert out.shape[:2] == (40, 20)
+
+
+@pytest.mark.parametrize(
+    ("image", "fmt"),
+    [
+        (Image.new("RGB", (6, 4), (10, 20, 30)), "JPEG"),
+        (Image.fromarray(np.array([[1000, 40000]], dtype=np.uint16)), "PNG"),
+        (Image.new("RGBA", (3, 2), (255, 0, 0, 90)), "PNG"),
+        (Image.new("L", (5, 5), 77), "PNG"),
+    ],
+)
+def test_every_decoded_frame_is_read_only_so_stages_that_share_it_cannot_change_it(image, fmt):
+    out = decode_image(_encode(image, fmt), f"x.{fmt.lower()}")
+    assert out.dtype == np.uint8 and out.ndim == 3 and not out.flags.writeable
+    with pytest.raises(ValueError, match="read-only"):
+        out[0, 0, 0] = 1
