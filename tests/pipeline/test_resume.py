@@ -53,10 +53,15 @@ def reference(ray_session, demo_root, tmp_path_factory) -> Path:
     return run_dir
 
 
-@pytest.mark.parametrize("kill_after", [1, 9, 20])
-def test_kill_9_then_rerun_gives_exactly_the_uninterrupted_result(reference, demo_root, tmp_path, kill_after):
+FUSED = {"resources": {"fuse": ["anchor", "judge", "pools", "annotate"]}}  # two pools, one decode per image
+
+
+@pytest.mark.parametrize(("kill_after", "fused"), [(1, False), (9, False), (20, False), (9, True)])
+def test_kill_9_then_rerun_gives_exactly_the_uninterrupted_result(reference, demo_root, tmp_path, kill_after, fused):
     run_dir = tmp_path / "run"
     cmd = [sys.executable, "-m", "oval.cli.main", "label", "demo", "--root", demo_root, "--run-dir", str(run_dir)]
+    if fused:  # fused stages commit one after the other in one actor: a kill can land between them
+        cmd += ["--config", _config(tmp_path / "fused.yaml", FUSED)]
     # Its own session, so SIGKILL takes the driver and its local Ray (raylet, workers) down together.
     proc = subprocess.Popen(
         [*cmd, *ARGS], start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
@@ -76,9 +81,11 @@ def test_kill_9_then_rerun_gives_exactly_the_uninterrupted_result(reference, dem
     assert json.loads(status.output)["next_step"] == "complete, nothing failed"
 
 
-def test_a_worker_killed_mid_shard_is_restarted_without_duplicates(reference, demo_root, tmp_path):
+@pytest.mark.parametrize("fused", [False, True])
+def test_a_worker_killed_mid_shard_is_restarted_without_duplicates(reference, demo_root, tmp_path, fused):
     crash = tmp_path / "crashed"
-    cfg = _config(tmp_path / "crash.yaml", {"fake": {"fault_kinds": ["captioner"], "crash_file": str(crash)}})
+    values = {"fake": {"fault_kinds": ["captioner"], "crash_file": str(crash)}, **(FUSED if fused else {})}
+    cfg = _config(tmp_path / "crash.yaml", values)
     result = _label(tmp_path / "run", demo_root, "--config", cfg)
     assert result.exit_code == 0, result.output
     assert crash.exists() and "killed by fault injection" in crash.read_text()  # a describe actor did die
