@@ -13,7 +13,8 @@ def encode_rle(mask: np.ndarray) -> str:
 
 
 def decode_rle(counts: str, height: int, width: int) -> np.ndarray:
-    return mask_utils.decode({"size": [height, width], "counts": counts.encode("ascii")}).astype(bool)
+    # pycocotools gives 0/1 bytes: viewed as bool without a copy (column-major, as pycocotools decodes).
+    return mask_utils.decode({"size": [height, width], "counts": counts.encode("ascii")}).view(bool)
 
 
 def bbox(mask: np.ndarray) -> tuple[int, int, int, int]:

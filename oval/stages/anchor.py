@@ -19,8 +19,10 @@ def interior_point(mask: np.ndarray) -> tuple[int, int]:
     return x, y
 
 
-def _interior(mask: np.ndarray) -> tuple[int, int, float]:
-    x0, y0, w, h = bbox(mask)
+def _interior(mask: np.ndarray, box: tuple[int, int, int, int] | None = None) -> tuple[int, int, float]:
+    """The most interior pixel and its depth; `box` is the mask's (x, y, w, h) when it is known already (the
+    proposals table stores the box propose computed from the same mask), saving a scan of the whole mask."""
+    x0, y0, w, h = bbox(mask) if box is None else box
     crop = mask[y0 : y0 + h, x0 : x0 + w]  # outside the bbox is background: same answer, less work
     padded = np.pad(crop.astype(np.uint8), 1)  # the image border counts as the mask's boundary
     dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
@@ -66,7 +68,7 @@ class AnchorStage(Stage):
                 out.fail(p["object_id"], "empty_mask", "proposal mask is empty")
                 continue
             if self.run.anchor.method == "interior":
-                x, y, depth = _interior(mask)
+                x, y, depth = _interior(mask, (p["bbox_x"], p["bbox_y"], p["bbox_w"], p["bbox_h"]))
             else:
                 x, y = p["bbox_x"] + p["bbox_w"] // 2, p["bbox_y"] + p["bbox_h"] // 2
                 depth = _depth_at(mask, x, y)

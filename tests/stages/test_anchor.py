@@ -112,3 +112,18 @@ def test_box_cropped_geometry_equals_the_whole_mask_computation():
             cx, cy = x0 + bw // 2, y0 + bh // 2
             whole = cv2.distanceTransform(np.pad(mask.astype(np.uint8), 1), cv2.DIST_L2, 3)[cy + 1, cx + 1]
             assert _depth_at(mask, cx, cy) == float(whole)
+
+
+def test_the_stored_box_gives_the_anchor_the_whole_mask_gives():
+    from oval.masks import bbox, decode_rle
+
+    rng = np.random.default_rng(3)
+    yy, xx = np.mgrid[0:968, 0:1296]
+    for _ in range(20):
+        cx, cy, r = rng.integers(0, 1296), rng.integers(0, 968), rng.integers(3, 300)
+        mask = ((xx - cx) ** 2 + ((yy - cy) * rng.uniform(0.3, 3)) ** 2 < r**2) | (rng.random((968, 1296)) < 1e-5)
+        if not mask.any():
+            continue
+        stored = decode_rle(encode_rle(mask), 968, 1296)  # as the anchor stage reads it: column-major bool
+        assert stored.dtype == bool and np.array_equal(stored, mask)
+        assert _interior(stored, bbox(mask)) == _interior(mask)
