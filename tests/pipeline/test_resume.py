@@ -53,14 +53,15 @@ def reference(ray_session, demo_root, tmp_path_factory) -> Path:
     return run_dir
 
 
-FUSED = {"resources": {"fuse": ["anchor", "judge", "pools", "annotate"]}}  # two pools, one decode per image
+FUSED = {"resources": {"fuse": ["anchor", "judge", "pools", "annotate"]}}  # two pools; judge uses describe's decode
 
 
 @pytest.mark.parametrize(("kill_after", "fused"), [(1, False), (9, False), (20, False), (9, True)])
 def test_kill_9_then_rerun_gives_exactly_the_uninterrupted_result(reference, demo_root, tmp_path, kill_after, fused):
     run_dir = tmp_path / "run"
     cmd = [sys.executable, "-m", "oval.cli.main", "label", "demo", "--root", demo_root, "--run-dir", str(run_dir)]
-    if fused:  # fused stages commit one after the other in one actor: a kill can land between them
+    if fused:  # fused stages commit one after the other in one actor: a kill can land between them (the
+        # rerun below is unfused: pools are not part of a run's identity)
         cmd += ["--config", _config(tmp_path / "fused.yaml", FUSED)]
     # Its own session, so SIGKILL takes the driver and its local Ray (raylet, workers) down together.
     proc = subprocess.Popen(
