@@ -34,10 +34,11 @@ def _interior(mask: np.ndarray, box: tuple[int, int, int, int] | None = None) ->
     return int(x) + x0, int(y) + y0, float(np.sqrt(squared[y, x]))
 
 
-def _depth_at(mask: np.ndarray, x: int, y: int) -> float:
+def _depth_at(mask: np.ndarray, x: int, y: int, box: tuple[int, int, int, int] | None = None) -> float:
     """The distance from pixel (x, y) to the mask's boundary (0 outside it), over the mask's box only:
-    every path to a background pixel outside the box crosses the zero ring padded around it."""
-    x0, y0, w, h = bbox(mask)
+    every path to a background pixel outside the box crosses the zero ring padded around it. `box` is the
+    mask's (x, y, w, h) when it is known already, as for `_interior`."""
+    x0, y0, w, h = bbox(mask) if box is None else box
     if not (x0 <= x < x0 + w and y0 <= y < y0 + h):
         return 0.0
     padded = np.pad(mask[y0 : y0 + h, x0 : x0 + w].astype(np.uint8), 1)
@@ -67,11 +68,12 @@ class AnchorStage(Stage):
             if not mask.any():
                 out.fail(p["object_id"], "empty_mask", "proposal mask is empty")
                 continue
+            box = (p["bbox_x"], p["bbox_y"], p["bbox_w"], p["bbox_h"])  # propose's box of this very mask
             if self.run.anchor.method == "interior":
-                x, y, depth = _interior(mask, (p["bbox_x"], p["bbox_y"], p["bbox_w"], p["bbox_h"]))
+                x, y, depth = _interior(mask, box)
             else:
                 x, y = p["bbox_x"] + p["bbox_w"] // 2, p["bbox_y"] + p["bbox_h"] // 2
-                depth = _depth_at(mask, x, y)
+                depth = _depth_at(mask, x, y, box)
             out.rows.append(
                 {
                     "image_id": p["image_id"],

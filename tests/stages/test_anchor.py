@@ -116,6 +116,7 @@ def test_box_cropped_geometry_equals_the_whole_mask_computation():
 
 def test_the_stored_box_gives_the_anchor_the_whole_mask_gives():
     from oval.masks import bbox, decode_rle
+    from oval.stages.anchor import _depth_at
 
     rng = np.random.default_rng(3)
     yy, xx = np.mgrid[0:968, 0:1296]
@@ -127,3 +128,6 @@ def test_the_stored_box_gives_the_anchor_the_whole_mask_gives():
         stored = decode_rle(encode_rle(mask), 968, 1296)  # as the anchor stage reads it: column-major bool
         assert stored.dtype == bool and np.array_equal(stored, mask)
         assert _interior(stored, bbox(mask)) == _interior(mask)
+        x0, y0, w, h = bbox(mask)
+        for x, y in ((x0 + w // 2, y0 + h // 2), (x0, y0), (0, 0)):  # the centre method's point, and others
+            assert _depth_at(stored, x, y, bbox(mask)) == _depth_at(mask, x, y)
