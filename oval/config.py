@@ -297,7 +297,7 @@ class StageResources(_Config):
     )
 
     @model_validator(mode="after")
-    def _threads_only_where_safe(self) -> StageResources:
+    def _threads_and_fusion_only_where_safe(self) -> StageResources:
         # describe and judge keep no state between shards; the others (e.g. pools' label cache) are not
         # checked for two shards at once, so they run one at a time.
         for name in ("propose", "anchor", "pools", "annotate"):
@@ -312,7 +312,7 @@ class StageResources(_Config):
                     f"{name} is fused into the workers of {self.pool_of(name)}, so its own resources are not used: "
                     f"remove resources.{name}, or {name} from resources.fuse"
                 )
-            if name in ("pools", "annotate") and getattr(self, self.pool_of(name)).shards_in_flight != 1:
+            if name in ("pools", "annotate") and self.pool(name).shards_in_flight != 1:
                 raise ValueError(
                     f"{name} is fused into {self.pool_of(name)}, whose workers take several shards at once: "
                     f"{name} works on one shard at a time"
@@ -327,6 +327,10 @@ class StageResources(_Config):
         while order[i] in self.fuse:
             i -= 1
         return order[i]
+
+    def pool(self, stage: str) -> Resources:
+        """The resources of the workers that run `stage` (those of `pool_of(stage)`)."""
+        return getattr(self, self.pool_of(stage))
 
 
 class RunConfig(_Config):

@@ -82,7 +82,7 @@ class _StageActor:
             lines = [str(before)] if before else []
             images: dict[str, Any] = {}  # this shard's decoded images, shared by the fused stages
             for worker in self.workers:
-                outcome = worker.run_shard(int(shard_id), images if len(self.workers) > 1 else None)
+                outcome = worker.run_shard(int(shard_id), images)
                 line = {"fault": outcome.get("fault"), "fenced": outcome["reason"]}.get(outcome["action"])
                 if line:
                     lines.append(f"{outcome['action']}: {line}")
@@ -156,7 +156,7 @@ def run_stages(
     ds = ray.data.from_items(rows, override_num_blocks=max(1, len(shard_ids)))
     run_json = run.model_dump_json()
     for names in stage_pools(run, stage_names):
-        res = getattr(run.resources, run.resources.pool_of(names[0]))
+        res = run.resources.pool(names[0])
         ds = ds.map_batches(
             _StageActor,
             fn_constructor_kwargs={

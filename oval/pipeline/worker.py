@@ -327,7 +327,7 @@ class ShardWorker:
         # CPU time of this worker process (its Ray threads included, so an upper bound): what the benchmark's
         # projection to 1.3M images charges each stage, independent of how many actors shared the cores. A
         # worker with several shards in flight cannot tell whose CPU it was, so it records none.
-        if getattr(self.run.resources, self.run.resources.pool_of(stage.name)).shards_in_flight == 1:
+        if self.run.resources.pool(stage.name).shards_in_flight == 1:
             stats["cpu_seconds"] = round(before.get("cpu_seconds", 0.0) + time.process_time() - cpu_started, 4)
         runtime = {k: a.runtime() for k, a in sorted(self.adapters.items()) if isinstance(a, ReportsRuntime)}
         if any(runtime.values()):  # e.g. {"detector": {"provider": "CUDAExecutionProvider"}}

@@ -31,3 +31,4 @@ def test_a_run_that_starts_at_a_fused_stage_runs_it_in_the_pool_it_joins():
         "describe",
         "annotate",
     ]
+    assert fused.resources.pool("pools").concurrency == 3 and fused.resources.pool("annotate").concurrency == 1
