@@ -167,7 +167,7 @@ def _wrong_label(o: Mapping[str, Any], draws: Draws) -> str | None:
 
 
 def _wrong_annotation(
-    o: Mapping[str, Any], draws: Draws, descriptions: dict[str, list[str]]
+    o: Mapping[str, Any], draws: Draws, descriptions: Mapping[str, list[str]] | _GroupDescriptions
 ) -> tuple[str, str] | None:
     """A wrong label with a description that fits it (one a real object of that label has), so the text
     alone never undoes the edit: the clean description would still name the right object."""
@@ -236,31 +236,66 @@ class _Rows:
 
 
 class _Descriptions:
-    """label -> the distinct descriptions of the accepted objects of a row's group (its source shard), made
-    on first use: only a label edit needs them, and a shard without one never pays for them."""
+    """label -> the distinct descriptions of the accepted objects of a row's group (its source shard), sorted.
+
+    Only a label edit needs them, and it asks for a few candidate labels, so the accepted rows are sorted
+    once by (group, label, description) in Arrow and a label's descriptions are sliced out when asked."""
 
     def __init__(self, objects: pa.Table, accept: np.ndarray, groups: np.ndarray | None) -> None:
         self.objects, self.accept, self.groups = objects, accept, groups
-        self.by_group: dict[int, list[tuple[str, str]]] | None = None
-        self.known: dict[int, dict[str, list[str]]] = {}
+        self.keys: np.ndarray | None = None
+        self.texts: pa.Array | None = None
+        self.label_code: dict[str, int] = {}
+        self.known: dict[tuple[int, str], list[str]] = {}
 
-    def of(self, row: int) -> dict[str, list[str]]:
-        group = 0 if self.groups is None else int(self.groups[row])
-        if group not in self.known:
-            if self.by_group is None:  # one pass over the accepted rows, bucketed by group
-                accepted = np.flatnonzero(self.accept)
-                taken = self.objects.select(["label", "description"]).take(pa.array(accepted))
-                group_of = np.zeros(len(accepted), np.int64) if self.groups is None else self.groups[accepted]
-                self.by_group = {}
-                labels, texts = taken.column("label").to_pylist(), taken.column("description").to_pylist()
-                for g, label, desc in zip(group_of.tolist(), labels, texts, strict=True):
-                    self.by_group.setdefault(g, []).append((label, desc))
-            found: dict[str, set[str]] = {}
-            for label, desc in self.by_group.get(group, []):
-                if desc:
-                    found.setdefault(label, set()).add(desc)
-            self.known[group] = {label: sorted(d) for label, d in found.items()}
-        return self.known[group]
+    def _sort(self) -> None:
+        texts = self.objects.column("description").combine_chunks()
+        labels = self.objects.column("label").combine_chunks()
+        keep = pc.and_(pc.fill_null(pc.not_equal(texts, ""), False), pc.is_valid(labels))
+        rows = pa.array(np.flatnonzero(self.accept & keep.to_numpy(zero_copy_only=False)))
+        encoded = pc.dictionary_encode(labels.take(rows))
+        self.label_code = {label: code for code, label in enumerate(encoded.dictionary.to_pylist())}
+        group = np.zeros(len(rows), np.int64) if self.groups is None else self.groups[rows.to_numpy()].astype(np.int64)
+        key = group * max(len(self.label_code), 1) + encoded.indices.to_numpy(zero_copy_only=False)
+        # Arrow orders strings by their UTF-8 bytes, which is Python's order (by code point).
+        table = pa.table({"key": key, "text": texts.take(rows)}).sort_by([("key", "ascending"), ("text", "ascending")])
+        keys, sorted_texts = table.column("key").to_numpy(), table.column("text").combine_chunks()
+        if len(keys) > 1:  # drop repeats of a (group, label, description)
+            repeat = (keys[1:] == keys[:-1]) & pc.equal(sorted_texts[1:], sorted_texts[:-1]).to_numpy(
+                zero_copy_only=False
+            )
+            first = np.concatenate([[True], ~repeat])
+            keys, sorted_texts = keys[first], sorted_texts.filter(pa.array(first))
+        self.keys, self.texts = keys, sorted_texts
+
+    def of(self, row: int) -> _GroupDescriptions:
+        return _GroupDescriptions(self, 0 if self.groups is None else int(self.groups[row]))
+
+    def lookup(self, group: int, label: str) -> list[str]:
+        if (group, label) not in self.known:
+            if self.keys is None:
+                self._sort()
+            code = self.label_code.get(label)
+            found: list[str] = []
+            if code is not None:
+                key = group * len(self.label_code) + code
+                lo, hi = np.searchsorted(self.keys, [key, key + 1])
+                found = self.texts.slice(int(lo), int(hi - lo)).to_pylist()
+            self.known[(group, label)] = found
+        return self.known[(group, label)]
+
+
+class _GroupDescriptions:
+    """The `label -> descriptions` mapping of one group, as `_wrong_annotation` reads it."""
+
+    def __init__(self, source: _Descriptions, group: int) -> None:
+        self.source, self.group = source, group
+
+    def get(self, label: str, default: list[str]) -> list[str]:
+        return self.source.lookup(self.group, label) or default
+
+    def __getitem__(self, label: str) -> list[str]:
+        return self.source.lookup(self.group, label)
 
 
 def build_examples(

@@ -10,12 +10,14 @@ shards; a changed recipe or input recomputes everything and removes the old shar
 
 from __future__ import annotations
 
+import bisect
 import json
 import os
 import tempfile
 import time
 from typing import Any
 
+import numpy as np
 from rich.console import Console
 
 from oval import __version__
@@ -23,12 +25,12 @@ from oval.config import MixConfig
 from oval.ids import stable_hash
 from oval.mixtures.build import BUILD_VERSION
 from oval.mixtures.paths import common_root, prefix_under
-from oval.mixtures.shard import EXAMPLES, conversations_file, mix_shard
+from oval.mixtures.shard import EXAMPLES, conversations_file, mix_units
 from oval.mixtures.weighting import dataset_factors
 from oval.pipeline.progress import MarkerProgress
 from oval.pipeline.quiet import native_stderr_to
 from oval.reports.db import report_connection
-from oval.reports.runs import ReportError, open_run, table_files
+from oval.reports.runs import ReportError, open_run, run_compaction, table_files
 from oval.rundir import (
     LOGS,
     Markers,
@@ -40,12 +42,17 @@ from oval.rundir import (
     migrate,
     run_lock,
 )
+from oval.rundir.compact import row_group_starts
 
 MANIFEST = "manifest.json"
 
 
-def _units(run_dirs: list[str], objects_per_shard: int) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    units, inputs = [], {}
+def _units(
+    run_dirs: list[str], objects_per_shard: int
+) -> tuple[list[dict[str, Any]], dict[str, Any], dict[str, list[int]]]:
+    """The mixture's units (one mixture shard each), the inputs for the manifest, and for each compacted
+    run where the row groups of its compacted annotations start."""
+    units, inputs, row_groups = [], {}, {}
     for run_dir in run_dirs:
         run_dir = run_dir if "://" in run_dir else os.path.abspath(run_dir)
         rd = open_run(run_dir)
@@ -53,7 +60,17 @@ def _units(run_dirs: list[str], objects_per_shard: int) -> tuple[list[dict[str, 
         root = record.config.get("root") if record else None
         if record is None or "annotations" not in record.fingerprints or not root:
             raise ReportError(f"{run_dir}/run.json: not an OVAL run (no annotations fingerprint or root)")
-        shards = rd.coverage("annotations").complete
+        # A complete run ends compacted: its annotations are then read from a few large files, and which
+        # shards exist and how many rows each has comes from the compaction record, not 40k markers.
+        compaction = run_compaction(rd)
+        shard_rows = compaction.shard_rows.get("annotations", []) if compaction else []
+        compacted = compaction is not None and len(shard_rows) == len(rd.shard_ids)
+        if compacted:
+            shards = list(rd.shard_ids)
+            rows = dict(zip(shards, shard_rows, strict=True))
+        else:
+            shards = rd.coverage("annotations").complete
+            rows = {s: rd.current("annotations", s).files[data_file("annotations", s)].rows for s in shards}
         if not shards:
             raise ReportError(f"{run_dir}/annotations: no complete shards (has the run finished?)")
         inputs[run_dir] = {
@@ -64,14 +81,40 @@ def _units(run_dirs: list[str], objects_per_shard: int) -> tuple[list[dict[str, 
             "shards_missing": len(rd.shard_ids) - len(shards),
         }
         fingerprint = record.fingerprints["annotations"]
-        rows = {s: rd.current("annotations", s).files[data_file("annotations", s)].rows for s in shards}
-        units += [
-            {"run": run_dir, "root": root, "shard_ids": group, "annotations_fp": fingerprint}
-            for group in _groups(shards, rows, objects_per_shard)
-        ]
+        if compacted:
+            assert compaction is not None
+            row_groups[run_dir] = row_group_starts(rd.store, compaction, "annotations")
+        starts = dict(zip(shards, np.cumsum([0] + [rows[s] for s in shards[:-1]]).tolist(), strict=True))
+        for group in _groups(shards, rows, objects_per_shard):
+            unit = {"run": run_dir, "root": root, "shard_ids": group, "annotations_fp": fingerprint}
+            if compaction is not None and compacted:
+                unit["compacted"] = {
+                    "state": compaction.state,
+                    "start": starts[group[0]],
+                    "rows": [rows[s] for s in group],
+                }
+            units.append(unit)
     for index, unit in enumerate(units):
         unit["index"] = index
-    return units, inputs
+    return units, inputs, row_groups
+
+
+def _tasks(units: list[dict[str, Any]], row_groups: dict[str, list[int]]) -> list[list[dict[str, Any]]]:
+    """The pending units as Ray tasks: one per unit read from shard files; one per row group of a compacted
+    run for the units whose rows start in it, so each row group is decoded once (and from its start)."""
+    tasks: list[list[dict[str, Any]]] = []
+    last: tuple[str, int] | None = None
+    for unit in units:
+        if "compacted" not in unit:
+            tasks.append([unit])
+            last = None
+            continue
+        key = (unit["run"], bisect.bisect_right(row_groups[unit["run"]], unit["compacted"]["start"]) - 1)
+        if key != last:
+            tasks.append([])
+            last = key
+        tasks[-1].append(unit)
+    return tasks
 
 
 def _groups(shards: list[int], rows: dict[int, int], objects_per_shard: int) -> list[list[int]]:
@@ -98,8 +141,10 @@ def _images_per_dataset(run_dirs: list[str]) -> dict[str, int]:
     return {d: int(n) for d, n in rows}
 
 
-def _mix_task(unit_json: str, cfg_json: str, factors: dict[str, float], out: str, fingerprint: str, epoch: int) -> int:
-    return mix_shard(json.loads(unit_json), MixConfig.model_validate_json(cfg_json), factors, out, fingerprint, epoch)
+def _mix_task(
+    units_json: str, cfg_json: str, factors: dict[str, float], out: str, fingerprint: str, epoch: int
+) -> int:
+    return mix_units(json.loads(units_json), MixConfig.model_validate_json(cfg_json), factors, out, fingerprint, epoch)
 
 
 def build_mixture(
@@ -119,7 +164,7 @@ def build_mixture(
 
     console = console or Console(stderr=True)
     started = time.perf_counter()
-    units, inputs = _units(run_dirs, cfg.objects_per_shard)
+    units, inputs, row_groups = _units(run_dirs, cfg.objects_per_shard)
     base = None
     if not absolute_paths:
         base = image_root if image_root is not None else common_root([u["root"] for u in units])
@@ -158,11 +203,11 @@ def build_mixture(
                 with MarkerProgress(
                     store, {EXAMPLES: "mix"}, {EXAMPLES: fingerprint}, [u["index"] for u in units], live
                 ):
-                    # One Ray task per mixture shard, one CPU each: the build is CPU-bound, and a task costs
-                    # far less than a Ray Data map over the same items (measured: 22 against 29 CPU-s for
-                    # 40,000 dense examples on 2 cores).
+                    # Ray tasks of one CPU each: the build is CPU-bound, and a task costs far less than a Ray
+                    # Data map over the same items (measured: 22 against 29 CPU-s for 40,000 dense examples on
+                    # 2 cores).
                     shared = (cfg.model_dump_json(), factors, out if "://" in out else store.root, fingerprint, epoch)
-                    calls = {str(u["index"]): (json.dumps(u), *shared) for u in pending}
+                    calls = {str(t[0]["index"]): (json.dumps(t), *shared) for t in _tasks(pending, row_groups)}
                     for _shard, _examples in run_tasks(_mix_task, calls, num_cpus=1):
                         pass  # each task commits its own shard; the progress display reads the markers
         from oval.mixtures.stats import mixture_stats

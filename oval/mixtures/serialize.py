@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
@@ -67,7 +68,17 @@ def conversation_lines(examples: pa.Table) -> bytes:
         json_strings(examples.column("answer")),
         "}]}\n",
     )
-    return "".join(lines.to_pylist()).encode()
+    return string_bytes(lines)
 
 
-__all__ = ["concat", "conversation", "conversation_lines", "join_lists", "json_strings"]
+def string_bytes(strings: pa.Array) -> bytes:
+    """A string array's values back to back, as UTF-8: its data buffer between the first and last offsets,
+    with no Python string made per row."""
+    if strings.null_count:
+        raise ValueError("string_bytes: the array has nulls")
+    offsets = np.frombuffer(strings.buffers()[1], dtype=np.int32, count=len(strings) + 1, offset=strings.offset * 4)
+    begin, end = (int(offsets[0]), int(offsets[-1])) if len(strings) else (0, 0)
+    return strings.buffers()[2][begin:end].to_pybytes() if end > begin else b""
+
+
+__all__ = ["concat", "conversation", "conversation_lines", "join_lists", "json_strings", "string_bytes"]

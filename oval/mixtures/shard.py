@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from oval.config import MixConfig
 from oval.mixtures.build import OBJECT_COLUMNS, build_examples
@@ -14,6 +15,8 @@ from oval.mixtures.paths import relative_image
 from oval.mixtures.serialize import conversation_lines
 from oval.mixtures.weighting import repeats
 from oval.rundir import Markers, RunStore, commit_shard, data_file, read_committed
+from oval.rundir.compact import read_compacted_rows, read_compaction
+from oval.rundir.layout import COMPACTED_FILE
 
 EXAMPLES = "examples"
 CONVERSATIONS = "conversations"
@@ -30,26 +33,79 @@ def image_uri(root: str, rel: str) -> str:
 def _images(table: pa.Table, unit: dict[str, Any], cfg: MixConfig, factors: dict[str, float]) -> list[dict[str, Any]]:
     """The images of one annotations shard, in order of first appearance, each with its path in the mixture
     and the repeat numbers its dataset's weighting gives it."""
-    ids = table.column("image_id").to_pylist()
-    first = {iid: row for row, iid in reversed(list(enumerate(ids)))}
-    rows = sorted(first.values())
-    datasets = table.column("dataset").take(rows).to_pylist()
-    paths = table.column("image_path").take(rows).to_pylist()
+    # dictionary_encode numbers the ids in order of first appearance, so each id's first row is found at once.
+    codes = pc.dictionary_encode(table.column("image_id").combine_chunks()).indices.to_numpy(zero_copy_only=False)
+    _, rows = np.unique(codes, return_index=True)
+    firsts = table.select(["image_id", "dataset", "image_path"]).take(pa.array(rows))
+    ids, datasets, paths = (firsts.column(c).to_pylist() for c in ("image_id", "dataset", "image_path"))
+    prefix = unit.get("prefix")
     images = []
-    for row, dataset, path in zip(rows, datasets, paths, strict=True):
-        image_id = ids[row]
+    for image_id, dataset, path in zip(ids, datasets, paths, strict=True):
         images.append(
             {
                 "image_id": image_id,
                 "dataset": dataset,
                 "run": unit["run"],
-                "image_path": relative_image(unit["prefix"], path)
-                if "prefix" in unit
-                else image_uri(unit["root"], path),
+                "image_path": relative_image(prefix, path) if prefix is not None else image_uri(unit["root"], path),
                 "repeats": range(repeats(image_id, factors.get(dataset, 1.0), cfg.seed)),
             }
         )
     return images
+
+
+def _shard_tables(unit: dict[str, Any]) -> list[pa.Table]:
+    """The unit's annotations rows, one table per source shard: each shard file verified against its marker."""
+    run = RunStore.open(unit["run"], create=False)
+    source_markers = Markers(run)
+    tables = []
+    for shard_id in unit["shard_ids"]:
+        source = source_markers.current("annotations", shard_id, unit["annotations_fp"])
+        if source is None:
+            raise FileNotFoundError(f"{unit['run']}/annotations: shard {shard_id} is not committed")
+        tables.append(read_committed(run, data_file("annotations", shard_id), source, columns=OBJECT_COLUMNS))
+    return tables
+
+
+def _split(table: pa.Table, rows: list[int]) -> list[pa.Table]:
+    """`table` cut into consecutive slices of `rows` rows (zero-copy)."""
+    starts = np.concatenate([[0], np.cumsum(rows)]).astype(int)
+    return [table.slice(int(a), int(b - a)) for a, b in zip(starts[:-1], starts[1:], strict=True)]
+
+
+def mix_units(
+    units: list[dict[str, Any]],
+    cfg: MixConfig,
+    factors: dict[str, float],
+    out: str,
+    fingerprint: str,
+    epoch: int | None = None,
+) -> int:
+    """`mix_shard` for consecutive units of one run. Units read from a compacted run (`unit['compacted']`)
+    share one read of their rows: the compacted files are read once, from the first unit's first row to the
+    last unit's last, and each unit takes its slice; returns the examples of all of them."""
+    compacted = [u for u in units if "compacted" in u]
+    shared: pa.Table | None = None
+    if compacted:
+        run = RunStore.open(compacted[0]["run"], create=False)
+        record = read_compaction(run)
+        state = compacted[0]["compacted"]["state"]
+        if record is None or record.state != state or any(u["run"] != compacted[0]["run"] for u in compacted):
+            raise FileNotFoundError(
+                f"{compacted[0]['run']}/{COMPACTED_FILE}: the compaction changed since `oval mix` planned this mixture"
+            )
+        begin = compacted[0]["compacted"]["start"]
+        end = compacted[-1]["compacted"]["start"] + sum(compacted[-1]["compacted"]["rows"])
+        shared = read_compacted_rows(run, record, "annotations", begin, end, list(OBJECT_COLUMNS))
+    done = 0
+    for unit in units:
+        if "compacted" in unit and shared is not None:
+            at = unit["compacted"]["start"] - compacted[0]["compacted"]["start"]
+            rows = unit["compacted"]["rows"]
+            tables = _split(shared.slice(at, sum(rows)), rows)
+        else:
+            tables = _shard_tables(unit)
+        done += mix_shard(unit, cfg, factors, out, fingerprint, epoch, tables=tables)
+    return done
 
 
 def mix_shard(
@@ -59,23 +115,18 @@ def mix_shard(
     out: str,
     fingerprint: str,
     epoch: int | None = None,
+    tables: list[pa.Table] | None = None,
 ) -> int:
     """Build and commit mixture shard `unit['index']` from consecutive annotations shards of one run (each
-    built on its own, so an example never depends on the grouping); returns its examples."""
+    built on its own, so an example never depends on the grouping); returns its examples. `tables` are the
+    unit's rows, one table per source shard, when the caller has read them (default: its shard files)."""
     store = RunStore.open(out)
     marker = Markers(store).current(EXAMPLES, unit["index"], fingerprint)
     if marker:
         return marker.rows  # committed by an earlier or retried attempt
-    run = RunStore.open(unit["run"], create=False)
-    source_markers = Markers(run)
-    tables: list[pa.Table] = []
+    tables = _shard_tables(unit) if tables is None else tables
     shard_images: list[dict[str, Any]] = []
-    for shard_id in unit["shard_ids"]:
-        source = source_markers.current("annotations", shard_id, unit["annotations_fp"])
-        if source is None:
-            raise FileNotFoundError(f"{unit['run']}/annotations: shard {shard_id} is not committed")
-        table = read_committed(run, data_file("annotations", shard_id), source, columns=OBJECT_COLUMNS)
-        tables.append(table)
+    for table in tables:
         shard_images += _images(table, unit, cfg, factors)
     # Built in one call, but each source shard's label edits draw on its own descriptions (`groups`), so an
     # example never depends on how shards are grouped.
@@ -103,4 +154,4 @@ def mix_shard(
     return examples.num_rows
 
 
-__all__ = ["CONVERSATIONS", "EXAMPLES", "conversations_file", "image_uri", "mix_shard"]
+__all__ = ["CONVERSATIONS", "EXAMPLES", "conversations_file", "image_uri", "mix_shard", "mix_units"]

@@ -26,6 +26,8 @@ def dataset_factors(images: dict[str, int], cfg: MixConfig) -> dict[str, float]:
 def repeats(image_id: str, factor: float, seed: int) -> int:
     """floor(factor) uses, plus one more with probability frac(factor), drawn from the image id."""
     whole = math.floor(factor)
+    if factor == whole:  # no draw can add a use (the default weighting): skip the hash
+        return whole
     return whole + (1 if unit_float(seed, "repeat", image_id) < factor - whole else 0)
 
 

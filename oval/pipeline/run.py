@@ -350,8 +350,11 @@ def _compact(
 ) -> None:
     """The final step of a complete run: its report tables compacted (`oval.rundir.compact`), unless the
     compaction on disk was made from this very state. Failing to compact costs reports speed, never the run."""
-    if markers.listing is None or current_compaction(store, fingerprints, markers.listing) is not None:
+    if markers.listing is None:
         return
+    current = current_compaction(store, fingerprints, markers.listing)
+    if current is not None and set(current.shard_rows) >= set(current.tables):
+        return  # made from this very state (a record from before shard_rows were kept is made again)
     chosen = {t: [markers.current(t, s, fingerprints[t]) for s in shard_ids] for t in REPORT_TABLES}
     if any(m is None for ms in chosen.values() for m in ms):
         return  # not complete after all (a marker vanished since the summary): nothing to compact

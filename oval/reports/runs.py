@@ -18,6 +18,7 @@ from collections.abc import Iterator
 from typing import Any
 
 from oval.rundir import RunConflict, RunDir, VerifyCache
+from oval.rundir.compact import Compaction
 
 
 class ReportError(Exception):
@@ -64,6 +65,15 @@ def _cache(rd: RunDir) -> VerifyCache:
     if cache is None:
         cache = _CACHES[rd.store.root] = VerifyCache(rd.store)
     return cache
+
+
+def run_compaction(rd: RunDir) -> Compaction | None:
+    """The run's compacted tables when they are current and verify (`RunDir.compaction`, through this
+    process's verification cache), else None."""
+    cache = _cache(rd)
+    record = rd.compaction(cache)
+    cache.save()
+    return record
 
 
 def run_meta(run_dir: str) -> dict[str, Any]:
@@ -139,6 +149,7 @@ __all__ = [
     "one_snapshot",
     "open_run",
     "require_complete",
+    "run_compaction",
     "run_meta",
     "table_files",
 ]

@@ -39,10 +39,18 @@ def schema_hash(schema: pa.Schema) -> str:
     return hashlib.sha256(schema.serialize().to_pybytes()).hexdigest()[:16]
 
 
+# Below this much Arrow memory a table is written with snappy, above it with zstd. zstd costs a fixed ~40 us
+# per column chunk to read and write, which dominates a small shard (a paper-scale annotations shard of 263
+# rows: 1.4 ms to read with zstd, 0.55 with snappy, for 18% more bytes); a bulky one (masks, a mixture's
+# prompts) is 30-45% smaller with zstd at about the same speed.
+ZSTD_FROM_BYTES = 1 << 20
+
+
 def encode_parquet(table: pa.Table) -> bytes:
     sink = io.BytesIO()
+    compression = "zstd" if table.nbytes >= ZSTD_FROM_BYTES else "snappy"
     # Page checksums make a bit flip fail loudly on read instead of decoding garbage.
-    pq.write_table(table, sink, compression="zstd", write_page_checksum=True)
+    pq.write_table(table, sink, compression=compression, write_page_checksum=True)
     return sink.getvalue()
 
 
@@ -182,7 +190,9 @@ def read_committed(store: RunStore, rel: str, marker: Marker, columns: Sequence[
     if columns is not None:
         names = set(source.schema_arrow.names)
         columns = [c for c in columns if c in names]
-    table = source.read(columns=columns)
+    # A shard file is small: decoding its column chunks on threads costs more than it saves (1.7 against
+    # 1.35 ms for an annotations shard on 2 cores).
+    table = source.read(columns=columns, use_threads=len(data) >= ZSTD_FROM_BYTES)
     if table.num_rows != entry.rows:
         raise ShardCorrupt(f"{store.path(rel)}: {table.num_rows} rows, marker says {entry.rows}")
     return table

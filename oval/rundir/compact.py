@@ -26,7 +26,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from oval.rundir.commit import read_committed
+from oval.rundir.commit import ShardCorrupt, read_committed
 from oval.rundir.layout import COMMITS, COMPACTED, COMPACTED_FILE, RUN_FILE, compacted_file, data_file
 from oval.rundir.listing import Listing
 from oval.rundir.marker import FileEntry, Marker
@@ -51,6 +51,11 @@ class Compaction(BaseModel):
     shards: int = Field(ge=0, description="Shards of the run, each one in every compacted table.")
     tables: dict[str, list[str]] = Field(description="Compacted files of each table, in shard order.")
     files: dict[str, FileEntry] = Field(description="Every compacted file, by relative path.")
+    shard_rows: dict[str, list[int]] = Field(
+        default_factory=dict,
+        description="Rows of each shard of each compacted table, in shard order (where shard k's rows start in "
+        "the concatenation of the table's files); empty in records written before it was kept.",
+    )
     made_at: float = Field(description="Unix time of the compaction.")
 
 
@@ -124,9 +129,11 @@ def compact(
         raise ValueError(f"compact: tables have different shard counts {sorted(shards)}")
     files: dict[str, FileEntry] = {}
     by_table: dict[str, list[str]] = {}
+    shard_rows: dict[str, list[int]] = {}
     for table in REPORT_TABLES:
         if table not in markers:
             continue
+        shard_rows[table] = [m.files[data_file(table, m.shard_id)].rows for m in markers[table]]
         shard_tables = (read_committed(store, data_file(table, m.shard_id), m) for m in markers[table])
         by_table[table] = []
         for part, rows in enumerate(_parts(shard_tables, rows_per_file)):
@@ -148,10 +155,81 @@ def compact(
         shards=shards.pop(),
         tables=by_table,
         files=files,
+        shard_rows=shard_rows,
         made_at=time.time(),
     )
     store.write_bytes_atomic(COMPACTED_FILE, record.model_dump_json(indent=1).encode())
     return record
+
+
+def read_compacted_rows(
+    store: RunStore, record: Compaction, table: str, start: int, stop: int, columns: list[str] | None = None
+) -> pa.Table:
+    """Rows [start, stop) of `table`'s compacted files, taken as one sequence in shard order.
+
+    Only the row groups that hold those rows are read, in batches, stopping at `stop`, so a reader that takes
+    a few thousand rows does not decode a whole row group of 122,880. The whole files' sha256 is the caller's
+    to check (once, e.g. by `RunView.compaction`); here every page read is checked against its CRC, and a file
+    whose rows differ from the record's is `ShardCorrupt`. With `columns`, only those of them the files have."""
+    rels = record.tables.get(table, [])
+    total = sum(record.files[rel].rows for rel in rels)
+    if not rels or not 0 <= start <= stop <= total:
+        raise ShardCorrupt(f"{store.path(COMPACTED_FILE)}: {table} has {total} rows, not rows {start}-{stop}")
+    parts: list[pa.Table] = []
+    offset = 0
+    for rel in rels:
+        rows = record.files[rel].rows
+        lo, hi = max(start, offset), min(stop, offset + rows)
+        if lo < hi or (start == stop and not parts):  # an empty range still gives the columns
+            parts.append(_file_rows(store, rel, rows, lo - offset, max(lo, hi) - offset, columns))
+        offset += rows
+        if offset >= stop and parts:
+            break
+    return pa.concat_tables(parts)
+
+
+def row_group_starts(store: RunStore, record: Compaction, table: str) -> list[int]:
+    """Where each row group of `table`'s compacted files starts, in rows of the whole sequence (from the
+    files' footers): a reader that starts at one decodes nothing before its rows."""
+    starts, offset = [], 0
+    for rel in record.tables.get(table, []):
+        with store.fs.open_input_file(store.path(rel)) as handle:
+            meta = pq.ParquetFile(handle).metadata
+        at = offset
+        for g in range(meta.num_row_groups):
+            starts.append(at)
+            at += meta.row_group(g).num_rows
+        offset += record.files[rel].rows
+    return starts
+
+
+def _file_rows(store: RunStore, rel: str, rows: int, lo: int, hi: int, columns: list[str] | None) -> pa.Table:
+    """Rows [lo, hi) of one compacted file."""
+    with store.fs.open_input_file(store.path(rel)) as handle:
+        source = pq.ParquetFile(handle, page_checksum_verification=True)
+        if source.metadata.num_rows != rows:
+            raise ShardCorrupt(f"{store.path(rel)}: {source.metadata.num_rows} rows, the compaction says {rows}")
+        schema = source.schema_arrow
+        if columns is not None:  # as `read_committed`: the columns asked for that the file has
+            columns = [c for c in columns if c in schema.names]
+            schema = pa.schema([schema.field(c) for c in columns])
+        groups, first, at = [], 0, 0
+        for g in range(source.num_row_groups):
+            size = source.metadata.row_group(g).num_rows
+            if at + size > lo and at < hi:
+                first = at if not groups else first
+                groups.append(g)
+            at += size
+        batches, seen = [], first
+        if groups and hi > lo:
+            for batch in source.iter_batches(batch_size=8192, row_groups=groups, columns=columns, use_threads=False):
+                end = seen + batch.num_rows
+                if end > lo:
+                    batches.append(batch.slice(max(lo - seen, 0), min(hi, end) - max(lo, seen)))
+                seen = end
+                if seen >= hi:
+                    break
+        return pa.Table.from_batches(batches, schema=schema)
 
 
 __all__ = [
@@ -160,6 +238,8 @@ __all__ = [
     "Compaction",
     "compact",
     "current_compaction",
+    "read_compacted_rows",
+    "row_group_starts",
     "read_compaction",
     "run_state",
 ]

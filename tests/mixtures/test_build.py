@@ -320,3 +320,36 @@ def test_shards_built_together_keep_their_own_descriptions_for_label_edits():
     # Without the groups, the second shard's edits could take the first shard's descriptions: they differ.
     mixed = build_examples(pa.concat_tables(tables), refs[0] + refs[1], MixConfig()).to_pylist()
     assert mixed != alone
+
+
+def test_the_descriptions_a_label_edit_draws_on_are_each_groups_sorted_distinct_ones():
+    """Label edits look up the distinct descriptions of accepted objects by (group, label), sorted as Python
+    sorts them, from one Arrow sort of the accepted rows: the same lists `label_descriptions` gives each group
+    alone, also for labels and descriptions beyond ASCII, empty or missing descriptions and rejected rows."""
+    import pyarrow as pa
+
+    from oval.mixtures.build import _Descriptions, label_descriptions
+
+    rng = np.random.default_rng(3)
+    labels = ["chair", "Chair", "chaise", "ｚ-bench", "é-lamp", "😀 mug", "z"]
+    texts = ["a chair", "A chair", "à chair", "a chair\nby the wall", "", None, "😀", "ｚ", "z", 'a "quoted" one']
+    rows = [
+        {
+            "label": labels[int(rng.integers(len(labels)))],
+            "description": texts[int(rng.integers(len(texts)))],
+            "verdict": "accept" if rng.random() < 0.7 else "reject",
+            "group": int(rng.integers(3)),
+        }
+        for _ in range(600)
+    ]
+    table = pa.Table.from_pylist(rows).drop_columns(["group"])
+    groups = np.array([r["group"] for r in rows])
+    accept = np.array([r["verdict"] == "accept" for r in rows])
+    lookup = _Descriptions(table, accept, groups)
+    for g in range(3):
+        expected = label_descriptions([r for r in rows if r["group"] == g])
+        view = lookup.of(int(np.flatnonzero(groups == g)[0]))
+        for label in [*labels, "not a label"]:
+            assert view.get(label, []) == expected.get(label, []), (g, label)
+        assert any(len(v) > 3 for v in expected.values())
+    assert _Descriptions(table, accept, None).of(0)["chair"] == label_descriptions(rows)["chair"]

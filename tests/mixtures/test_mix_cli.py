@@ -256,3 +256,82 @@ def test_a_wrong_mixture_config_is_one_line_naming_the_file_and_the_key(demo_run
     assert result.output.startswith(f"error: invalid config: {config}: {message}"), result.output
     assert "Traceback" not in result.output and "errors.pydantic.dev" not in result.output
     assert not out.exists()
+
+
+@pytest.fixture
+def compacted_copy(demo_run, tmp_path, monkeypatch):
+    """A copy of the demo run compacted again into parts of at least 60 rows with row groups of 100: its 3
+    shards of ~55 rows then span two parts and three row groups, and the second shard crosses from one row
+    group into the next, as shards of a paper-scale run's 10.7 M rows do."""
+    import shutil
+
+    from oval.rundir import RunDir
+    from oval.rundir import compact as compact_module
+    from oval.rundir.compact import REPORT_TABLES, compact
+
+    copy = tmp_path / "run"
+    shutil.copytree(demo_run, copy)
+    monkeypatch.setattr(compact_module, "ROW_GROUP", 100)
+    rd = RunDir.open(str(copy))
+    compact(rd.store, rd.tables, {t: [rd.current(t, s) for s in rd.shard_ids] for t in REPORT_TABLES}, 60)
+    return copy
+
+
+def _mixture_content(out) -> tuple:
+    import pyarrow.parquet as pq
+
+    examples = [pq.read_table(p).drop_columns(["run"]) for p in sorted((out / "examples").glob("*.parquet"))]
+    lines = [p.read_bytes() for p in sorted((out / "conversations").glob("*.jsonl"))]
+    manifest = json.loads((out / "manifest.json").read_text())
+    return [t.to_pylist() for t in examples], lines, manifest["stats"]["examples"], manifest["shards"]
+
+
+def test_a_compacted_run_gives_the_examples_its_shard_files_give(compacted_copy, tmp_path):
+    """A complete run ends compacted; `oval mix` then reads row ranges of its few large files (one Ray task
+    per row group) instead of one file and one marker per shard, and builds exactly the same mixture."""
+    from oval.mixtures.driver import _tasks, _units
+    from oval.rundir.layout import COMPACTED_FILE
+
+    units, _, row_groups = _units([str(compacted_copy)], 40)
+    assert len(units) == 3 and all("compacted" in u for u in units)
+    starts = row_groups[str(compacted_copy)]
+    assert len(starts) == 3 and starts[1] == 100
+    first, second, third = (u["compacted"]["start"] for u in units)
+    assert first == 0 < second < 100 < second + sum(units[1]["compacted"]["rows"])  # the second crosses
+    assert [[u["index"] for u in t] for t in _tasks(units, row_groups)] == [[0, 1], [2]]
+    config = tmp_path / "mix.yaml"
+    config.write_text("objects_per_shard: 40\n")
+    outs = {}
+    for name in ("compacted", "shards"):
+        outs[name] = tmp_path / name
+        args = ["mix", str(compacted_copy), "--out", str(outs[name]), "--config", str(config)]
+        result = runner.invoke(app, args)
+        assert result.exit_code == 0, result.output
+        (compacted_copy / COMPACTED_FILE).unlink(missing_ok=True)  # the second mixture reads the shard files
+    assert all("compacted" not in u for u in _units([str(compacted_copy)], 40)[0])
+    compacted, shards = _mixture_content(outs["compacted"]), _mixture_content(outs["shards"])
+    assert compacted == shards and compacted[2] > 0 and compacted[3] == len(units)
+
+
+def test_units_of_a_compacted_run_read_no_shard_file_and_a_changed_compaction_stops_them(
+    compacted_copy, tmp_path, monkeypatch
+):
+    from oval.config import MixConfig
+    from oval.mixtures import shard as shard_module
+    from oval.mixtures.driver import _units
+
+    units, _, _ = _units([str(compacted_copy)], 40)
+    for unit in units:
+        unit["prefix"] = ""
+
+    def no_shard_file(*args, **kwargs):
+        raise AssertionError("a shard file was read")
+
+    monkeypatch.setattr(shard_module, "read_committed", no_shard_file)
+    examples = shard_module.mix_units(units, MixConfig(), {}, str(tmp_path / "out"), "fp")
+    assert examples == sum(
+        json.loads(p.read_text())["stats"]["rows"] for p in (tmp_path / "out/_commits/examples").iterdir()
+    )
+    stale = [{**units[0], "compacted": {**units[0]["compacted"], "state": "0" * 64}}]
+    with pytest.raises(FileNotFoundError, match="the compaction changed since `oval mix` planned this mixture"):
+        shard_module.mix_units(stale, MixConfig(), {}, str(tmp_path / "out2"), "fp")

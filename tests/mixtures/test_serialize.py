@@ -3,8 +3,9 @@
 import json
 
 import pyarrow as pa
+import pytest
 
-from oval.mixtures.serialize import conversation, conversation_lines, join_lists, json_strings
+from oval.mixtures.serialize import conversation, conversation_lines, join_lists, json_strings, string_bytes
 
 TRICKY = [
     "",
@@ -49,3 +50,13 @@ def test_conversation_lines_are_the_conversation_format_one_json_per_line():
         e["prompt"] for e in examples
     ]
     assert conversation_lines(pa.Table.from_pylist(examples).slice(0, 0)) == b""
+
+
+def test_string_bytes_are_the_values_back_to_back_also_of_a_slice():
+
+    values = pa.array(["ab", "", "cé\n", "😀"])
+    assert string_bytes(values) == "abcé\n😀".encode()
+    assert string_bytes(values.slice(1, 2)) == "cé\n".encode()
+    assert string_bytes(values.slice(1, 1)) == string_bytes(pa.array([], pa.string())) == b""
+    with pytest.raises(ValueError, match="nulls"):
+        string_bytes(pa.array(["a", None]))

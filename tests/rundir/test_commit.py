@@ -126,3 +126,22 @@ def test_the_run_directory_reference_is_generated_from_the_models():
 
     doc = Path(__file__).parents[2] / "docs" / "reference" / "run-directory.md"
     assert doc.read_text() == render(), "stale: run `python -m oval.reference`"
+
+
+def test_a_small_shard_is_written_with_snappy_and_a_bulky_one_with_zstd(tmp_path):
+    """zstd's fixed cost per column chunk dominates reading a small shard; a bulky one is much smaller."""
+    import pyarrow.parquet as pq
+
+    from oval.rundir.commit import ZSTD_FROM_BYTES, encode_parquet
+
+    small = pa.table({"object_id": [f"o{i}" for i in range(263)], "label": ["a wooden chair"] * 263})
+    bulky = pa.table({"rle": [f"{i} 17 4 9 " * 60 for i in range(2000)]})
+    assert small.nbytes < ZSTD_FROM_BYTES <= bulky.nbytes
+    for table, codec in ((small, "SNAPPY"), (bulky, "ZSTD")):
+        data = encode_parquet(table)
+        source = pq.ParquetFile(pa.BufferReader(data))
+        assert {source.metadata.row_group(0).column(c).compression for c in range(table.num_columns)} == {codec}
+        assert source.read().equals(table)
+    store = RunStore.open(str(tmp_path / "run"))
+    marker = commit_shard(store, "objects", 0, "fp", {REL: small}, {"rows": 263})
+    assert read_committed(store, REL, marker).equals(small)

@@ -116,3 +116,108 @@ def test_oval_label_ends_by_compacting_the_run_it_completed(demo_run):
     assert record is not None and record.shards == 3  # 24 images in shards of 8
     assert _files(demo_run, "annotations") == record.tables["annotations"] == [compacted_file("annotations", 0)]
     assert _files(demo_run, "frames") == [compacted_file("frames", 0)]
+
+
+@pytest.fixture
+def small_groups(run_dir, monkeypatch) -> Path:
+    """The run compacted again with row groups of 7 rows, so ranges cross row groups as well as parts."""
+    from oval.rundir import compact as compact_module
+
+    monkeypatch.setattr(compact_module, "ROW_GROUP", 7)
+    _compact(run_dir, rows_per_file=50)
+    return run_dir
+
+
+def test_any_range_of_compacted_rows_is_those_rows_of_the_shards_in_order(small_groups):
+    from oval.rundir.compact import read_compacted_rows, row_group_starts
+
+    store = RunStore.open(str(small_groups))
+    record = read_compaction(store)
+    shards = [pq.read_table(small_groups / data_file("annotations", s)) for s in range(6)]
+    assert record.shard_rows["annotations"] == [t.num_rows for t in shards]
+    assert record.shard_rows["frames"] == [4] * 6
+    every = pa.concat_tables(shards)
+    total = every.num_rows
+    parts = [record.files[rel].rows for rel in record.tables["annotations"]]
+    starts = row_group_starts(store, record, "annotations")
+    assert len(parts) > 1 and starts[0] == 0 and len(starts) > len(parts) and starts == sorted(set(starts))
+    assert parts[0] in starts  # the second part's first row group starts where the first part ends
+    columns = ["object_id", "label", "verdict"]
+    for lo, hi in [
+        (0, total),
+        (0, 1),
+        (5, 9),
+        (6, 40),
+        (parts[0] - 3, parts[0] + 11),
+        (parts[0], parts[0]),
+        (total - 1, total),
+        (total, total),
+        (3, 3),
+    ]:
+        got = read_compacted_rows(store, record, "annotations", lo, hi, columns + ["not_a_column"])
+        assert got.equals(every.select(columns).slice(lo, hi - lo)), (lo, hi)
+
+
+def test_a_range_past_the_end_or_a_part_of_other_rows_is_an_error_naming_the_file(small_groups):
+    from oval.rundir.commit import ShardCorrupt
+    from oval.rundir.compact import read_compacted_rows
+
+    store = RunStore.open(str(small_groups))
+    record = read_compaction(store)
+    total = sum(record.shard_rows["annotations"])
+    with pytest.raises(ShardCorrupt, match=f"annotations has {total} rows, not rows 0-{total + 1}"):
+        read_compacted_rows(store, record, "annotations", 0, total + 1)
+    part = small_groups / record.tables["annotations"][0]
+    pq.write_table(pq.read_table(part).slice(1), part)
+    with pytest.raises(ShardCorrupt, match=f"{part}: .* rows, the compaction says"):
+        read_compacted_rows(store, record, "annotations", 0, 5)
+
+
+def test_a_flipped_bit_in_a_compacted_page_fails_the_read_never_gives_other_rows(small_groups):
+    """The mixture reads row ranges of compacted files without hashing the whole file (the driver checked its
+    sha256 once); each page it reads is checked against its CRC."""
+    from oval.rundir.compact import read_compacted_rows
+
+    store = RunStore.open(str(small_groups))
+    record = read_compaction(store)
+    part = small_groups / record.tables["annotations"][0]
+    good = part.read_bytes()
+    rows = record.files[record.tables["annotations"][0]].rows
+    expected = read_compacted_rows(store, record, "annotations", 0, rows)
+    chunk = pq.ParquetFile(part).metadata.row_group(0).column(1)  # object_id of the first row group
+    failed = 0
+    for offset in range(chunk.data_page_offset + 20, chunk.data_page_offset + chunk.total_compressed_size, 7):
+        data = bytearray(good)
+        data[offset] ^= 0x10
+        part.write_bytes(bytes(data))
+        try:
+            assert read_compacted_rows(store, record, "annotations", 0, rows).equals(expected)
+        except OSError:
+            failed += 1
+    assert failed > 0
+
+
+def test_a_finished_run_whose_compaction_predates_shard_rows_is_compacted_again(demo_run, demo_root, tmp_path):
+    """`oval mix` reads a compacted run's rows by shard only with the record's `shard_rows`; a record written
+    before they were kept is otherwise current, so the next `oval label` of the finished run writes it again."""
+    import shutil
+
+    from typer.testing import CliRunner
+
+    from oval.cli.main import app
+
+    copy = tmp_path / "run"
+    shutil.copytree(demo_run, copy)
+    record = json.loads((copy / COMPACTED_FILE).read_text())
+    del record["shard_rows"]
+    (copy / COMPACTED_FILE).write_text(json.dumps(record))
+    store = RunStore.open(str(copy))
+    assert read_compaction(store).shard_rows == {}
+    args = ["label", "demo", "--root", demo_root, "--run-dir", str(copy), "--shard-size", "8"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert "compacted frames (24 rows), annotations (164 rows)" in result.output
+    rows = read_compaction(store).shard_rows
+    assert rows["annotations"] == [RunDir.open(str(copy)).current("annotations", s).rows for s in range(3)]
+    again = CliRunner().invoke(app, args)
+    assert again.exit_code == 0 and "compacted" not in again.output  # current now: not made a third time
