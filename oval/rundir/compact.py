@@ -206,7 +206,8 @@ def row_group_starts(store: RunStore, record: Compaction, table: str) -> list[in
 def _file_rows(store: RunStore, rel: str, rows: int, lo: int, hi: int, columns: list[str] | None) -> pa.Table:
     """Rows [lo, hi) of one compacted file."""
     with store.fs.open_input_file(store.path(rel)) as handle:
-        source = pq.ParquetFile(handle, page_checksum_verification=True)
+        # On object storage each column chunk's bytes come in one coalesced range read, not one per page.
+        source = pq.ParquetFile(handle, page_checksum_verification=True, pre_buffer=not store.is_local)
         if source.metadata.num_rows != rows:
             raise ShardCorrupt(f"{store.path(rel)}: {source.metadata.num_rows} rows, the compaction says {rows}")
         schema = source.schema_arrow
@@ -239,7 +240,7 @@ __all__ = [
     "compact",
     "current_compaction",
     "read_compacted_rows",
-    "row_group_starts",
     "read_compaction",
+    "row_group_starts",
     "run_state",
 ]

@@ -58,7 +58,9 @@ class VerifyCache:
     def _hash_matches(self, rel: str, sha256: str) -> bool:
         if self.store.is_local:
             self.hashed += 1
-            return hashlib.sha256(self.store.read_bytes(rel)).hexdigest() == sha256
+            # Streamed: a compacted file is hundreds of MB, and the driver that checks it holds nothing else.
+            with open(self.store.path(rel), "rb") as handle:
+                return hashlib.file_digest(handle, "sha256").hexdigest() == sha256
         try:  # a remote object is downloaded once: the verified bytes become its local copy for the readers
             self.local_copy(rel, sha256)
         except ShardCorrupt:
