@@ -77,6 +77,7 @@ def _mix_source_run(
     `compacted` its annotations compacted, as `oval label` ends a complete run. A later `make bench` reuses
     a run made the same way. Returns its rows and the seconds it took to make."""
     from oval.rundir import RunDir, RunStore
+    from oval.rundir.commit import ZSTD_FROM_BYTES
     from oval.rundir.compact import REPORT_TABLES, compact
 
     demo = f"runs/demo-{proposer}"
@@ -86,6 +87,7 @@ def _mix_source_run(
             "shards": shards,
             "images_per_shard": images_per_shard,
             "compacted": compacted,
+            "zstd_from_bytes": ZSTD_FROM_BYTES,
             "demo": json.loads((Path(demo) / "run.json").read_text())["fingerprints"]["annotations"],
         }
     )

@@ -104,7 +104,12 @@ def run(shards: int = 40_625, rows: int = 263, frames: int = 32) -> PartResults:
 
     run_dir = TMP / "paper-run"
     # Making the run takes ~17 minutes here: a later `make bench` reuses it when it was made the same way.
-    made_as = json.dumps({"generator": 2, "shards": shards, "rows": rows, "frames": frames})
+    from oval.rundir.commit import ZSTD_FROM_BYTES
+
+    # The writer's codec rule is part of how a run was made: shards written otherwise read at another speed.
+    made_as = json.dumps(
+        {"generator": 2, "shards": shards, "rows": rows, "frames": frames, "zstd_from_bytes": ZSTD_FROM_BYTES}
+    )
     stamp = run_dir / "bench-made-as.json"
     if stamp.exists() and stamp.read_text() == made_as:
         made = json.loads((run_dir / "bench-made-in.json").read_text())
