@@ -76,7 +76,9 @@ def string_bytes(strings: pa.Array) -> bytes:
     with no Python string made per row."""
     if strings.null_count:
         raise ValueError("string_bytes: the array has nulls")
-    offsets = np.frombuffer(strings.buffers()[1], dtype=np.int32, count=len(strings) + 1, offset=strings.offset * 4)
+    width = np.int64 if pa.types.is_large_string(strings.type) else np.int32
+    size = np.dtype(width).itemsize
+    offsets = np.frombuffer(strings.buffers()[1], dtype=width, count=len(strings) + 1, offset=strings.offset * size)
     begin, end = (int(offsets[0]), int(offsets[-1])) if len(strings) else (0, 0)
     return strings.buffers()[2][begin:end].to_pybytes() if end > begin else b""
 

@@ -296,21 +296,39 @@ def test_a_compacted_run_gives_the_examples_its_shard_files_give(compacted_copy,
     assert len(units) == 3 and all("compacted" in u for u in units)
     starts = row_groups[str(compacted_copy)]
     assert len(starts) == 3 and starts[1] == 100
-    first, second, third = (u["compacted"]["start"] for u in units)
+    first, second, _ = (u["compacted"]["start"] for u in units)
     assert first == 0 < second < 100 < second + sum(units[1]["compacted"]["rows"])  # the second crosses
     assert [[u["index"] for u in t] for t in _tasks(units, row_groups)] == [[0, 1], [2]]
     config = tmp_path / "mix.yaml"
     config.write_text("objects_per_shard: 40\n")
-    outs = {}
-    for name in ("compacted", "shards"):
-        outs[name] = tmp_path / name
-        args = ["mix", str(compacted_copy), "--out", str(outs[name]), "--config", str(config)]
-        result = runner.invoke(app, args)
+
+    def mix(out) -> str:
+        result = runner.invoke(app, ["mix", str(compacted_copy), "--out", str(out), "--config", str(config)])
         assert result.exit_code == 0, result.output
-        (compacted_copy / COMPACTED_FILE).unlink(missing_ok=True)  # the second mixture reads the shard files
+        return result.output
+
+    assert "(3 computed" in mix(tmp_path / "compacted")
+    # A mixture shard lost is built again alone, from the row group it starts in.
+    (tmp_path / "compacted" / "_commits" / "examples" / "shard-00001.json").unlink()
+    (tmp_path / "compacted" / "conversations" / "shard-00001.jsonl").unlink()
+    assert "(1 computed" in mix(tmp_path / "compacted")
+    (compacted_copy / COMPACTED_FILE).unlink()  # now the same run is read from its shard files
     assert all("compacted" not in u for u in _units([str(compacted_copy)], 40)[0])
-    compacted, shards = _mixture_content(outs["compacted"]), _mixture_content(outs["shards"])
+    mix(tmp_path / "shards")
+    compacted, shards = _mixture_content(tmp_path / "compacted"), _mixture_content(tmp_path / "shards")
     assert compacted == shards and compacted[2] > 0 and compacted[3] == len(units)
+
+
+def test_mixture_tasks_are_a_row_group_of_a_compacted_run_or_one_unit():
+    from oval.mixtures.driver import _tasks
+
+    def unit(index: int, run: str, start: int | None) -> dict:
+        return {"index": index, "run": run, **({"compacted": {"start": start}} if start is not None else {})}
+
+    units = [unit(0, "a", 0), unit(1, "a", 90), unit(2, "a", 100), unit(3, "a", 250), unit(4, "b", None),
+             unit(5, "b", None), unit(6, "c", 0), unit(7, "c", 40)]  # fmt: skip
+    tasks = _tasks(units, {"a": [0, 100, 200], "c": [0, 100]})
+    assert [[u["index"] for u in t] for t in tasks] == [[0, 1], [2], [3], [4], [5], [6, 7]]
 
 
 def test_units_of_a_compacted_run_read_no_shard_file_and_a_changed_compaction_stops_them(

@@ -58,5 +58,6 @@ def test_string_bytes_are_the_values_back_to_back_also_of_a_slice():
     assert string_bytes(values) == "abcé\n😀".encode()
     assert string_bytes(values.slice(1, 2)) == "cé\n".encode()
     assert string_bytes(values.slice(1, 1)) == string_bytes(pa.array([], pa.string())) == b""
+    assert string_bytes(values.cast(pa.large_string()).slice(2)) == "cé\n😀".encode()
     with pytest.raises(ValueError, match="nulls"):
         string_bytes(pa.array(["a", None]))
