@@ -76,16 +76,24 @@ class _Rate:
 
 
 class _Bars(Progress):
-    """rich's Progress with one more line under the bars: the run's funnel."""
+    """rich's Progress with one more line under the bars: the run's funnel (none for a mixture)."""
 
-    def __init__(self, *columns: Any, funnel: Callable[[], str], **kwargs: Any) -> None:
+    def __init__(self, *columns: Any, funnel: Callable[[], str] | None, **kwargs: Any) -> None:
         self.funnel = funnel  # before rich's __init__, which renders once
         super().__init__(*columns, **kwargs)
 
     def get_renderables(self) -> Any:
         yield self.make_tasks_table(self.tasks)
-        line: RenderableType = Text(self.funnel(), no_wrap=True, overflow="ellipsis")
-        yield line
+        if self.funnel is not None:
+            line: RenderableType = Text(self.funnel(), no_wrap=True, overflow="ellipsis")
+            yield line
+
+
+# What a table's records are, (narrow, wide): a labeling run's stages count images, then objects; a
+# mixture counts examples.
+_UNITS = {"proposals": ("img", "images"), "examples": ("ex", "examples")}
+# Tables whose progress the funnel (images in, objects proposed, verdicts) describes.
+_LABEL_TABLES = {"frames", "proposals", "objects", "descriptions", "judgments", "pools", "annotations"}
 
 
 class MarkerProgress:
@@ -130,6 +138,7 @@ class MarkerProgress:
         # Width-aware: under 100 columns the shard count becomes a percentage and counts are compact (12.3k),
         # and the bar shows only from 110 columns, so counts, rate and times always fit on one line.
         self.narrow = console.width < 100
+        self.labeling = bool(_LABEL_TABLES & set(tables))
         bar = [BarColumn(bar_width=None if console.width >= 130 else 12)] if console.width >= 110 else []
         done = TextColumn("{task.percentage:>3.0f}%") if self.narrow else MofNCompleteColumn()
         self.progress = _Bars(
@@ -144,7 +153,7 @@ class MarkerProgress:
             transient=False,
             disable=not self.live,
             auto_refresh=False,  # redrawn once per poll (`_draw`), not 10 times a second by rich's own thread
-            funnel=self.funnel,
+            funnel=self.funnel if self.labeling else None,
         )
         self.task_ids = {
             t: self.progress.add_task(stage, total=len(shard_ids), info=self._info(t)) for t, stage in tables.items()
@@ -170,11 +179,10 @@ class MarkerProgress:
         rate = (
             "-/s" if per_second is None else f"{per_second:.1f}/s" if per_second < 100 else f"{compact(per_second)}/s"
         )
+        narrow, wide = _UNITS.get(table, ("obj", "objects"))
         if self.narrow:  # 80 columns: percentage, counts, rate, elapsed and ETA all fit on one line
-            unit = "img" if table == "proposals" else "obj"
-            return f"{compact(records):>6} {unit} {rate:>8} {compact(errors):>5} fail"
-        unit = "images" if table == "proposals" else "objects"
-        return f"{unit:<7} {records:>11,}  {rate:>8}  failed {errors:>7,}"
+            return f"{compact(records):>6} {narrow} {rate:>8} {compact(errors):>5} fail"
+        return f"{wide:<7} {records:>11,}  {rate:>8}  failed {errors:>7,}"
 
     def funnel(self) -> str:
         """The run's funnel so far: images in, objects proposed, judged (accepted, rejected), records failed."""
@@ -259,7 +267,8 @@ class MarkerProgress:
             for table, stage in self.tables.items():
                 line = f"{stage:<9} {len(self.done[table]):>6}/{len(self.shard_ids)} shards  {self._info(table)}"
                 self.console.print(f"{line}  {elapsed:6.0f} s", highlight=False, soft_wrap=True)
-            self.console.print(self.funnel(), highlight=False, soft_wrap=True)
+            if self.labeling:
+                self.console.print(self.funnel(), highlight=False, soft_wrap=True)
 
     def _loop(self) -> None:
         wait = self.interval

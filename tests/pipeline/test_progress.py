@@ -195,3 +195,23 @@ def test_compact_counts_fit_six_characters_and_round_into_the_next_unit():
     cases = {0: "0", 2142: "2,142", 99_999: "99,999", 100_000: "100k", 999_499: "999k", 999_999: "1.0M",
              10_520_000: "10.5M", 99_960_000: "100M", 1_300_000_000: "1.3G"}  # fmt: skip
     assert {n: compact(n) for n in cases} == cases
+
+
+@pytest.mark.parametrize("width", [80, 120])
+def test_a_mixture_counts_examples_and_draws_no_labeling_funnel(tmp_path, width):
+    """`oval mix` shows one bar of examples; the funnel (images in, objects, verdicts) is a labeling run's."""
+    from rich.console import Console
+
+    from oval.pipeline.progress import MarkerProgress
+    from oval.rundir import RunStore
+
+    console = Console(width=width, force_terminal=True, file=open(os.devnull, "w"))
+    store = RunStore.open(str(tmp_path / "mixture"))
+    progress = MarkerProgress(store, {"examples": "mix"}, {"examples": "fp"}, [0, 1], console, events=True)
+    with progress:
+        progress.attach(lambda cursor: ([("examples", 0, {"rows": 1152})][cursor:], 1, []))
+        progress.poll()
+        text = _render(progress, width)
+        progress.detach()
+    assert "funnel" not in text and len(text.rstrip("\n").splitlines()) == 1, text
+    assert re.search(r"mix .*1,152 ex" if width < 100 else r"mix .*1/2 examples\s+1,152 ", text), text

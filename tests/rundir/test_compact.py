@@ -208,12 +208,14 @@ def test_a_finished_run_whose_compaction_predates_shard_rows_is_compacted_again(
 
     copy = tmp_path / "run"
     shutil.copytree(demo_run, copy)
+    args = ["label", "demo", "--root", demo_root, "--run-dir", str(copy), "--shard-size", "8"]
+    assert CliRunner().invoke(app, args).exit_code == 0  # the copy's compaction is current now, whatever the copy did
+    assert "compacted" not in CliRunner().invoke(app, args).output
     record = json.loads((copy / COMPACTED_FILE).read_text())
     del record["shard_rows"]
     (copy / COMPACTED_FILE).write_text(json.dumps(record))
     store = RunStore.open(str(copy))
     assert read_compaction(store).shard_rows == {}
-    args = ["label", "demo", "--root", demo_root, "--run-dir", str(copy), "--shard-size", "8"]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     assert "compacted frames (24 rows), annotations (164 rows)" in result.output
