@@ -115,13 +115,21 @@ def quiet_data_context() -> None:
 def run_tasks(fn: Callable[..., Any], calls: dict[str, tuple[Any, ...]], num_cpus: float) -> Iterator[tuple[str, Any]]:
     """`fn(*args)` for each named call as a Ray task, all submitted at once (Ray queues them by their CPUs);
     yields (name, result) in the order of `calls`. A task whose worker dies is retried by Ray; an exception
-    raised by `fn` is raised here. Ray must be initialised (`init_ray`)."""
+    raised by `fn` is raised here as itself, so a command prints its one-line message (Ray's error, with
+    the worker's traceback, is its `__cause__`). Ray must be initialised (`init_ray`)."""
     import ray
 
     task = ray.remote(num_cpus=num_cpus)(fn)
     refs = {name: task.remote(*args) for name, args in calls.items()}
     for name, ref in refs.items():
-        yield name, ray.get(ref)
+        try:
+            result = ray.get(ref)
+        except ray.exceptions.RayTaskError as exc:
+            cause = getattr(exc, "cause", None)
+            if isinstance(cause, Exception) and not isinstance(cause, ray.exceptions.RayError):
+                raise cause from exc
+            raise
+        yield name, result
 
 
 def run_stages(

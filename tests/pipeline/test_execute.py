@@ -1,4 +1,6 @@
-"""How the stages of a run are grouped into Ray worker pools (`resources.fuse`)."""
+"""How the stages of a run are grouped into Ray worker pools (`resources.fuse`); a Ray task's error."""
+
+import pytest
 
 from oval.config import RunConfig
 from oval.pipeline.execute import stage_pools
@@ -32,3 +34,28 @@ def test_a_run_that_starts_at_a_fused_stage_runs_it_in_the_pool_it_joins():
         "annotate",
     ]
     assert fused.resources.pool("pools").concurrency == 3 and fused.resources.pool("annotate").concurrency == 1
+
+
+def _refuse(path: str) -> None:
+    raise FileNotFoundError(f"{path}: the compaction changed since `oval mix` planned this mixture")
+
+
+def _double(n: int) -> int:
+    return 2 * n
+
+
+def test_a_task_s_own_error_reaches_the_driver_as_itself(ray_session):
+    """A command prints a task's error in one line (`fail`), not Ray's wrapper with the worker's traceback;
+    that stays reachable as the error's cause."""
+    import ray
+
+    from oval.pipeline.execute import run_tasks
+
+    assert list(run_tasks(_double, {"a": (1,), "b": (2,)}, num_cpus=0.5)) == [("a", 2), ("b", 4)]
+    with pytest.raises(FileNotFoundError) as caught:
+        list(run_tasks(_refuse, {"x": ("runs/x/_commits/compacted.json",)}, num_cpus=0.5))
+    assert (
+        str(caught.value)
+        == "runs/x/_commits/compacted.json: the compaction changed since `oval mix` planned this mixture"
+    )
+    assert isinstance(caught.value.__cause__, ray.exceptions.RayTaskError)
