@@ -256,7 +256,7 @@ class _Descriptions:
         encoded = pc.dictionary_encode(labels.take(rows))
         self.label_code = {label: code for code, label in enumerate(encoded.dictionary.to_pylist())}
         group = np.zeros(len(rows), np.int64) if self.groups is None else self.groups[rows.to_numpy()].astype(np.int64)
-        key = group * max(len(self.label_code), 1) + encoded.indices.to_numpy(zero_copy_only=False)
+        key = group * len(self.label_code) + encoded.indices.to_numpy(zero_copy_only=False)
         # Arrow orders strings by their UTF-8 bytes, which is Python's order (by code point).
         table = pa.table({"key": key, "text": texts.take(rows)}).sort_by([("key", "ascending"), ("text", "ascending")])
         keys, sorted_texts = table.column("key").to_numpy(), table.column("text").combine_chunks()

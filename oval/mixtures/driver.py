@@ -63,11 +63,11 @@ def _units(
         # A complete run ends compacted: its annotations are then read from a few large files, and which
         # shards exist and how many rows each has comes from the compaction record, not 40k markers.
         compaction = run_compaction(rd)
-        shard_rows = compaction.shard_rows.get("annotations", []) if compaction else []
-        compacted = compaction is not None and len(shard_rows) == len(rd.shard_ids)
-        if compacted:
+        if compaction is not None and not compaction.keeps_shard_rows():
+            compaction = None  # a record from before shard_rows: read the shards
+        if compaction is not None:
             shards = list(rd.shard_ids)
-            rows = dict(zip(shards, shard_rows, strict=True))
+            rows = dict(zip(shards, compaction.shard_rows["annotations"], strict=True))
         else:
             shards = rd.coverage("annotations").complete
             rows = {s: rd.current("annotations", s).files[data_file("annotations", s)].rows for s in shards}
@@ -81,13 +81,12 @@ def _units(
             "shards_missing": len(rd.shard_ids) - len(shards),
         }
         fingerprint = record.fingerprints["annotations"]
-        if compacted:
-            assert compaction is not None
+        if compaction is not None:
             row_groups[run_dir] = row_group_starts(rd.store, compaction, "annotations")
-        starts = dict(zip(shards, np.cumsum([0] + [rows[s] for s in shards[:-1]]).tolist(), strict=True))
+            starts = dict(zip(shards, np.cumsum([0] + [rows[s] for s in shards[:-1]]).tolist(), strict=True))
         for group in _groups(shards, rows, objects_per_shard):
             unit = {"run": run_dir, "root": root, "shard_ids": group, "annotations_fp": fingerprint}
-            if compaction is not None and compacted:
+            if compaction is not None:
                 unit["compacted"] = {
                     "state": compaction.state,
                     "start": starts[group[0]],

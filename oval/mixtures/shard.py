@@ -83,25 +83,23 @@ def mix_units(
     """`mix_shard` for consecutive units of one run. Units read from a compacted run (`unit['compacted']`)
     share one read of their rows: the compacted files are read once, from the first unit's first row to the
     last unit's last, and each unit takes its slice; returns the examples of all of them."""
-    compacted = [u for u in units if "compacted" in u]
-    shared: pa.Table | None = None
+    compacted = [u["compacted"] for u in units if "compacted" in u]
+    shared = None
     if compacted:
-        run = RunStore.open(compacted[0]["run"], create=False)
+        run_dir = units[0]["run"]  # a task's compacted units are one row group of one run (driver._tasks)
+        run = RunStore.open(run_dir, create=False)
         record = read_compaction(run)
-        state = compacted[0]["compacted"]["state"]
-        if record is None or record.state != state or any(u["run"] != compacted[0]["run"] for u in compacted):
+        if record is None or record.state != compacted[0]["state"]:
             raise FileNotFoundError(
-                f"{compacted[0]['run']}/{COMPACTED_FILE}: the compaction changed since `oval mix` planned this mixture"
+                f"{run_dir}/{COMPACTED_FILE}: the compaction changed since `oval mix` planned this mixture"
             )
-        begin = compacted[0]["compacted"]["start"]
-        end = compacted[-1]["compacted"]["start"] + sum(compacted[-1]["compacted"]["rows"])
+        begin, end = compacted[0]["start"], compacted[-1]["start"] + sum(compacted[-1]["rows"])
         shared = read_compacted_rows(run, record, "annotations", begin, end, list(OBJECT_COLUMNS))
     done = 0
     for unit in units:
-        if "compacted" in unit and shared is not None:
-            at = unit["compacted"]["start"] - compacted[0]["compacted"]["start"]
-            rows = unit["compacted"]["rows"]
-            tables = _split(shared.slice(at, sum(rows)), rows)
+        if shared is not None and "compacted" in unit:
+            part = unit["compacted"]
+            tables = _split(shared.slice(part["start"] - compacted[0]["start"], sum(part["rows"])), part["rows"])
         else:
             tables = _shard_tables(unit)
         done += mix_shard(unit, cfg, factors, out, fingerprint, epoch, tables=tables)

@@ -353,7 +353,7 @@ def _compact(
     if markers.listing is None:
         return
     current = current_compaction(store, fingerprints, markers.listing)
-    if current is not None and set(current.shard_rows) >= set(current.tables):
+    if current is not None and current.keeps_shard_rows():
         return  # made from this very state (a record from before shard_rows were kept is made again)
     chosen = {t: [markers.current(t, s, fingerprints[t]) for s in shard_ids] for t in REPORT_TABLES}
     if any(m is None for ms in chosen.values() for m in ms):

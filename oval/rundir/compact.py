@@ -58,6 +58,10 @@ class Compaction(BaseModel):
     )
     made_at: float = Field(description="Unix time of the compaction.")
 
+    def keeps_shard_rows(self) -> bool:
+        """Whether `shard_rows` has every shard of every compacted table (not a record from before it)."""
+        return all(len(self.shard_rows.get(t, [])) == self.shards for t in self.tables)
+
 
 def run_state(store: RunStore, tables: Iterable[str], listing: Listing) -> str:
     """sha256 of run.json, the listing of each table's `_commits/<table>/` folder (markers and failure records)
@@ -218,11 +222,13 @@ def _file_rows(store: RunStore, rel: str, rows: int, lo: int, hi: int, columns: 
         for g in range(source.num_row_groups):
             size = source.metadata.row_group(g).num_rows
             if at + size > lo and at < hi:
-                first = at if not groups else first
+                if not groups:
+                    first = at  # batches come from this row group's start on
                 groups.append(g)
             at += size
-        batches, seen = [], first
-        if groups and hi > lo:
+        batches = []
+        if hi > lo:
+            seen = first
             for batch in source.iter_batches(batch_size=8192, row_groups=groups, columns=columns, use_threads=False):
                 end = seen + batch.num_rows
                 if end > lo:
