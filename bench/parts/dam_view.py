@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections import Counter
 
 import numpy as np
 
@@ -13,14 +14,14 @@ from bench.common import (
 from bench.results import PartResults
 
 
-def run(objects: int = 60) -> PartResults:
+def run(objects: int = 64) -> PartResults:
     """DAM's request per object at ScanNet's 1296x968 (view downscale, RGBA, PNG, base64: the adapter's
     whole request-image path), downscaled to DAM's 384-px views against full resolution, on the same
     photo-like frame and masks: disks whose area fractions are log-uniform from 0.1% to 40% of the frame
     (small objects keep full resolution, large ones shrink)."""
     results = PartResults("dam-view")
     from oval.adapters.real.chat import png_data_url
-    from oval.adapters.real.dam_view import dam_view
+    from oval.adapters.real.dam_view import RequestImages, dam_view, view_dims
 
     frame, masks = photo_frame(1296, 968), object_masks(1296, 968, objects)
 
@@ -44,4 +45,32 @@ def run(objects: int = 60) -> PartResults:
         f"{costs[None][1]:.2f} MiB at full resolution ({objects} objects, area 0.1-40% of the frame, "
         "log-uniform; CPU time of the whole request-image path)",
     )
+    # The adapter encodes a frame's masks together (RequestImages): masks sent at one size share the frame's
+    # deflated rows. Frames of 8 objects (the sparse pool's ~8.4 per image) and 32 (dense, ~32).
+    for per_frame in (8, 32):
+        groups = [masks[i : i + per_frame] for i in range(0, objects - per_frame + 1, per_frame)]
+        many = [m for group in groups for m in group]
+        alone = together = 0.0
+        for group in groups:
+            started = time.process_time()
+            for m in group:
+                request(m, 384)
+            alone += time.process_time() - started
+            started = time.process_time()
+            images = RequestImages(frame, group, 384)
+            for k in range(len(group)):
+                images.url(k)
+            together += time.process_time() - started
+        sizes = sum(len(Counter(view_dims(m, 384) for m in group)) for group in groups)
+        ratio = together / alone
+        results.record(
+            f"describe requests at 1296x968, {per_frame} objects per frame: CPU encoded per frame / one at a time",
+            ratio,
+            "cost, no target",
+            True,
+            f"{together / len(many) * 1000:.1f} ms per object encoded per frame (the adapter's path), "
+            f"{alone / len(many) * 1000:.1f} ms one at a time; {len(groups)} frames, {len(many)} objects in "
+            f"{sizes} request sizes (a size used twice or more in a frame is encoded once for it); the same "
+            "masks as the row above",
+        )
     return results

@@ -1,11 +1,16 @@
-"""DAM's request image downscaled to what its vision encoder takes in, checked against DAM's own two views."""
+"""DAM's request image downscaled to what its vision encoder takes in, checked against DAM's own two views;
+the masks of one image encoded together give each mask's own request image."""
+
+import base64
+import concurrent.futures
+import io
 
 import cv2
 import numpy as np
 import pytest
 from PIL import Image
 
-from oval.adapters.real.dam_view import dam_view, focal_crop, view_scale
+from oval.adapters.real.dam_view import RequestImages, dam_view, focal_crop, view_dims, view_scale
 from oval.adapters.real.language import DamCaptioner
 from oval.config import CaptionerEndpointConfig, EndpointConfig, RetryConfig
 
@@ -95,3 +100,40 @@ def test_the_captioner_sends_the_downscaled_view_and_its_identity_says_so():
     # A plain endpoint (a models file written before view_size) keeps full resolution and its identity.
     plain = DamCaptioner(EndpointConfig(base_url=server.url, model="m"), retry)
     assert plain.identity() == full.identity()
+
+
+def test_the_masks_of_one_image_share_its_encoding_and_each_gets_its_own_request_image(monkeypatch):
+    """Small objects (sent at full size), two large ones whose focal crop is the whole frame (one downscaled
+    size), a medium one (a size of its own) and a 1-px line too thin to survive the downscaling (sent at
+    full size alone): from four threads at once, each URL decodes to exactly `dam_view`'s image with the
+    mask as alpha, and no shared encoder is left once all are encoded."""
+    image = _frame()
+    line = np.zeros((H, W), bool)
+    line[np.arange(H), np.arange(H) * W // H] = True
+    masks = [_disk(100, 100, 20), _disk(900, 600, 40), _disk(1200, 900, 10)]  # full size
+    masks += [_disk(640, 480, 400), _disk(600, 500, 450)]  # the whole frame's crop
+    masks += [_disk(300, 300, 150), line]
+    sizes = [view_dims(m, 384) for m in masks]
+    assert sizes[:3] == [(W, H)] * 3 and sizes[3] == sizes[4] != sizes[5] and sizes[6] == sizes[3]
+    import oval.adapters.real.dam_view as dam_view_module
+
+    built = []
+
+    class Counted(dam_view_module.AlphaPngs):
+        def __init__(self, image: np.ndarray) -> None:
+            built.append(image.shape)
+            super().__init__(image)
+
+    monkeypatch.setattr(dam_view_module, "AlphaPngs", Counted)
+    images = RequestImages(image, masks, 384)
+    with concurrent.futures.ThreadPoolExecutor(4) as pool:
+        urls = list(pool.map(images.url, range(len(masks))))
+    assert sorted(built) == sorted([(H, W, 3), (sizes[3][1], sizes[3][0], 3)])  # one per shared size
+    assert not images._shared
+    for mask, url in zip(masks, urls, strict=True):
+        sent, sent_mask = dam_view(image, mask, 384)
+        assert url.startswith("data:image/png;base64,")
+        png = base64.b64decode(url.removeprefix("data:image/png;base64,"), validate=True)
+        expected = np.dstack([sent, sent_mask.astype(np.uint8) * 255])
+        assert np.array_equal(np.asarray(Image.open(io.BytesIO(png))), expected)
+    assert dam_view(image, line, 384)[0] is image  # the line really went at full size

@@ -285,14 +285,14 @@ def test_dam_requests_are_sent_while_the_rest_of_the_shard_is_encoded(monkeypatc
 
     import oval.adapters.real.language as language
 
-    real = language.request_image_url
+    real = language.RequestImages.url
     encoded: list[float] = []
     holding, most = [0], [0]
     lock = threading.Lock()
 
-    def slow_encode(image, mask, view_size):
+    def slow_encode(images, k):
         time.sleep(0.05)
-        url = real(image, mask, view_size)
+        url = real(images, k)
         with lock:
             encoded.append(time.monotonic())
             holding[0] += 1
@@ -305,7 +305,7 @@ def test_dam_requests_are_sent_while_the_rest_of_the_shard_is_encoded(monkeypatc
             holding[0] -= 1
         return chat_answer("A grey region of the wall.")
 
-    monkeypatch.setattr(language, "request_image_url", slow_encode)
+    monkeypatch.setattr(language.RequestImages, "url", slow_encode)
     image, mask = _scene()
     with Loopback(answer) as server:
         dam = DamCaptioner(_endpoint(server, max_concurrency=2), FAST)

@@ -10,7 +10,7 @@ import numpy as np
 
 from oval.adapters.base import Captioner, Condensed, Detection, Judge, JudgeRequest, Mask, Pools, Verdict
 from oval.adapters.real.chat import jpeg_data_url
-from oval.adapters.real.dam_view import request_image_url
+from oval.adapters.real.dam_view import RequestImages
 from oval.config import CaptionerEndpointConfig
 
 VIEW_SIZE = CaptionerEndpointConfig.model_fields["view_size"].default
@@ -66,8 +66,9 @@ class InstantCaptioner(Captioner):
         return {"kind": "instant-captioner", "version": 1}
 
     def describe(self, image: np.ndarray, masks: list[np.ndarray]) -> list[str]:
-        for mask in masks:  # what DAM's request costs to build, at the real adapter's default view size
-            request_image_url(image, mask, VIEW_SIZE)
+        images = RequestImages(image, masks, VIEW_SIZE)
+        for k in range(len(masks)):  # what DAM's requests cost to build, at the real adapter's default view size
+            images.url(k)
         return ["A medium-sized gray box in the middle of the image."] * len(masks)
 
 

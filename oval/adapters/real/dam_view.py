@@ -16,8 +16,15 @@ adapter's identity carries it, so changing it recomputes descriptions.
 
 from __future__ import annotations
 
+import base64
+import concurrent.futures
+import threading
+from collections import Counter
+
 import cv2
 import numpy as np
+
+from oval.adapters.real.png import AlphaPngs, encode_png
 
 MIN_BOX = 48  # DAM's min_box_w / min_box_h for the focal crop
 
@@ -40,32 +47,104 @@ def view_scale(mask: np.ndarray, view_size: int) -> float:
     return min(1.0, max(view_size / max(x1 - x0, 1), view_size / max(y1 - y0, 1)))
 
 
+def view_dims(mask: np.ndarray, view_size: int | None) -> tuple[int, int]:
+    """(width, height) of the request image for `mask`: the image's own unless `view_scale` is below 1."""
+    h, w = mask.shape
+    scale = 1.0 if view_size is None else view_scale(mask, view_size)
+    if scale >= 1.0:
+        return w, h
+    return max(1, round(w * scale)), max(1, round(h * scale))
+
+
+def _view_mask(mask: np.ndarray, dims: tuple[int, int]) -> np.ndarray | None:
+    """`mask` area-averaged to `dims`, or None when it is too thin to survive the averaging."""
+    small = cv2.resize(mask.astype(np.uint8) * 255, dims, interpolation=cv2.INTER_AREA) >= 128
+    return small if small.any() else None
+
+
 def dam_view(image: np.ndarray, mask: np.ndarray, view_size: int | None) -> tuple[np.ndarray, np.ndarray]:
     """The image and mask to send: downscaled by `view_scale` (area averaging) when that is below 1."""
-    if view_size is None:
+    dims = view_dims(mask, view_size)
+    if dims == (mask.shape[1], mask.shape[0]):
         return image, mask
-    scale = view_scale(mask, view_size)
-    if scale >= 1.0:
+    small_mask = _view_mask(mask, dims)
+    if small_mask is None:  # a mask too thin to survive the averaging: keep every pixel of it
         return image, mask
-    h, w = mask.shape
-    size = (max(1, round(w * scale)), max(1, round(h * scale)))
-    small_mask = cv2.resize(mask.astype(np.uint8) * 255, size, interpolation=cv2.INTER_AREA) >= 128
-    if not small_mask.any():  # a mask too thin to survive the averaging: keep every pixel of it
-        return image, mask
-    return cv2.resize(image, size, interpolation=cv2.INTER_AREA), small_mask
+    return cv2.resize(image, dims, interpolation=cv2.INTER_AREA), small_mask
+
+
+def _alpha(mask: np.ndarray) -> np.ndarray:
+    return mask.view(np.uint8) * np.uint8(255) if mask.dtype == bool else np.where(mask, 255, 0).astype(np.uint8)
+
+
+def _png_base64(image: np.ndarray, mask: np.ndarray) -> str:
+    """One request's PNG alone: the image with the mask as its alpha."""
+    # OpenCV's SIMD passes: a fourth channel, then the alpha into it (numpy's strided copies took 5x longer).
+    rgba = cv2.cvtColor(image, cv2.COLOR_RGB2RGBA)
+    cv2.insertChannel(_alpha(mask), rgba, 3)
+    return base64.b64encode(encode_png(rgba)).decode("ascii")
+
+
+class RequestImages:
+    """The data URLs of DAM's requests for the masks of one image: the image, downscaled as `dam_view` does,
+    with each mask as the alpha channel of a lossless PNG (DAM reads the region from alpha > 0).
+
+    Masks sent at the same size (every small object's at full size; the large ones' whose focal crop is the
+    whole frame) share one `AlphaPngs` of the image at that size, which deflates the image once and each
+    mask's rows only; a size used once is encoded alone. The shared encoders are dropped when their last
+    mask is encoded, so a worker holds those of the images being encoded. `url` may be called from several
+    threads."""
+
+    def __init__(self, image: np.ndarray, masks: list[np.ndarray], view_size: int | None) -> None:
+        self.image, self.masks, self.view_size = image, masks, view_size
+        self.dims = [view_dims(mask, view_size) for mask in masks]
+        self._left = Counter(self.dims)  # masks still to encode at each size
+        self._sizes_shared = {dims for dims, n in self._left.items() if n > 1}
+        self._shared: dict[tuple[int, int], concurrent.futures.Future[AlphaPngs]] = {}
+        self._lock = threading.Lock()
+
+    def url(self, k: int) -> str:
+        """The data URL of mask `k`'s request."""
+        dims, mask = self.dims[k], self.masks[k]
+        try:
+            return "data:image/png;base64," + self._base64(dims, mask)
+        finally:
+            with self._lock:
+                self._left[dims] -= 1
+                if self._left[dims] == 0:
+                    self._shared.pop(dims, None)
+
+    def _base64(self, dims: tuple[int, int], mask: np.ndarray) -> str:
+        full = dims == (mask.shape[1], mask.shape[0])
+        if not full:
+            small = _view_mask(mask, dims)
+            if small is None:  # too thin to survive the averaging: this one goes at full size, alone
+                return _png_base64(self.image, mask)
+            mask = small
+        if dims not in self._sizes_shared:
+            image = self.image if full else cv2.resize(self.image, dims, interpolation=cv2.INTER_AREA)
+            return _png_base64(image, mask)
+        return self._encoder(dims, full).base64(_alpha(mask))
+
+    def _encoder(self, dims: tuple[int, int], full: bool) -> AlphaPngs:
+        """The shared encoder at `dims`, built by the first thread that asks (the others wait for it)."""
+        with self._lock:
+            future = self._shared.get(dims)
+            build = future is None
+            if build:
+                future = self._shared[dims] = concurrent.futures.Future()
+        if build:
+            try:
+                image = self.image if full else cv2.resize(self.image, dims, interpolation=cv2.INTER_AREA)
+                future.set_result(AlphaPngs(image))
+            except BaseException as exc:
+                future.set_exception(exc)
+        return future.result()
 
 
 def request_image_url(image: np.ndarray, mask: np.ndarray, view_size: int | None) -> str:
-    """The data URL of one DAM request: the (downscaled) image with its mask as the alpha channel, a
-    lossless PNG (DAM reads the region from alpha > 0)."""
-    from oval.adapters.real.chat import png_data_url
-
-    image, mask = dam_view(image, mask, view_size)
-    alpha = mask.view(np.uint8) * 255 if mask.dtype == bool else np.where(mask, 255, 0).astype(np.uint8)
-    # OpenCV's SIMD passes: a fourth channel, then the alpha into it (numpy's strided copies took 5x longer).
-    rgba = cv2.cvtColor(image, cv2.COLOR_RGB2RGBA)
-    cv2.insertChannel(alpha, rgba, 3)
-    return png_data_url(rgba)
+    """The data URL of one DAM request (`RequestImages` of one mask)."""
+    return RequestImages(image, [mask], view_size).url(0)
 
 
-__all__ = ["MIN_BOX", "dam_view", "focal_crop", "request_image_url", "view_scale"]
+__all__ = ["MIN_BOX", "RequestImages", "dam_view", "focal_crop", "request_image_url", "view_dims", "view_scale"]

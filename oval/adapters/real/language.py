@@ -14,7 +14,7 @@ from pydantic import BaseModel
 
 from oval.adapters.base import Captioner, Condensed, Judge, JudgeRequest, ModelError, Pools, Verdict
 from oval.adapters.real.chat import ChatClient, jpeg_data_url, user_message
-from oval.adapters.real.dam_view import request_image_url
+from oval.adapters.real.dam_view import RequestImages
 from oval.config import EndpointConfig, JudgeConfig, RetryConfig
 from oval.prompts import prompt_hash, render
 from oval.prompts.judge import (
@@ -62,16 +62,21 @@ class DamCaptioner(Captioner):
         encoded requests are held at once, which bounds a worker's memory (a 1296x968 request is up to
         3.7 MB) however large the shard."""
         text = "\n" + render("describe")  # the server inserts the <image> token itself
-        pairs = [(image, mask) for image, masks in items for mask in masks]
+        # (an image's request images, which mask): the masks of one image share the image's encoding
+        pairs = [
+            (images, k)
+            for images in (RequestImages(i, m, self.view_size) for i, m in items)
+            for k in range(len(images.masks))
+        ]
         held = threading.BoundedSemaphore(2 * self.endpoint.max_concurrency)
         # (k, the answer's future) as each answer is known, or (k, the exception) if its request was never sent
         finished: queue.SimpleQueue[tuple[int, Any]] = queue.SimpleQueue()
 
-        def send(k: int, pair: tuple[np.ndarray, np.ndarray]) -> None:
+        def send(k: int, pair: tuple[RequestImages, int]) -> None:
             held.acquire()
             try:
                 request = {
-                    "messages": user_message(text, request_image_url(pair[0], pair[1], self.view_size)),
+                    "messages": user_message(text, pair[0].url(pair[1])),
                     "max_tokens": self.endpoint.max_tokens,
                     "temperature": self.endpoint.temperature,
                 }

@@ -12,12 +12,23 @@ frames 1.6x as fast as one on this 2-core machine). LZ77 matching (any zlib leve
 
 The container is the PNG specification's minimum: the signature, IHDR, one IDAT and IEND, each chunk with its
 CRC-32; 8 bits per channel, no interlacing.
+
+`AlphaPngs` encodes one image under many alpha masks (DAM's request per object of a frame). The up filter works
+byte by byte, so a row's filtered colour bytes do not depend on its alpha, and a row whose alpha and the row
+above's are zero filters to the same bytes under every mask. So the image's rows are deflated once, in bands
+of `BAND_ROWS` rows, each band its own IDAT chunk ending byte-aligned (a full flush); an object re-deflates only
+the bands its mask's rows touch. PNG lets the zlib stream run over any number of IDAT chunks. Each chunk is
+padded with empty stored deflate blocks (5 bytes each) to a multiple of 3 bytes, so the base64 of the file is
+the concatenation of the chunks' base64, and the unchanged bands' base64 is kept too. The zlib stream's
+Adler-32 is combined from the bands'.
 """
 
 from __future__ import annotations
 
+import base64
 import struct
 
+import cv2
 import numpy as np
 from zlib_ng import zlib_ng
 
@@ -52,4 +63,96 @@ def encode_png(image: np.ndarray) -> bytes:
     return SIGNATURE + _chunk(b"IHDR", header) + _chunk(b"IDAT", idat) + _chunk(b"IEND", b"")
 
 
-__all__ = ["encode_png", "filtered_rows"]
+BAND_ROWS = 16  # rows per separately deflated band: 41 KB at 640x480 RGBA, 83 KB at 1296x968
+ZLIB_HEADER = b"\x78\x01"  # deflate, 32 KiB window, "fastest" level hint; no preset dictionary
+EMPTY_STORED = b"\x00\x00\x00\xff\xff"  # a non-final stored block of no bytes, from a byte boundary
+FINAL_STORED = b"\x01\x00\x00\xff\xff"  # the final block, stored and empty
+ADLER_MOD = 65521
+
+
+def _padded(deflated: bytes) -> bytes:
+    """`deflated` (ending at a byte boundary) and empty stored blocks, to a multiple of 3 bytes: 5 bytes each,
+    so len % 3 of them (5 * k = -len modulo 3 for k = len modulo 3)."""
+    return deflated + EMPTY_STORED * (len(deflated) % 3)
+
+
+def _deflated(data: np.ndarray) -> bytes:
+    """Raw deflate of `data` (Huffman coding only), ending in a full flush: byte-aligned, and the next band
+    starts with no history."""
+    deflate = zlib_ng.compressobj(1, zlib_ng.DEFLATED, -zlib_ng.MAX_WBITS, 9, zlib_ng.Z_HUFFMAN_ONLY)
+    return deflate.compress(data) + deflate.flush(zlib_ng.Z_FULL_FLUSH)
+
+
+def _adler_combine(first: int, second: int, second_length: int) -> int:
+    """Adler-32 of A + B from Adler-32 of A, of B and B's length (zlib's adler32_combine, which Python's zlib
+    modules do not expose): a = a1 + a2 - 1 and b = b1 + b2 + len(B) * (a1 - 1), modulo 65521."""
+    a1, b1 = first & 0xFFFF, first >> 16
+    a2, b2 = second & 0xFFFF, second >> 16
+    a = (a1 + a2 - 1) % ADLER_MOD
+    b = (b1 + b2 + second_length * (a1 - 1)) % ADLER_MOD
+    return (b << 16) | a
+
+
+def _b64(data: bytes) -> str:
+    return base64.b64encode(data).decode("ascii")
+
+
+class AlphaPngs:
+    """Lossless RGBA PNGs of one HxWx3 uint8 image, each with its own alpha, as base64 (module docstring).
+    Thread-safe after construction: `base64` only reads what the constructor built."""
+
+    def __init__(self, image: np.ndarray, band_rows: int = BAND_ROWS) -> None:
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8 or 0 in image.shape:
+            raise ValueError(f"AlphaPngs needs a non-empty HxWx3 uint8 array, got {image.shape} {image.dtype}")
+        self.shape = image.shape[:2]
+        self.band_rows = band_rows
+        rgba = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2RGBA)
+        rgba[:, :, 3] = 0
+        self.rows = filtered_rows(rgba)  # the filtered rows under an all-zero alpha
+        h, w = self.shape
+        header = _b64(SIGNATURE + _chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, COLOR_TYPES[4], 0, 0, 0)))
+        self.head = header + _b64(_chunk(b"IDAT", ZLIB_HEADER + EMPTY_STORED * 2))  # 33 + 24 bytes
+        self.bands: list[str] = []
+        self.adlers: list[int] = []
+        self.lengths: list[int] = []
+        for start in range(0, h, band_rows):
+            data = self.rows[start : start + band_rows]
+            self.bands.append(_b64(_chunk(b"IDAT", _padded(_deflated(data)))))
+            self.adlers.append(zlib_ng.adler32(data))
+            self.lengths.append(data.nbytes)
+
+    def base64(self, alpha: np.ndarray) -> str:
+        """The base64 of the PNG of the image with `alpha` (HxW uint8, or bool: 255 where true)."""
+        if alpha.shape != self.shape:
+            raise ValueError(f"alpha of shape {alpha.shape} for an image of {self.shape}")
+        alpha = alpha.view(np.uint8) * np.uint8(255) if alpha.dtype == bool else alpha.astype(np.uint8, copy=False)
+        used = np.flatnonzero(alpha.any(axis=1))
+        pieces = [self.head]
+        adler = zlib_ng.adler32(b"")
+        if used.size == 0:
+            first, last = len(self.bands), len(self.bands)
+        else:
+            # The rows whose filtered alpha can differ from zero: the mask's rows and the one after them.
+            top, bottom = int(used[0]), min(int(used[-1]) + 2, self.shape[0])
+            first, last = top // self.band_rows, -(-bottom // self.band_rows)
+        for k in range(first):
+            pieces.append(self.bands[k])
+            adler = _adler_combine(adler, self.adlers[k], self.lengths[k])
+        if first < last:
+            start, stop = first * self.band_rows, min(last * self.band_rows, self.shape[0])
+            data = self.rows[start:stop].copy()
+            above = alpha[start - 1] if start else np.zeros(self.shape[1], np.uint8)
+            filtered = data[:, 4::4]
+            filtered[0] = alpha[start] - above
+            np.subtract(alpha[start + 1 : stop], alpha[start : stop - 1], out=filtered[1:])
+            pieces.append(_b64(_chunk(b"IDAT", _padded(_deflated(data)))))
+            adler = _adler_combine(adler, zlib_ng.adler32(data), data.nbytes)
+        for k in range(last, len(self.bands)):
+            pieces.append(self.bands[k])
+            adler = _adler_combine(adler, self.adlers[k], self.lengths[k])
+        pieces.append(_b64(_chunk(b"IDAT", FINAL_STORED + struct.pack(">I", adler))))
+        pieces.append(_b64(_chunk(b"IEND", b"")))
+        return "".join(pieces)
+
+
+__all__ = ["BAND_ROWS", "AlphaPngs", "encode_png", "filtered_rows"]
