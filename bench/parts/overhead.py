@@ -23,9 +23,9 @@ from bench.common import (
 from bench.results import PartResults
 
 
-def _loop_chunk(paths: list[str]) -> tuple[list[dict[str, Any]], float]:
+def _loop_chunk(paths: list[str]) -> tuple[list[dict[str, Any]], float, float]:
     """The unavoidable work, serially: decode, masks, anchors, the encodings real adapters send; also the CPU
-    seconds of those request encodings alone (the DAM PNGs and the judge's JPEGs)."""
+    seconds of those request encodings alone (the DAM PNGs and the judge's JPEGs) and of the decoding."""
     from oval.adapters.base import JudgeRequest
     from oval.adapters.fake.instant import InstantCaptioner, InstantDetector, InstantJudge
     from oval.imaging import read_image
@@ -33,10 +33,12 @@ def _loop_chunk(paths: list[str]) -> tuple[list[dict[str, Any]], float]:
     from oval.stages.anchor import interior_point
 
     rows = []
-    encoding = 0.0
+    encoding = decoding = 0.0
     detector, captioner, judge = InstantDetector(), InstantCaptioner(), InstantJudge()
     for rel in paths:
+        cpu = time.process_time()
         image = read_image(str(ROOT), rel)
+        decoding += time.process_time() - cpu
         (dets,) = detector.detect([image])
         masks = [d.mask for d in dets]
         cpu = time.process_time()
@@ -52,7 +54,7 @@ def _loop_chunk(paths: list[str]) -> tuple[list[dict[str, Any]], float]:
         cpu = time.process_time()
         judge.judge(image, requests)
         encoding += time.process_time() - cpu
-    return rows, encoding
+    return rows, encoding, decoding
 
 
 def run() -> PartResults:
@@ -64,10 +66,12 @@ def run() -> PartResults:
     started = time.perf_counter()
     with mp.get_context("spawn").Pool(2) as pool:  # one process per core
         parts = pool.map(_loop_chunk, [paths[0::2], paths[1::2]])
-    loop_rows = [r for p, _ in parts for r in p]
+    loop_rows = [r for p, _, _ in parts for r in p]
     pq.write_table(pa.Table.from_pylist(loop_rows), TMP / "loop.parquet")
     loop = time.perf_counter() - started
-    encoding_ms = 1000 * sum(e for _, e in parts) / len(loop_rows)  # per object: a PNG each, a JPEG per image
+    encoding_ms = 1000 * sum(e for _, e, _ in parts) / len(loop_rows)  # per object: a PNG each, a JPEG per image
+    decode_ms = 1000 * sum(d for _, _, d in parts) / len(paths)  # per image
+    redecode_ms = 2 * decode_ms * len(paths) / len(loop_rows)  # describe and judge decode each image again
     run_dir = TMP / "overhead"
     run = zero_cost_config({"dataset": "demo", "root": str(ROOT)}, run_dir)
     stop_ray()
@@ -89,8 +93,9 @@ def run() -> PartResults:
         f"{len(loop_rows) / len(paths):.0f} objects each; the stage workers' CPU from their markers, the same run as "
         f"the projection below). Of the per-object figure, {encoding_ms:.2f} ms is building the model requests "
         f"(DAM's RGBA PNG at its 384-px views per object, the judge's JPEG per image: measured in the serial "
-        f"loop); the rest, {per_object - encoding_ms:.2f} ms, is OVAL's bookkeeping (Ray batches, Parquet, "
-        "commits, progress)",
+        f"loop), {redecode_ms:.2f} ms decoding each image again in describe and judge ({decode_ms:.1f} ms a "
+        f"decode; propose's counts per image); the rest, {per_object - encoding_ms - redecode_ms:.2f} ms, is "
+        "OVAL's bookkeeping (Ray batches, Parquet, commits, progress, masks from RLE)",
     )
     ratio = oval / loop
     results.record(

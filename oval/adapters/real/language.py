@@ -60,7 +60,8 @@ class DamCaptioner(Captioner):
         each answer is handed to `each(k, answer)` (k counts masks across `items`) in this thread as it
         returns, while later requests are still being encoded and sent. At most twice `max_concurrency`
         encoded requests are held at once, which bounds a worker's memory (a 1296x968 request is up to
-        3.7 MB) however large the shard."""
+        3.7 MB) however large the shard, with the shared encodings of the frames being encoded (about 9 MB
+        a 1296x968 frame, `RequestImages`)."""
         text = "\n" + render("describe")  # the server inserts the <image> token itself
         # (an image's request images, which mask): the masks of one image share the image's encoding
         pairs = [
