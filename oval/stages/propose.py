@@ -11,7 +11,7 @@ from oval.adapters.base import Detector, Mask, ModelError, Segmentor
 from oval.config import ProposeConfig
 from oval.ids import object_id
 from oval.imaging import ImageDecodeError
-from oval.masks import bbox, encode_rle
+from oval.masks import bbox, encode_rle, mask_area, overlap_area
 from oval.schemas import ProposalRow
 from oval.stages.base import ShardBatch, ShardResult, Stage
 
@@ -68,8 +68,8 @@ def dense_proposals(image: np.ndarray, segmentor: Segmentor, cfg: ProposeConfig)
             if isinstance(result, ModelError):
                 return result
             mask = result.mask
-            area = int(mask.sum())
-            overlap = float((mask & covered).sum()) / area if area else 1.0
+            area = mask_area(mask)
+            overlap = overlap_area(mask, covered) / area if area else 1.0
             if area < cfg.dense_min_area or result.score < cfg.dense_min_score or overlap > cfg.dense_max_overlap:
                 # Mark what this prompt reached (and around the point), not the whole uncovered region:
                 # the rest of the region may still hold good objects for the next round.
@@ -120,7 +120,7 @@ class ProposeStage(Stage):
             (result,) = detector.detect([image])
             if isinstance(result, ModelError):
                 return result
-            kept = [d for d in result if int(d.mask.sum()) >= self.run.propose.sparse_min_area]
+            kept = [d for d in result if mask_area(d.mask) >= self.run.propose.sparse_min_area]
             cap = self.run.propose.sparse_max_detections
             return [(d.mask, d.score, d.label) for d in (kept if cap is None else kept[:cap])]
         result = dense_proposals(image, self.adapters["segmentor"], self.run.propose)  # type: ignore[arg-type]
@@ -167,7 +167,7 @@ class ProposeStage(Stage):
                     "bbox_y": y,
                     "bbox_w": bw,
                     "bbox_h": bh,
-                    "area": int(mask.sum()),
+                    "area": mask_area(mask),
                     "score": round(float(score), 6),
                     "source_label": label,
                 }
