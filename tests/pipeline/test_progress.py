@@ -20,12 +20,16 @@ def _label_cmd(demo_root: str, run_dir) -> list[str]:
             "--limit", "24", "--shard-size", "4"]  # fmt: skip
 
 
-def test_progress_is_drawn_live_on_a_terminal_and_advances(demo_root, tmp_path):
+def test_progress_is_drawn_live_on_a_terminal_and_advances(tmp_path):
     """Under a pseudo-terminal, frames arrive while the run works and the bars move per record: dense
-    proposals on one shard of 24 images take seconds, and the image count is seen while that shard works."""
+    proposals on one shard of 48 images take about 5 s, so the display (redrawn every 2 s) shows the image
+    count while that shard works (a shard of 24 took 2.4 s, too close to the redraw to be seen every time)."""
     controller, terminal = pty.openpty()
     env = {**os.environ, "COLUMNS": "100", "LINES": "40", "TERM": "xterm-256color"}
-    cmd = [*_label_cmd(demo_root, tmp_path / "run")[:-2], "--shard-size", "24", "--proposer", "dense"]
+    from oval.datasets.demo import ensure_demo_dataset
+
+    demo_root = ensure_demo_dataset(str(tmp_path / "demo"), 48)  # twice the shared tiny demo
+    cmd = [*_label_cmd(demo_root, tmp_path / "run")[:-4], "--limit", "48", "--shard-size", "48", "--proposer", "dense"]
     proc = subprocess.Popen(cmd, stdin=terminal, stdout=terminal, stderr=terminal, env=env)
     os.close(terminal)
     chunks: list[tuple[float, str]] = []
@@ -52,11 +56,11 @@ def test_progress_is_drawn_live_on_a_terminal_and_advances(demo_root, tmp_path):
     frames = [(t, ANSI.sub("", c)) for t, c in chunks if "annotate" in ANSI.sub("", c) and t < summary_at]
     assert frames and summary_at - frames[0][0] > 1.0, "no progress before the summary"
     seen = [(int(s), int(n)) for _, c in frames for s, n in re.findall(r"propose\s+(\d)/1 images\s+(\d+)\s", c)]
-    assert max(seen) == (1, 24), seen
+    assert max(seen) == (1, 48), seen
     # Images counted while the shard is still in flight: per-record progress, not a tick per shard.
-    assert any(0 < n < 24 for _, n in seen), f"the image count only moved per shard: {sorted(set(seen))}"
+    assert any(0 < n < 48 for _, n in seen), f"the image count only moved per shard: {sorted(set(seen))}"
     assert re.search(r"judge\s+\d/1 objects\s+\d+\s+[\d.]+/s\s+failed\s+0", text), text[-2000:]
-    assert re.search(r"funnel\s+24 images → \d+ objects → \d+ accepted, \d+ rejected · 0 failed", text)
+    assert re.search(r"funnel\s+48 images → [\d,]+ objects → [\d,]+ accepted, [\d,]+ rejected · 0 failed", text)
     assert ended - summary_at < 5
     assert "eta" in text
 
