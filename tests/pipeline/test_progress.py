@@ -59,7 +59,7 @@ def test_progress_is_drawn_live_on_a_terminal_and_advances(tmp_path):
     assert max(seen) == (1, 48), seen
     # Images counted while the shard is still in flight: per-record progress, not a tick per shard.
     assert any(0 < n < 48 for _, n in seen), f"the image count only moved per shard: {sorted(set(seen))}"
-    assert re.search(r"judge\s+\d/1 objects\s+\d+\s+[\d.]+/s\s+failed\s+0", text), text[-2000:]
+    assert re.search(r"judge\s+\d/1 objects\s+[\d,]+\s+[\d.,]+/s\s+failed\s+0", text), text[-2000:]
     assert re.search(r"funnel\s+48 images → [\d,]+ objects → [\d,]+ accepted, [\d,]+ rejected · 0 failed", text)
     assert ended - summary_at < 5
     assert "eta" in text
