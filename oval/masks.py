@@ -1,6 +1,14 @@
-"""Binary masks <-> COCO RLE, via pycocotools, plus the geometry the stages share."""
+"""Binary masks <-> COCO RLE, via pycocotools, plus the geometry the stages share.
+
+A stage that reads masks back takes each as a `BoxMask`: the mask's pixels inside its bounding box, decoded
+from the RLE column by column for the box's columns only. A dense ScanNet frame's masks are small objects, so
+the box is a few percent of the frame: a 1296x968 mask decodes in about a tenth of pycocotools' full-frame
+time, and a shard of 32 dense frames holds kilobytes of masks instead of 1.3 GB of full-frame bool arrays.
+"""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -33,6 +41,115 @@ def overlap_area(mask: np.ndarray, other: np.ndarray) -> int:
 def decode_rle(counts: str, height: int, width: int) -> np.ndarray:
     # pycocotools gives 0/1 bytes: viewed as bool without a copy (column-major, as pycocotools decodes).
     return mask_utils.decode({"size": [height, width], "counts": counts.encode("ascii")}).view(bool)
+
+
+class CorruptRleError(ValueError):
+    """An RLE string that is not a mask of the size it is stored with."""
+
+
+def rle_runs(counts: str, height: int, width: int) -> np.ndarray:
+    """The run lengths (int64, zeros first, down the columns) of pycocotools' compressed RLE string `counts`.
+
+    pycocotools' own `rleFrString`, vectorised: each value is 5-bit groups, low group first, 0x20 marking
+    "more", 0x10 in the last group the sign; from the fourth value on, each is a difference from the value
+    two before it. Raises CorruptRleError for a string that is not runs summing to `height` x `width` pixels
+    (pycocotools decodes such a string without a check, past the end of its buffer if the runs are long)."""
+    codes = np.frombuffer(counts.encode("ascii"), np.uint8).astype(np.int64) - 48
+    if codes.size == 0 or codes.min() < 0 or codes.max() > 63:
+        raise CorruptRleError(f"RLE of a {height}x{width} mask has characters outside pycocotools' alphabet")
+    last = np.flatnonzero((codes & 0x20) == 0)  # each value's final group
+    if last.size == 0 or last[-1] != codes.size - 1:
+        raise CorruptRleError(f"RLE of a {height}x{width} mask ends inside a value")
+    first = np.concatenate(([0], last[:-1] + 1))
+    groups = last - first + 1
+    if groups.max() > 12:  # 60 bits: far past any frame; more would overflow int64
+        raise CorruptRleError(f"RLE of a {height}x{width} mask has a value of {groups.max()} groups")
+    shifts = 5 * (np.arange(codes.size) - np.repeat(first, groups))
+    values = np.add.reduceat((codes & 0x1F) << shifts, first)
+    negative = (codes[last] & 0x10) != 0
+    values[negative] -= np.left_shift(np.int64(1), 5 * groups[negative])
+    runs = values.copy()
+    runs[1::2] = np.cumsum(values[1::2])  # value m adds value m - 2 for m > 2: odd and even chains
+    runs[2::2] = np.cumsum(values[2::2])
+    if runs.min() < 0:
+        raise CorruptRleError(f"RLE of a {height}x{width} mask has a negative run length")
+    if int(runs.sum()) != height * width:
+        raise CorruptRleError(f"RLE runs cover {int(runs.sum())} pixels, not the {height}x{width} mask's")
+    return runs
+
+
+def _columns(runs: np.ndarray, height: int, x0: int, x1: int) -> np.ndarray:
+    """Columns x0 .. x1 - 1 of the mask with these runs, as a (x1 - x0, height) bool array."""
+    ends = np.cumsum(runs)
+    lo, hi = x0 * height, x1 * height
+    j0 = int(np.searchsorted(ends, lo, side="right"))  # the run holding pixel lo
+    j1 = int(np.searchsorted(ends, hi - 1, side="right"))  # the run holding pixel hi - 1
+    starts = ends[j0 : j1 + 1] - runs[j0 : j1 + 1]
+    lengths = np.minimum(ends[j0 : j1 + 1], hi) - np.maximum(starts, lo)
+    values = (np.arange(j0, j1 + 1) & 1).astype(bool)  # runs alternate, zeros first
+    return np.repeat(values, lengths).reshape(x1 - x0, height)
+
+
+@dataclass(frozen=True, eq=False)
+class BoxMask:
+    """A mask of a `height` x `width` frame as its pixels inside its bounding box: `crop` (bool, C order) has
+    its top-left pixel at (x, y). An empty mask has an empty crop at (0, 0), as `bbox` gives zeros."""
+
+    crop: np.ndarray
+    x: int
+    y: int
+    height: int
+    width: int
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """The frame's (height, width), as a full mask's shape."""
+        return self.height, self.width
+
+    @property
+    def box(self) -> tuple[int, int, int, int]:
+        """(x, y, w, h), as `bbox` of the full mask gives it."""
+        return self.x, self.y, self.crop.shape[1], self.crop.shape[0]
+
+    def full(self) -> np.ndarray:
+        """The whole frame's bool mask."""
+        mask = np.zeros(self.shape, bool)
+        mask[self.y : self.y + self.crop.shape[0], self.x : self.x + self.crop.shape[1]] = self.crop
+        return mask
+
+    @classmethod
+    def of(cls, mask: np.ndarray) -> BoxMask:
+        """A full mask's box and pixels."""
+        x, y, w, h = bbox(mask)
+        return cls(np.ascontiguousarray(mask[y : y + h, x : x + w], dtype=bool), x, y, *mask.shape)
+
+
+def decode_box_mask(counts: str, height: int, width: int) -> BoxMask:
+    """The mask of an RLE string, decoded only over its bounding box's columns (the module docstring)."""
+    runs = rle_runs(counts, height, width)
+    ends = np.cumsum(runs)
+    ones = np.flatnonzero(runs[1::2]) * 2 + 1  # the runs of mask pixels that hold any
+    if ones.size == 0:
+        return BoxMask(np.zeros((0, 0), bool), 0, 0, height, width)
+    x0 = int(ends[ones[0]] - runs[ones[0]]) // height
+    x1 = int(ends[ones[-1]] - 1) // height + 1
+    columns = _columns(runs, height, x0, x1)
+    rows = np.flatnonzero(columns.any(axis=0))
+    y0, y1 = int(rows[0]), int(rows[-1]) + 1
+    return BoxMask(np.ascontiguousarray(columns[:, y0:y1].T), x0, y0, height, width)
+
+
+MaskLike = np.ndarray | BoxMask  # what a captioner takes: a whole-frame bool mask or a box of one
+
+
+def full_mask(mask: np.ndarray | BoxMask) -> np.ndarray:
+    """A whole-frame mask, from either form."""
+    return mask.full() if isinstance(mask, BoxMask) else mask
+
+
+def box_mask(mask: np.ndarray | BoxMask) -> BoxMask:
+    """A `BoxMask`, from either form."""
+    return mask if isinstance(mask, BoxMask) else BoxMask.of(mask)
 
 
 def bbox(mask: np.ndarray) -> tuple[int, int, int, int]:

@@ -4,7 +4,17 @@ import numpy as np
 import pytest
 from pycocotools import mask as mask_utils
 
-from oval.masks import bbox, decode_rle, encode_rle, mask_area, overlap_area
+from oval.masks import (
+    BoxMask,
+    CorruptRleError,
+    bbox,
+    decode_box_mask,
+    decode_rle,
+    encode_rle,
+    mask_area,
+    overlap_area,
+    rle_runs,
+)
 
 
 def _masks() -> dict[str, np.ndarray]:
@@ -49,3 +59,53 @@ def test_a_non_bool_mask_counts_its_nonzero_pixels():
     mask[1:3, 2:5] = 255  # a 0/255 mask, as an image library writes one
     assert mask_area(mask) == 6 and encode_rle(mask) == encode_rle(mask.astype(bool))
     assert bbox(mask) == (2, 1, 3, 2)
+
+
+def _reference_runs(mask: np.ndarray) -> list[int]:
+    """Run lengths down the columns, zeros first (a leading run of 0 when the first pixel is set)."""
+    flat = mask.T.ravel().astype(np.int8)
+    changes = np.flatnonzero(np.diff(flat)) + 1
+    edges = np.concatenate(([0], changes, [flat.size]))
+    runs = np.diff(edges).tolist()
+    return ([0] + runs if flat.size and flat[0] else runs) if flat.size else []
+
+
+@pytest.mark.parametrize("name", list(_masks()))
+def test_a_mask_decoded_over_its_box_is_the_mask_and_its_box(name):
+    mask = _masks()[name]
+    counts = encode_rle(mask)
+    assert rle_runs(counts, *mask.shape).tolist() == _reference_runs(mask)
+    boxed = decode_box_mask(counts, *mask.shape)
+    assert boxed.box == bbox(mask) and boxed.shape == mask.shape
+    assert boxed.crop.dtype == bool and boxed.crop.flags.c_contiguous
+    assert np.array_equal(boxed.full(), mask)
+    assert np.array_equal(BoxMask.of(mask).crop, boxed.crop)
+
+
+def test_random_masks_of_every_small_size_decode_over_their_boxes():
+    rng = np.random.default_rng(1)
+    for trial in range(400):
+        h, w = (int(v) for v in rng.integers(1, 40, 2))
+        mask = np.zeros((h, w), bool)
+        if trial % 3 == 0:
+            mask = rng.random((h, w)) < rng.random()
+        elif trial % 3 == 1:
+            y, x = int(rng.integers(0, h)), int(rng.integers(0, w))
+            mask[y : y + int(rng.integers(1, h + 1)), x : x + int(rng.integers(1, w + 1))] = True
+        boxed = decode_box_mask(encode_rle(mask), h, w)
+        assert boxed.box == bbox(mask) and np.array_equal(boxed.full(), mask), trial
+
+
+@pytest.mark.parametrize(
+    ("counts", "shape", "problem"),
+    [
+        ("", (4, 4), "outside pycocotools' alphabet"),
+        ("3{1", (4, 4), "outside pycocotools' alphabet"),
+        ("08P", (4, 4), "ends inside a value"),  # 'P' (0x20) says a group follows, and none does
+        (encode_rle(np.ones((4, 4), bool)), (5, 5), "cover 16 pixels, not the 5x5 mask's"),
+        ("04@", (4, 4), "a negative run length"),  # '@' is a last group with the sign bit: -16
+    ],
+)
+def test_an_rle_that_is_not_a_mask_of_its_size_is_refused(counts, shape, problem):
+    with pytest.raises(CorruptRleError, match=problem):
+        decode_box_mask(counts, *shape)

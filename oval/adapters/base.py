@@ -16,6 +16,8 @@ from typing import Any, Literal, Protocol, runtime_checkable
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from oval.masks import MaskLike
+
 
 @dataclass(frozen=True)
 class ModelError:
@@ -97,11 +99,11 @@ class Segmentor(Adapter, Protocol):
 
 
 class Captioner(Adapter, Protocol):
-    def describe(self, image: np.ndarray, masks: list[np.ndarray]) -> list[str | ModelError]: ...
+    def describe(self, image: np.ndarray, masks: list[MaskLike]) -> list[str | ModelError]: ...
 
     def describe_many(
         self,
-        items: list[tuple[np.ndarray, list[np.ndarray]]],
+        items: list[tuple[np.ndarray, list[MaskLike]]],
         done: Callable[[int], None] | None = None,
         each: Callable[[int, str | ModelError], None] | None = None,
     ) -> list[list[str | ModelError]]:

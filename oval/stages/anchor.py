@@ -8,40 +8,39 @@ import cv2
 import numpy as np
 
 from oval.config import AnchorConfig
-from oval.masks import bbox, decode_rle
+from oval.masks import BoxMask, CorruptRleError, box_mask, decode_box_mask
 from oval.schemas import ObjectRow
 from oval.stages.base import ShardBatch, ShardResult, Stage
 
 
-def interior_point(mask: np.ndarray) -> tuple[int, int]:
+def interior_point(mask: np.ndarray | BoxMask) -> tuple[int, int]:
     """The most interior pixel (x, y): distance-transform maximum, first in row-major order on ties."""
     x, y, _ = _interior(mask)
     return x, y
 
 
-def _interior(mask: np.ndarray, box: tuple[int, int, int, int] | None = None) -> tuple[int, int, float]:
-    """The most interior pixel and its depth; `box` is the mask's (x, y, w, h) when it is known already (the
-    proposals table stores the box propose computed from the same mask), saving a scan of the whole mask."""
-    x0, y0, w, h = bbox(mask) if box is None else box
-    crop = mask[y0 : y0 + h, x0 : x0 + w]  # outside the bbox is background: same answer, less work
-    padded = np.pad(crop.astype(np.uint8), 1)  # the image border counts as the mask's boundary
+def _interior(mask: np.ndarray | BoxMask) -> tuple[int, int, float]:
+    """The most interior pixel and its depth, over the mask's box only (outside it is background: the same
+    answer, less work). The stage reads each mask as a `BoxMask`, decoded over its box alone."""
+    boxed = box_mask(mask)
+    padded = np.pad(boxed.crop.view(np.uint8), 1)  # the image border counts as the mask's boundary
     dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
     # The exact transform's values are square roots of integers, but OpenCV's SIMD paths round the last bits
     # differently from process to process, which flips ties. Rounded squares are exact integers, so the
     # maximum (and the row-major tie-break) is the same on every worker.
     squared = np.rint(dist.astype(np.float64) ** 2).astype(np.int64)
     y, x = np.unravel_index(int(np.argmax(squared)), squared.shape)
-    return int(x) + x0, int(y) + y0, float(np.sqrt(squared[y, x]))
+    return int(x) + boxed.x, int(y) + boxed.y, float(np.sqrt(squared[y, x]))
 
 
-def _depth_at(mask: np.ndarray, x: int, y: int, box: tuple[int, int, int, int] | None = None) -> float:
+def _depth_at(mask: np.ndarray | BoxMask, x: int, y: int) -> float:
     """The distance from pixel (x, y) to the mask's boundary (0 outside it), over the mask's box only:
-    every path to a background pixel outside the box crosses the zero ring padded around it. `box` is the
-    mask's (x, y, w, h) when it is known already, as for `_interior`."""
-    x0, y0, w, h = bbox(mask) if box is None else box
+    every path to a background pixel outside the box crosses the zero ring padded around it."""
+    boxed = box_mask(mask)
+    x0, y0, w, h = boxed.box
     if not (x0 <= x < x0 + w and y0 <= y < y0 + h):
         return 0.0
-    padded = np.pad(mask[y0 : y0 + h, x0 : x0 + w].astype(np.uint8), 1)
+    padded = np.pad(boxed.crop.view(np.uint8), 1)
     return float(cv2.distanceTransform(padded, cv2.DIST_L2, 3)[y - y0 + 1, x - x0 + 1])
 
 
@@ -64,16 +63,20 @@ class AnchorStage(Stage):
     def process(self, batch: ShardBatch) -> ShardResult:
         out = ShardResult()
         for p in batch.rows("proposals"):
-            mask = decode_rle(p["mask_rle"], p["height"], p["width"])
-            if not mask.any():
+            # Decoded over its box only: the box of the same pixels propose measured (and stored).
+            try:
+                mask = decode_box_mask(p["mask_rle"], p["height"], p["width"])
+            except CorruptRleError as exc:  # this object only: the shard's other masks are fine
+                out.fail(p["object_id"], "corrupt_mask", f"proposals row {p['object_id']}: {exc}")
+                continue
+            if mask.crop.size == 0:
                 out.fail(p["object_id"], "empty_mask", "proposal mask is empty")
                 continue
-            box = (p["bbox_x"], p["bbox_y"], p["bbox_w"], p["bbox_h"])  # propose's box of this very mask
             if self.run.anchor.method == "interior":
-                x, y, depth = _interior(mask, box)
+                x, y, depth = _interior(mask)
             else:
                 x, y = p["bbox_x"] + p["bbox_w"] // 2, p["bbox_y"] + p["bbox_h"] // 2
-                depth = _depth_at(mask, x, y, box)
+                depth = _depth_at(mask, x, y)
             out.rows.append(
                 {
                     "image_id": p["image_id"],

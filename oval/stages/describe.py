@@ -11,7 +11,7 @@ import numpy as np
 from oval.adapters.base import Captioner, Condensed, Condenser, ModelError
 from oval.config import DescribeConfig
 from oval.imaging import ImageDecodeError
-from oval.masks import decode_rle
+from oval.masks import BoxMask, CorruptRleError, MaskLike, decode_box_mask
 from oval.schemas import DescriptionRow
 from oval.stages.base import ShardBatch, ShardResult, Stage
 from oval.stages.reask import ask_until_valid
@@ -47,7 +47,7 @@ def check_condensed(c: Condensed, cfg: DescribeConfig) -> tuple[str, str] | Mode
 
 def caption_items(
     captioner: Captioner,
-    items: list[tuple[dict, np.ndarray, np.ndarray]],
+    items: list[tuple[dict, np.ndarray, MaskLike]],
     done: Callable[[int], None] | None = None,
     each: Callable[[int, str | ModelError], None] | None = None,
 ) -> list:
@@ -70,7 +70,7 @@ def caption_items(
 def describe_items(
     captioner: Captioner,
     condenser: Condenser,
-    items: list[tuple[dict, np.ndarray, np.ndarray]],
+    items: list[tuple[dict, np.ndarray, MaskLike]],
     cfg: DescribeConfig,
     progress: Callable[[int], None] | None = None,
     stream: bool = True,
@@ -129,7 +129,7 @@ class DescribeStage(Stage):
         cfg = self.run.describe
         # Every object of the shard in one list, so an adapter with `describe_many` (the real servers) keeps
         # the whole shard's requests in flight at once instead of one image's.
-        items: list[tuple[dict, np.ndarray, np.ndarray]] = []
+        items: list[tuple[dict, np.ndarray, BoxMask]] = []
         for iid, props in by_image.items():
             image = batch.images.get(iid)
             if image is None or isinstance(image, ImageDecodeError):
@@ -137,7 +137,12 @@ class DescribeStage(Stage):
                     out.fail(p["object_id"], "decode", f"image {iid} could not be decoded for describe")
                 batch.progress(len(props))
                 continue
-            items += [(p, image, decode_rle(p["mask_rle"], p["height"], p["width"])) for p in props]
+            for p in props:
+                try:  # each mask as its box: the shard's masks are held until its last request is encoded
+                    items.append((p, image, decode_box_mask(p["mask_rle"], p["height"], p["width"])))
+                except CorruptRleError as exc:  # this object only: the shard's other masks are fine
+                    out.fail(p["object_id"], "corrupt_mask", f"proposals row {p['object_id']}: {exc}")
+                    batch.progress(1)
         captions, condensed = describe_items(captioner, condenser, items, cfg, batch.progress)
         for (p, _, _), caption in zip(items, captions, strict=True):
             if isinstance(caption, ModelError):

@@ -13,6 +13,7 @@ from PIL import Image
 from oval.adapters.real.dam_view import RequestImages, dam_view, focal_crop, view_dims, view_scale
 from oval.adapters.real.language import DamCaptioner
 from oval.config import CaptionerEndpointConfig, EndpointConfig, RetryConfig
+from oval.masks import BoxMask
 
 from .loopback import Loopback, chat_answer, image_of
 
@@ -137,3 +138,6 @@ def test_the_masks_of_one_image_share_its_encoding_and_each_gets_its_own_request
         expected = np.dstack([sent, sent_mask.astype(np.uint8) * 255])
         assert np.array_equal(np.asarray(Image.open(io.BytesIO(png))), expected)
     assert dam_view(image, line, 384)[0] is image  # the line really went at full size
+    # Masks given as their boxes (as the describe stage reads them) give the same requests, byte for byte.
+    boxed = RequestImages(image, [BoxMask.of(m) for m in masks], 384)
+    assert [boxed.url(k) for k in range(len(masks))] == urls

@@ -12,6 +12,7 @@ import pytest
 from PIL import Image
 
 from oval.adapters.real.png import BAND_ROWS, AlphaPngs, encode_png, filtered_rows
+from oval.masks import bbox
 
 
 def _noise(h: int, w: int, channels: int, seed: int = 0) -> np.ndarray:
@@ -131,6 +132,11 @@ def test_each_alpha_decodes_to_the_image_with_that_alpha_in_pil_opencv_and_zlib(
         assert [k for k, _ in chunks[:2]] == [b"IHDR", b"IDAT"] and chunks[-1] == (b"IEND", b""), name
         idat = b"".join(data for kind, data in chunks if kind == b"IDAT")
         assert zlib.decompress(idat) == filtered_rows(expected).tobytes(), name
+        # The same alpha given as its box (as describe holds masks), or as a box with a zero margin around it.
+        x, y, bw, bh = bbox(mask)
+        assert pngs.base64(mask[y : y + bh, x : x + bw], x, y, prefix="data:,") == "data:," + text, name
+        x0, y0 = max(x - 2, 0), max(y - 1, 0)
+        assert pngs.base64(mask[y0 : y + bh + 3, x0 : x + bw + 1], x0, y0) == text, name
 
 
 def test_a_mask_re_deflates_only_the_bands_its_rows_touch():
@@ -151,5 +157,7 @@ def test_a_mask_re_deflates_only_the_bands_its_rows_touch():
 def test_alpha_pngs_refuse_what_is_not_an_rgb_image_or_its_alpha():
     with pytest.raises(ValueError, match=r"needs a non-empty HxWx3 uint8 array, got \(4, 4, 4\) uint8"):
         AlphaPngs(np.zeros((4, 4, 4), np.uint8))
-    with pytest.raises(ValueError, match=r"alpha of shape \(4, 5\) for an image of \(4, 4\)"):
+    with pytest.raises(ValueError, match=r"alpha of shape \(4, 5\) at \(0, 0\) for an image of \(4, 4\)"):
         AlphaPngs(np.zeros((4, 4, 3), np.uint8)).base64(np.zeros((4, 5), bool))
+    with pytest.raises(ValueError, match=r"alpha of shape \(2, 2\) at \(3, 0\) for an image of \(4, 4\)"):
+        AlphaPngs(np.zeros((4, 4, 3), np.uint8)).base64(np.ones((2, 2), bool), 3, 0)

@@ -114,8 +114,8 @@ def test_box_cropped_geometry_equals_the_whole_mask_computation():
             assert _depth_at(mask, cx, cy) == float(whole)
 
 
-def test_the_stored_box_gives_the_anchor_the_whole_mask_gives():
-    from oval.masks import bbox, decode_rle
+def test_the_mask_decoded_over_its_box_gives_the_anchor_the_whole_mask_gives():
+    from oval.masks import bbox, decode_box_mask
     from oval.stages.anchor import _depth_at
 
     rng = np.random.default_rng(3)
@@ -125,9 +125,20 @@ def test_the_stored_box_gives_the_anchor_the_whole_mask_gives():
         mask = ((xx - cx) ** 2 + ((yy - cy) * rng.uniform(0.3, 3)) ** 2 < r**2) | (rng.random((968, 1296)) < 1e-5)
         if not mask.any():
             continue
-        stored = decode_rle(encode_rle(mask), 968, 1296)  # as the anchor stage reads it: column-major bool
-        assert stored.dtype == bool and np.array_equal(stored, mask)
-        assert _interior(stored, bbox(mask)) == _interior(mask)
+        stored = decode_box_mask(encode_rle(mask), 968, 1296)  # as the anchor stage reads it
+        assert stored.box == bbox(mask) and np.array_equal(stored.full(), mask)
+        assert _interior(stored) == _interior(mask)
         x0, y0, w, h = bbox(mask)
         for x, y in ((x0 + w // 2, y0 + h // 2), (x0, y0), (0, 0)):  # the centre method's point, and others
-            assert _depth_at(stored, x, y, bbox(mask)) == _depth_at(mask, x, y)
+            assert _depth_at(stored, x, y) == _depth_at(mask, x, y)
+
+
+def test_a_corrupt_mask_fails_its_object_only():
+    mask = np.zeros((480, 640), bool)
+    mask[100:201, 300:401] = True
+    bad = {**_proposal(mask), "object_id": "o2", "mask_rle": "0" + _proposal(mask)["mask_rle"][1:] + "P"}
+    result = make_stage(AnchorStage).process(batch([], proposals=[_proposal(mask), bad]))
+    assert [row["object_id"] for row in result.rows] == ["o1"]
+    (error,) = result.errors
+    assert (error["record_id"], error["error_kind"]) == ("o2", "corrupt_mask")
+    assert error["message"] == "proposals row o2: RLE of a 480x640 mask ends inside a value"

@@ -78,3 +78,17 @@ def test_malformed_answers_are_asked_again_then_recorded_never_labeled():
         (error,) = once.errors
         assert error["error_kind"] == "parse" and error["attempts"] == 1 and "asked 1 times" in error["message"]
         assert ("empty caption" if kind == "captioner" else "repetitive") in error["message"]
+
+
+def test_a_corrupt_mask_fails_its_object_only():
+    image, mask = _scene()
+    b = batch([image])
+    iid = b.frames[0]["image_id"]
+    good = {"image_id": iid, "object_id": "o1", "mask_rle": encode_rle(mask), "height": 480, "width": 640}
+    bad = {**good, "object_id": "o2", "mask_rle": encode_rle(mask[:, :320])}  # runs of a 480x320 mask
+    b.tables = batch([image], proposals=[good, bad]).tables
+    result = make_stage(DescribeStage).process(b)
+    assert [row["object_id"] for row in result.rows] == ["o1"]
+    (error,) = result.errors
+    assert (error["record_id"], error["error_kind"]) == ("o2", "corrupt_mask")
+    assert error["message"] == "proposals row o2: RLE runs cover 153600 pixels, not the 480x640 mask's"

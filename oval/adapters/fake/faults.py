@@ -18,6 +18,7 @@ from oval.adapters.base import Adapter, Captioner, Condensed, Judge, ModelError
 from oval.adapters.retry import PermanentModelError, TransientModelError, call_with_retries
 from oval.config import FakeConfig, RetryConfig
 from oval.ids import unit_float
+from oval.masks import MaskLike, full_mask
 
 R = TypeVar("R")
 
@@ -80,10 +81,10 @@ class FaultyAdapter(Captioner, Judge):
         key, inner = prepared
         return [self._call(f"{key}:{p}", lambda p=p: self.inner.segment(inner, [p])[0]) for p in points]
 
-    def describe(self, image: np.ndarray, masks: list[np.ndarray]) -> list[Any]:
+    def describe(self, image: np.ndarray, masks: list[MaskLike]) -> list[Any]:
         out = []
         for m in masks:
-            key = _digest(m)
+            key = _digest(full_mask(m))  # the whole frame's bytes, whichever form the mask came in
             answer = self._call(key, lambda m=m: self.inner.describe(image, [m])[0])
             out.append("" if self._malformed(key) and isinstance(answer, str) else answer)
         return out

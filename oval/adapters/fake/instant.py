@@ -12,6 +12,7 @@ from oval.adapters.base import Captioner, Condensed, Detection, Judge, JudgeRequ
 from oval.adapters.real.chat import jpeg_data_url
 from oval.adapters.real.dam_view import RequestImages
 from oval.config import CaptionerEndpointConfig
+from oval.masks import MaskLike
 
 VIEW_SIZE = CaptionerEndpointConfig.model_fields["view_size"].default
 
@@ -65,7 +66,7 @@ class InstantCaptioner(Captioner):
     def identity(self) -> dict[str, Any]:
         return {"kind": "instant-captioner", "version": 1}
 
-    def describe(self, image: np.ndarray, masks: list[np.ndarray]) -> list[str]:
+    def describe(self, image: np.ndarray, masks: list[MaskLike]) -> list[str]:
         images = RequestImages(image, masks, VIEW_SIZE)
         for k in range(len(masks)):  # what DAM's requests cost to build, at the real adapter's default view size
             images.url(k)

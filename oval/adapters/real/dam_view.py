@@ -25,13 +25,15 @@ import cv2
 import numpy as np
 
 from oval.adapters.real.png import AlphaPngs, encode_png
+from oval.masks import BoxMask, bbox, box_mask, full_mask
 
 MIN_BOX = 48  # DAM's min_box_w / min_box_h for the focal crop
+DATA_URL = "data:image/png;base64,"
 
 
-def focal_crop(mask: np.ndarray) -> tuple[int, int, int, int]:
+def focal_crop(mask: np.ndarray | BoxMask) -> tuple[int, int, int, int]:
     """(x0, y0, x1, y1) of DAM's focal crop of `mask`, in pixels of the mask's image."""
-    x, y, w, h = cv2.boundingRect(mask.astype(np.uint8))
+    x, y, w, h = mask.box if isinstance(mask, BoxMask) else bbox(mask)
     if w == 0 or h == 0:
         return 0, 0, mask.shape[1], mask.shape[0]  # an empty mask: DAM would fail; the whole image is safe
     cx, cy = x + w / 2, y + h / 2
@@ -41,13 +43,13 @@ def focal_crop(mask: np.ndarray) -> tuple[int, int, int, int]:
     return max(x0 - w, 0), max(y0 - h, 0), min(x0 + 2 * w, img_w), min(y0 + 2 * h, img_h)
 
 
-def view_scale(mask: np.ndarray, view_size: int) -> float:
+def view_scale(mask: np.ndarray | BoxMask, view_size: int) -> float:
     """The factor that keeps both of DAM's views at least `view_size` px a side (1.0: send as it is)."""
     x0, y0, x1, y1 = focal_crop(mask)
     return min(1.0, max(view_size / max(x1 - x0, 1), view_size / max(y1 - y0, 1)))
 
 
-def view_dims(mask: np.ndarray, view_size: int | None) -> tuple[int, int]:
+def view_dims(mask: np.ndarray | BoxMask, view_size: int | None) -> tuple[int, int]:
     """(width, height) of the request image for `mask`: the image's own unless `view_scale` is below 1."""
     h, w = mask.shape
     scale = 1.0 if view_size is None else view_scale(mask, view_size)
@@ -56,14 +58,16 @@ def view_dims(mask: np.ndarray, view_size: int | None) -> tuple[int, int]:
     return max(1, round(w * scale)), max(1, round(h * scale))
 
 
-def _view_mask(mask: np.ndarray, dims: tuple[int, int]) -> np.ndarray | None:
+def _view_mask(mask: np.ndarray | BoxMask, dims: tuple[int, int]) -> np.ndarray | None:
     """`mask` area-averaged to `dims`, or None when it is too thin to survive the averaging."""
-    small = cv2.resize(mask.astype(np.uint8) * 255, dims, interpolation=cv2.INTER_AREA) >= 128
+    small = cv2.resize(_alpha(full_mask(mask)), dims, interpolation=cv2.INTER_AREA) >= 128
     return small if small.any() else None
 
 
-def dam_view(image: np.ndarray, mask: np.ndarray, view_size: int | None) -> tuple[np.ndarray, np.ndarray]:
-    """The image and mask to send: downscaled by `view_scale` (area averaging) when that is below 1."""
+def dam_view(image: np.ndarray, mask: np.ndarray | BoxMask, view_size: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """The image and (whole-frame) mask to send: downscaled by `view_scale` (area averaging) when that is
+    below 1."""
+    mask = full_mask(mask)
     dims = view_dims(mask, view_size)
     if dims == (mask.shape[1], mask.shape[0]):
         return image, mask
@@ -95,8 +99,9 @@ class RequestImages:
     mask is encoded, so a worker holds those of the images being encoded. `url` may be called from several
     threads."""
 
-    def __init__(self, image: np.ndarray, masks: list[np.ndarray], view_size: int | None) -> None:
-        self.image, self.masks, self.view_size = image, masks, view_size
+    def __init__(self, image: np.ndarray, masks: list[np.ndarray | BoxMask], view_size: int | None) -> None:
+        # Masks are held as their boxes: a shard's dense 1296x968 masks are kilobytes each, not 1.25 MB.
+        self.image, self.masks, self.view_size = image, [box_mask(m) for m in masks], view_size
         self.dims = [view_dims(mask, view_size) for mask in masks]
         self._left = Counter(self.dims)  # masks still to encode at each size
         self._sizes_shared = {dims for dims, n in self._left.items() if n > 1}
@@ -107,24 +112,26 @@ class RequestImages:
         """The data URL of mask `k`'s request."""
         dims, mask = self.dims[k], self.masks[k]
         try:
-            return "data:image/png;base64," + self._base64(dims, mask)
+            return self._url(dims, mask)
         finally:
             with self._lock:
                 self._left[dims] -= 1
                 if self._left[dims] == 0:
                     self._shared.pop(dims, None)
 
-    def _base64(self, dims: tuple[int, int], mask: np.ndarray) -> str:
-        full = dims == (mask.shape[1], mask.shape[0])
-        if not full:
-            small = _view_mask(mask, dims)
-            if small is None:  # too thin to survive the averaging: this one goes at full size, alone
-                return _png_base64(self.image, mask)
-            mask = small
+    def _url(self, dims: tuple[int, int], mask: BoxMask) -> str:
+        full = dims == (mask.width, mask.height)
+        if full and dims in self._sizes_shared:  # the common case, every small object: only the box's rows
+            # The prefix joins the pieces: adding it after would copy the whole text again (3.7 MB at 1296x968).
+            return self._encoder(dims, full).base64(mask.crop, mask.x, mask.y, prefix=DATA_URL)
+        if full:
+            return DATA_URL + _png_base64(self.image, mask.full())
+        small = _view_mask(mask, dims)
+        if small is None:  # too thin to survive the averaging: this one goes at full size, alone
+            return DATA_URL + _png_base64(self.image, mask.full())
         if dims not in self._sizes_shared:
-            image = self.image if full else cv2.resize(self.image, dims, interpolation=cv2.INTER_AREA)
-            return _png_base64(image, mask)
-        return self._encoder(dims, full).base64(_alpha(mask))
+            return DATA_URL + _png_base64(cv2.resize(self.image, dims, interpolation=cv2.INTER_AREA), small)
+        return self._encoder(dims, full).base64(small, prefix=DATA_URL)
 
     def _encoder(self, dims: tuple[int, int], full: bool) -> AlphaPngs:
         """The shared encoder at `dims`, built by the first thread that asks (the others wait for it)."""
@@ -142,7 +149,7 @@ class RequestImages:
         return future.result()
 
 
-def request_image_url(image: np.ndarray, mask: np.ndarray, view_size: int | None) -> str:
+def request_image_url(image: np.ndarray, mask: np.ndarray | BoxMask, view_size: int | None) -> str:
     """The data URL of one DAM request (`RequestImages` of one mask)."""
     return RequestImages(image, [mask], view_size).url(0)
 

@@ -16,6 +16,7 @@ from oval.adapters.base import Captioner, Condensed, Judge, JudgeRequest, ModelE
 from oval.adapters.real.chat import ChatClient, jpeg_data_url, user_message
 from oval.adapters.real.dam_view import RequestImages
 from oval.config import EndpointConfig, JudgeConfig, RetryConfig
+from oval.masks import MaskLike
 from oval.prompts import prompt_hash, render
 from oval.prompts.judge import (
     VIEW_VERSION,
@@ -46,12 +47,12 @@ class DamCaptioner(Captioner):
             identity["view_size"] = self.view_size
         return identity
 
-    def describe(self, image: np.ndarray, masks: list[np.ndarray]) -> list[str | ModelError]:
+    def describe(self, image: np.ndarray, masks: list[MaskLike]) -> list[str | ModelError]:
         return self.describe_many([(image, masks)])[0]
 
     def describe_many(
         self,
-        items: list[tuple[np.ndarray, list[np.ndarray]]],
+        items: list[tuple[np.ndarray, list[MaskLike]]],
         done: Callable[[int], None] | None = None,
         each: Callable[[int, str | ModelError], None] | None = None,
     ) -> list[list[str | ModelError]]:

@@ -121,19 +121,22 @@ class AlphaPngs:
             self.adlers.append(zlib_ng.adler32(data))
             self.lengths.append(data.nbytes)
 
-    def base64(self, alpha: np.ndarray) -> str:
-        """The base64 of the PNG of the image with `alpha` (HxW uint8, or bool: 255 where true)."""
-        if alpha.shape != self.shape:
-            raise ValueError(f"alpha of shape {alpha.shape} for an image of {self.shape}")
+    def base64(self, alpha: np.ndarray, x: int = 0, y: int = 0, prefix: str = "") -> str:
+        """The base64 of the PNG of the image with `alpha` (uint8, or bool: 255 where true) and zero alpha
+        elsewhere, after `prefix`: `alpha` is the whole frame's (HxW), or a box of it with its top-left pixel
+        at (x, y)."""
+        h, w = alpha.shape
+        if x < 0 or y < 0 or y + h > self.shape[0] or x + w > self.shape[1]:
+            raise ValueError(f"alpha of shape {alpha.shape} at ({x}, {y}) for an image of {self.shape}")
         alpha = alpha.view(np.uint8) * np.uint8(255) if alpha.dtype == bool else alpha.astype(np.uint8, copy=False)
         used = np.flatnonzero(alpha.any(axis=1))
-        pieces = [self.head]
+        pieces = [prefix, self.head]
         adler = zlib_ng.adler32(b"")
         if used.size == 0:
             first, last = len(self.bands), len(self.bands)
         else:
             # The rows whose filtered alpha can differ from zero: the mask's rows and the one after them.
-            top, bottom = int(used[0]), min(int(used[-1]) + 2, self.shape[0])
+            top, bottom = y + int(used[0]), min(y + int(used[-1]) + 2, self.shape[0])
             first, last = top // self.band_rows, -(-bottom // self.band_rows)
         for k in range(first):
             pieces.append(self.bands[k])
@@ -141,10 +144,12 @@ class AlphaPngs:
         if first < last:
             start, stop = first * self.band_rows, min(last * self.band_rows, self.shape[0])
             data = self.rows[start:stop].copy()
-            above = alpha[start - 1] if start else np.zeros(self.shape[1], np.uint8)
-            filtered = data[:, 4::4]
-            filtered[0] = alpha[start] - above
-            np.subtract(alpha[start + 1 : stop], alpha[start : stop - 1], out=filtered[1:])
+            # The frame's alpha over rows start - 1 .. stop - 1 (the row above the first, for the filter).
+            frame = np.zeros((stop - start + 1, self.shape[1]), np.uint8)
+            r0, r1 = max(start - 1, y), min(stop, y + h)  # frame rows both there and in `alpha`
+            if r0 < r1:
+                frame[r0 - start + 1 : r1 - start + 1, x : x + w] = alpha[r0 - y : r1 - y]
+            np.subtract(frame[1:], frame[:-1], out=data[:, 4::4])
             pieces.append(_b64(_chunk(b"IDAT", _padded(_deflated(data)))))
             adler = _adler_combine(adler, zlib_ng.adler32(data), data.nbytes)
         for k in range(last, len(self.bands)):
