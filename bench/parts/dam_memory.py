@@ -37,6 +37,24 @@ def _describe_peak(url: str, images: int, per_image: int) -> dict[str, Any]:
     return {"before": before, "peak": peak, "answered": sum(isinstance(a, str) for a in answers), "s": seconds}
 
 
+def _shard_masks(frames: int, per_image: int) -> dict[str, float]:
+    """One describe shard's masks (`frames` 1296x968 frames, `per_image` objects each, a seed per frame), as
+    the describe stage reads them back from their RLE: as boxes, and as whole-frame arrays (the stage before)."""
+    from oval.masks import decode_box_mask, decode_rle, encode_rle
+
+    rles = [encode_rle(m) for k in range(frames) for m in object_masks(1296, 968, per_image, seed=k)]
+    cpu = time.process_time()
+    boxed = [decode_box_mask(r, 968, 1296) for r in rles]
+    box_ms = 1000 * (time.process_time() - cpu) / len(rles)
+    box_bytes = sum(b.crop.nbytes for b in boxed)
+    del boxed
+    cpu = time.process_time()
+    full = [decode_rle(r, 968, 1296) for r in rles]
+    full_ms = 1000 * (time.process_time() - cpu) / len(rles)
+    full_bytes = sum(m.nbytes for m in full)
+    return {"box_bytes": box_bytes, "full_bytes": full_bytes, "box_ms": box_ms, "full_ms": full_ms, "n": len(rles)}
+
+
 def run(images: int = 12, per_image: int = 8, factor: int = 10) -> PartResults:
     """Peak memory of one describe worker's DAM adapter (`DamCaptioner`, max_concurrency 32, 2 encode
     threads) sending `images * per_image` requests of 1296x968 frames (objects of 0.1-40% of the frame,
@@ -71,5 +89,16 @@ def run(images: int = 12, per_image: int = 8, factor: int = 10) -> PartResults:
         f"{small['s']:.1f} s), {big['peak']:.0f} MiB for {big['answered']} ({big['before']:.0f} MiB before, "
         f"{big['s']:.1f} s): at most 2 x max_concurrency encoded requests are held, so the peak stays flat; the "
         "frames and masks are the same arrays at both sizes",
+    )
+    shard = _shard_masks(frames=32, per_image=32)
+    results.record(
+        "memory: one describe shard's masks, 32 dense 1296x968 frames, read as boxes / as whole frames",
+        shard["box_bytes"] / shard["full_bytes"],
+        "cost, no target",
+        True,
+        f"{shard['box_bytes'] / 2**20:.0f} MiB against {shard['full_bytes'] / 2**20:.0f} MiB for {shard['n']} masks "
+        "(32 a frame, areas 0.1-40% of the frame, log-uniform), which describe holds until the shard's last "
+        f"request is encoded; decoding from the RLE {shard['box_ms']:.3f} against {shard['full_ms']:.3f} CPU-ms a "
+        "mask (the box's columns only, against pycocotools' whole frame)",
     )
     return results

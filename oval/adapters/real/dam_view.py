@@ -60,7 +60,7 @@ def view_dims(mask: np.ndarray | BoxMask, view_size: int | None) -> tuple[int, i
 
 def _view_mask(mask: np.ndarray | BoxMask, dims: tuple[int, int]) -> np.ndarray | None:
     """`mask` area-averaged to `dims`, or None when it is too thin to survive the averaging."""
-    small = cv2.resize(_alpha(full_mask(mask)), dims, interpolation=cv2.INTER_AREA) >= 128
+    small = cv2.resize(_alpha(mask), dims, interpolation=cv2.INTER_AREA) >= 128
     return small if small.any() else None
 
 
@@ -77,11 +77,17 @@ def dam_view(image: np.ndarray, mask: np.ndarray | BoxMask, view_size: int | Non
     return cv2.resize(image, dims, interpolation=cv2.INTER_AREA), small_mask
 
 
-def _alpha(mask: np.ndarray) -> np.ndarray:
+def _alpha(mask: np.ndarray | BoxMask) -> np.ndarray:
+    """The whole frame's 0/255 alpha of `mask`."""
+    if isinstance(mask, BoxMask):  # zeros, and the box's pixels: no whole-frame bool mask on the way
+        alpha = np.zeros(mask.shape, np.uint8)
+        h, w = mask.crop.shape
+        alpha[mask.y : mask.y + h, mask.x : mask.x + w] = mask.crop.view(np.uint8) * np.uint8(255)
+        return alpha
     return mask.view(np.uint8) * np.uint8(255) if mask.dtype == bool else np.where(mask, 255, 0).astype(np.uint8)
 
 
-def _png_base64(image: np.ndarray, mask: np.ndarray) -> str:
+def _png_base64(image: np.ndarray, mask: np.ndarray | BoxMask) -> str:
     """One request's PNG alone: the image with the mask as its alpha."""
     # OpenCV's SIMD passes: a fourth channel, then the alpha into it (numpy's strided copies took 5x longer).
     rgba = cv2.cvtColor(image, cv2.COLOR_RGB2RGBA)
@@ -125,10 +131,10 @@ class RequestImages:
             # The prefix joins the pieces: adding it after would copy the whole text again (3.7 MB at 1296x968).
             return self._encoder(dims, full).base64(mask.crop, mask.x, mask.y, prefix=DATA_URL)
         if full:
-            return DATA_URL + _png_base64(self.image, mask.full())
+            return DATA_URL + _png_base64(self.image, mask)
         small = _view_mask(mask, dims)
         if small is None:  # too thin to survive the averaging: this one goes at full size, alone
-            return DATA_URL + _png_base64(self.image, mask.full())
+            return DATA_URL + _png_base64(self.image, mask)
         if dims not in self._sizes_shared:
             return DATA_URL + _png_base64(cv2.resize(self.image, dims, interpolation=cv2.INTER_AREA), small)
         return self._encoder(dims, full).base64(small, prefix=DATA_URL)
