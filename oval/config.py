@@ -27,7 +27,11 @@ class Resources(_Config):
     """Ray resources of one stage's worker pool."""
 
     concurrency: int = Field(default=1, ge=1, description="Number of workers (Ray actors) for the stage.")
-    num_cpus: float = Field(default=0.25, gt=0, description="CPUs reserved per worker.")
+    num_cpus: float = Field(
+        default=0.25,
+        gt=0,
+        description="CPUs reserved per worker; its OpenCV calls use that many threads (at least 1).",
+    )
     num_gpus: float = Field(default=0.0, ge=0, description="GPUs reserved per worker (real GPU adapters).")
     shards_in_flight: int = Field(
         default=1,

@@ -26,12 +26,15 @@ from bench.results import PartResults
 def _loop_chunk(paths: list[str]) -> tuple[list[dict[str, Any]], float, float]:
     """The unavoidable work, serially: decode, masks, anchors, the encodings real adapters send; also the CPU
     seconds of those request encodings alone (the DAM PNGs and the judge's JPEGs) and of the decoding."""
+    import cv2
+
     from oval.adapters.base import JudgeRequest
     from oval.adapters.fake.instant import InstantCaptioner, InstantDetector, InstantJudge
     from oval.imaging import read_image
     from oval.masks import encode_rle
     from oval.stages.anchor import interior_point
 
+    cv2.setNumThreads(1)  # one process per core, as a stage worker's OpenCV runs on its one reserved CPU
     rows = []
     encoding = decoding = 0.0
     detector, captioner, judge = InstantDetector(), InstantCaptioner(), InstantJudge()

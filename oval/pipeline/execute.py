@@ -14,6 +14,7 @@ import os
 from collections.abc import Callable, Iterator
 from typing import Any
 
+import cv2
 import numpy as np
 
 from oval.config import RunConfig
@@ -68,6 +69,10 @@ class _StageActor:
         board: Any = None,
     ) -> None:
         run = RunConfig.model_validate_json(run_json)
+        # OpenCV sizes its thread pool to the machine, not to the CPUs Ray reserved for this worker (its
+        # pthreads backend ignores the OMP_NUM_THREADS Ray sets): every resize, erode and distance transform of
+        # every worker would run on as many threads as the node has cores, on cores reserved for others.
+        cv2.setNumThreads(max(1, int(run.resources.pool(stage_names[0]).num_cpus)))
         self.workers = [ShardWorker(name, run, fingerprints, retry_failed, epoch) for name in stage_names]
         if board is not None:  # fire and forget: the driver reads the board, the worker never waits on it
             for worker in self.workers:

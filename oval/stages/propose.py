@@ -23,21 +23,27 @@ def query_points(free: np.ndarray, cfg: ProposeConfig, rng: np.random.Generator)
     its share), kept off region borders where the region is thick enough, and at least dense_point_spacing
     apart. Erosion rather than a distance transform: integer morphology gives every worker the same points.
     """
-    n, comp, stats, _ = cv2.connectedComponentsWithStats(free.astype(np.uint8), connectivity=4)
+    free = free.view(np.uint8) if free.dtype == bool else free.astype(np.uint8)
+    n, comp, stats, _ = cv2.connectedComponentsWithStats(free, connectivity=4)
     keep = stats[:, cv2.CC_STAT_AREA] >= cfg.dense_min_area
     keep[0] = False  # label 0 is what is already covered or tried
     if not keep.any():
         return []
-    regions = keep[comp]
-    core = cv2.erode(regions.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-    pool = np.flatnonzero(core)
-    if not pool.size:  # every region is thin: any of its pixels will do
-        pool = np.flatnonzero(regions)
+    # Every free pixel has a label above 0, so with every region kept the regions are the free pixels.
+    regions = free if keep[1:].all() else np.take(keep, comp).view(np.uint8)
+    core = cv2.erode(regions, np.ones((5, 5), np.uint8))
+    pool = core if cv2.countNonZero(core) else regions  # every region thin: any of its pixels will do
     h, w = free.shape
+    per_row = cv2.reduce(pool, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).ravel()
+    ends = np.cumsum(per_row, dtype=np.int64)  # pool pixels up to the end of each row
+    # The same draws as rng.choice(np.flatnonzero(pool), size): choice takes indices into the array it is
+    # given, so index k here is the k-th pool pixel in row-major order, found without listing every pixel.
+    draws = rng.choice(int(ends[-1]), size=min(int(ends[-1]), 64 * cfg.dense_points_per_round))
+    rows = np.searchsorted(ends, draws, side="right")
     spacing = cfg.dense_point_spacing * max(h, w)
     chosen: list[tuple[int, int]] = []
-    for flat in rng.choice(pool, size=min(pool.size, 64 * cfg.dense_points_per_round)):
-        y, x = divmod(int(flat), w)
+    for k, y in zip(draws.tolist(), rows.tolist(), strict=True):
+        x = int(np.flatnonzero(pool[y])[k - (int(ends[y]) - int(per_row[y]))])
         if all((x - cx) ** 2 + (y - cy) ** 2 >= spacing**2 for cx, cy in chosen):
             chosen.append((x, y))
             if len(chosen) == cfg.dense_points_per_round:

@@ -59,3 +59,23 @@ def test_a_task_s_own_error_reaches_the_driver_as_itself(ray_session):
         == "runs/x/_commits/compacted.json: the compaction changed since `oval mix` planned this mixture"
     )
     assert isinstance(caught.value.__cause__, ray.exceptions.RayTaskError)
+
+
+def test_a_stage_worker_runs_opencv_on_the_cpus_it_reserved(tmp_path):
+    """Ray sets OMP_NUM_THREADS for its workers, which OpenCV's pthreads backend ignores: left alone, every
+    worker's OpenCV would use all of the node's cores."""
+    import cv2
+
+    from oval.pipeline.execute import _StageActor
+
+    before = cv2.getNumThreads()
+    try:
+        for resources, threads in (({}, 1), ({"anchor": {"num_cpus": 3.0}}, 3), ({"anchor": {"num_cpus": 1.5}}, 1)):
+            run = RunConfig.model_validate(
+                {"dataset": "demo", "root": str(tmp_path), "run_dir": str(tmp_path / "run"), "resources": resources}
+            )
+            cv2.setNumThreads(8)
+            _StageActor(["anchor"], run.model_dump_json(), {}, False, None)
+            assert cv2.getNumThreads() == threads, resources
+    finally:
+        cv2.setNumThreads(before)

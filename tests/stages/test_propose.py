@@ -181,3 +181,61 @@ def test_sparse_keeps_every_detection_by_default():
     assert len(rows) == 16
     capped = make_stage(ProposeStage, propose={"sparse_max_detections": 5}).process(batch([image])).rows
     assert len(capped) == 5
+
+
+def _reference_query_points(free, cfg, rng):
+    """The query points as first written: every pool pixel listed, then drawn from the list."""
+    import cv2
+
+    n, comp, stats, _ = cv2.connectedComponentsWithStats(free.astype(np.uint8), connectivity=4)
+    keep = stats[:, cv2.CC_STAT_AREA] >= cfg.dense_min_area
+    keep[0] = False
+    if not keep.any():
+        return []
+    regions = keep[comp]
+    core = cv2.erode(regions.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    pool = np.flatnonzero(core)
+    if not pool.size:
+        pool = np.flatnonzero(regions)
+    h, w = free.shape
+    spacing = cfg.dense_point_spacing * max(h, w)
+    chosen = []
+    for flat in rng.choice(pool, size=min(pool.size, 64 * cfg.dense_points_per_round)):
+        y, x = divmod(int(flat), w)
+        if all((x - cx) ** 2 + (y - cy) ** 2 >= spacing**2 for cx, cy in chosen):
+            chosen.append((x, y))
+            if len(chosen) == cfg.dense_points_per_round:
+                break
+    return chosen
+
+
+def test_query_points_are_the_draws_of_the_listed_pool_pixels():
+    """Drawing the k-th pool pixel by row counts gives exactly the points (and leaves the generator exactly
+    where) drawing from the list of every pool pixel did: regions all kept, small ones dropped, only thin ones,
+    none, at ScanNet's size and small."""
+    from oval.config import ProposeConfig
+    from oval.stages.propose import query_points
+
+    cfg = ProposeConfig()
+    shapes = [(968, 1296), (480, 640), (37, 23)]
+    rng = np.random.default_rng(7)
+    cases = []
+    for h, w in shapes:
+        yy, xx = np.mgrid[0:h, 0:w]
+        blobs = np.zeros((h, w), bool)
+        for _ in range(25):
+            r = rng.integers(2, max(3, min(h, w) // 8))
+            blobs |= (xx - rng.integers(0, w)) ** 2 + (yy - rng.integers(0, h)) ** 2 < r**2
+        cases += [~blobs, ~blobs & (rng.random((h, w)) < 0.97), rng.random((h, w)) < 0.02, np.zeros((h, w), bool)]
+        thin = np.zeros((h, w), bool)
+        thin[::7] = True  # one-pixel lines: no core after erosion, every region thin
+        specks = rng.random((h, w)) < 0.002  # with specks too small to keep between the lines
+        cases += [thin, thin | specks]
+    found = 0
+    for k, free in enumerate(cases):
+        ours, theirs = np.random.default_rng(k), np.random.default_rng(k)
+        points = query_points(free, cfg, ours)
+        assert points == _reference_query_points(free, cfg, theirs), k
+        assert ours.random() == theirs.random(), k
+        found += len(points) > 0
+    assert found >= 8  # most cases have regions to draw from
