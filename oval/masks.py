@@ -123,6 +123,57 @@ class BoxMask:
         x, y, w, h = bbox(mask)
         return cls(np.ascontiguousarray(mask[y : y + h, x : x + w], dtype=bool), x, y, *mask.shape)
 
+    def tight(self) -> BoxMask:
+        """The same mask with its crop cut to the pixels' own box (a crop may have empty rows or columns)."""
+        x, y, w, h = bbox(self.crop)
+        if (h, w) == self.crop.shape:
+            return self
+        if w == 0:
+            return BoxMask(np.zeros((0, 0), bool), 0, 0, self.height, self.width)
+        return BoxMask(np.ascontiguousarray(self.crop[y : y + h, x : x + w]), self.x + x, self.y + y, *self.shape)
+
+
+def _box_runs(mask: BoxMask) -> np.ndarray:
+    """The run lengths of the whole frame's mask (pycocotools' order), from the box's columns only."""
+    height, width = mask.shape
+    h, w = mask.crop.shape
+    if h == 0 or w == 0:
+        return np.array([height * width], np.int64)
+    columns = np.zeros((w, height), np.uint8)  # the box's columns, top to bottom, down the whole frame
+    columns[:, mask.y : mask.y + h] = mask.crop.T
+    flat = columns.ravel()
+    edges = np.concatenate(([0], np.flatnonzero(flat[1:] != flat[:-1]) + 1, [flat.size]))
+    runs = np.diff(edges)
+    before, after = mask.x * height, (width - mask.x - w) * height  # the whole columns left and right
+    runs = np.concatenate(([before], runs)) if flat[0] else np.concatenate(([before + runs[0]], runs[1:]))
+    if flat[-1]:
+        return np.concatenate((runs, [after])) if after else runs
+    runs[-1] += after
+    return runs
+
+
+def _rle_string(runs: np.ndarray) -> str:
+    """pycocotools' compressed string of `runs` (its `rleToString`, vectorised): from the fourth run on, each
+    is written as its difference from the run two before; 5 bits a character, low bits first, 0x20 marking
+    "more", the last character's 0x10 the sign."""
+    values = runs.astype(np.int64)
+    values[3:] -= runs[1:-2]
+    chars, emitted = [], []
+    active = np.ones(values.size, bool)
+    while active.any():
+        low = values & 0x1F
+        values >>= 5  # arithmetic: a negative value ends at -1
+        more = np.where((low & 0x10) != 0, values != -1, values != 0)
+        chars.append(np.where(more, low | 0x20, low) + 48)
+        emitted.append(active.copy())
+        active &= more
+    return np.stack(chars, axis=1)[np.stack(emitted, axis=1)].astype(np.uint8).tobytes().decode("ascii")
+
+
+def encode_box_rle(mask: BoxMask) -> str:
+    """The COCO RLE string of a `BoxMask`, `encode_rle`'s of the whole frame's mask, from its box alone."""
+    return _rle_string(_box_runs(mask))
+
 
 def decode_box_mask(counts: str, height: int, width: int) -> BoxMask:
     """The mask of an RLE string, decoded only over its bounding box's columns (the module docstring)."""

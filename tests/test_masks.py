@@ -10,6 +10,7 @@ from oval.masks import (
     bbox,
     decode_box_mask,
     decode_rle,
+    encode_box_rle,
     encode_rle,
     mask_area,
     overlap_area,
@@ -109,3 +110,26 @@ def test_random_masks_of_every_small_size_decode_over_their_boxes():
 def test_an_rle_that_is_not_a_mask_of_its_size_is_refused(counts, shape, problem):
     with pytest.raises(CorruptRleError, match=problem):
         decode_box_mask(counts, *shape)
+
+
+@pytest.mark.parametrize("name", list(_masks()))
+def test_the_rle_of_a_box_is_pycocotools_rle_of_the_whole_mask(name):
+    mask = np.ascontiguousarray(_masks()[name])
+    boxed = BoxMask.of(mask)
+    assert encode_box_rle(boxed) == encode_rle(mask)
+    # A loose box (empty rows and columns around the pixels) writes the same string and tightens to the box.
+    x0, y0 = max(boxed.x - 3, 0), max(boxed.y - 1, 0)
+    loose = BoxMask(np.ascontiguousarray(mask[y0 : boxed.y + boxed.crop.shape[0] + 2, x0:]), x0, y0, *mask.shape)
+    assert encode_box_rle(loose) == encode_rle(mask)
+    assert loose.tight().box == boxed.box and np.array_equal(loose.tight().crop, boxed.crop)
+
+
+def test_random_boxes_of_every_small_size_write_pycocotools_strings():
+    rng = np.random.default_rng(2)
+    for trial in range(600):
+        h, w = (int(v) for v in rng.integers(1, 30, 2))
+        mask = rng.random((h, w)) < rng.random() if trial % 2 else np.zeros((h, w), bool)
+        if trial % 4 == 0:
+            y, x = int(rng.integers(0, h)), int(rng.integers(0, w))
+            mask[y : y + int(rng.integers(1, h + 1)), x : x + int(rng.integers(1, w + 1))] = True
+        assert encode_box_rle(BoxMask.of(mask)) == encode_rle(mask), trial

@@ -7,11 +7,11 @@ from typing import Any
 import cv2
 import numpy as np
 
-from oval.adapters.base import Detector, Mask, ModelError, Segmentor
+from oval.adapters.base import Detector, ModelError, Segmentor
 from oval.config import ProposeConfig
 from oval.ids import object_id
 from oval.imaging import ImageDecodeError
-from oval.masks import bbox, encode_rle, mask_area, overlap_area
+from oval.masks import BoxMask, encode_box_rle, mask_area, overlap_area
 from oval.schemas import ProposalRow
 from oval.stages.base import ShardBatch, ShardResult, Stage
 
@@ -51,13 +51,24 @@ def query_points(free: np.ndarray, cfg: ProposeConfig, rng: np.random.Generator)
     return chosen
 
 
-def dense_proposals(image: np.ndarray, segmentor: Segmentor, cfg: ProposeConfig) -> list[Mask] | ModelError:
+def _misfit(mask: np.ndarray, shape: tuple[int, ...]) -> ModelError | None:
+    """Why a proposer's mask cannot be one of the image's masks, if it cannot."""
+    if mask.shape != shape or mask.dtype != bool:
+        return ModelError("parse", f"proposer returned a {mask.dtype} {mask.shape} mask for a {shape} image")
+    return None
+
+
+def dense_proposals(
+    image: np.ndarray, segmentor: Segmentor, cfg: ProposeConfig
+) -> list[tuple[BoxMask, float]] | ModelError:
     """The paper's dense proposer: sample query points in regions no mask covers yet, prompt the segmentor,
-    and repeat until the proposal budget is reached.
+    and repeat until the proposal budget is reached. Returns each accepted mask (what it adds to the masks
+    before it) with its score.
 
     A prompt whose mask is unusable (too small, low quality, mostly on covered pixels) marks what it reached
     and the neighbourhood of its point as tried, so every prompt shrinks the free area: the loop ends at the
     budget or when no uncovered region of dense_min_area is left. dense_max_rounds is only a safety bound.
+    Each answer is scanned once for its box; its area, overlap and marks are computed inside the box.
     """
     h, w = image.shape[:2]
     prepared = segmentor.prepare(image)
@@ -65,7 +76,7 @@ def dense_proposals(image: np.ndarray, segmentor: Segmentor, cfg: ProposeConfig)
     covered = np.zeros((h, w), bool)
     tried = np.zeros((h, w), np.uint8)  # uint8 so cv2 can draw into it
     radius = max(3, int(cfg.dense_point_spacing * max(h, w) / 2))
-    accepted: list[Mask] = []
+    accepted: list[tuple[BoxMask, float]] = []
     for _ in range(cfg.dense_max_rounds):
         points = query_points(~(covered | tried.astype(bool)), cfg, rng)
         if not points:
@@ -73,17 +84,22 @@ def dense_proposals(image: np.ndarray, segmentor: Segmentor, cfg: ProposeConfig)
         for point, result in zip(points, segmentor.segment(prepared, points), strict=True):
             if isinstance(result, ModelError):
                 return result
-            mask = result.mask
-            area = mask_area(mask)
-            overlap = overlap_area(mask, covered) / area if area else 1.0
+            misfit = _misfit(result.mask, (h, w))
+            if misfit is not None:
+                return misfit
+            mask = BoxMask.of(result.mask)
+            x, y, bw, bh = mask.box
+            under = covered[y : y + bh, x : x + bw]  # a view: covered changes through it
+            area = mask_area(mask.crop)
+            overlap = overlap_area(mask.crop, under) / area if area else 1.0
             if area < cfg.dense_min_area or result.score < cfg.dense_min_score or overlap > cfg.dense_max_overlap:
                 # Mark what this prompt reached (and around the point), not the whole uncovered region:
                 # the rest of the region may still hold good objects for the next round.
-                tried[mask] = 1
+                tried[y : y + bh, x : x + bw][mask.crop] = 1
                 cv2.circle(tried, point, radius, 1, -1)
                 continue
-            accepted.append(Mask(mask=mask & ~covered, score=result.score))
-            covered |= mask
+            accepted.append((BoxMask(mask.crop & ~under, x, y, h, w).tight(), result.score))
+            under |= mask.crop
             if len(accepted) == cfg.dense_budget:
                 return accepted
     return accepted
@@ -107,20 +123,9 @@ class ProposeStage(Stage):
         prefix = f"{self.run.proposer}_"
         return {"proposer": self.run.proposer, **{k: v for k, v in cfg.items() if k.startswith(prefix)}}
 
-    def _masks(self, image: np.ndarray) -> list[tuple[np.ndarray, float, str | None]] | ModelError:
-        masks = self._raw_masks(image)
-        if isinstance(masks, ModelError):
-            return masks
-        for mask, score, _ in masks:  # an answer that does not fit the image is an error, never a label
-            if mask.shape != image.shape[:2] or mask.dtype != bool:
-                return ModelError(
-                    "parse", f"proposer returned a {mask.dtype} {mask.shape} mask for a {image.shape[:2]} image"
-                )
-            if not 0.0 <= score <= 1.0 or score != score:
-                return ModelError("parse", f"proposer returned score {score!r} outside [0, 1]")
-        return masks
-
-    def _raw_masks(self, image: np.ndarray) -> list[tuple[np.ndarray, float, str | None]] | ModelError:
+    def _masks(self, image: np.ndarray) -> list[tuple[BoxMask, float, str | None]] | ModelError:
+        """The image's proposals, each mask as its box, or the proposer's error: an answer that does not fit
+        the image is an error, never a label."""
         if self.run.proposer == "sparse":
             detector: Detector = self.adapters["detector"]  # type: ignore[assignment]
             (result,) = detector.detect([image])
@@ -128,11 +133,20 @@ class ProposeStage(Stage):
                 return result
             kept = [d for d in result if mask_area(d.mask) >= self.run.propose.sparse_min_area]
             cap = self.run.propose.sparse_max_detections
-            return [(d.mask, d.score, d.label) for d in (kept if cap is None else kept[:cap])]
-        result = dense_proposals(image, self.adapters["segmentor"], self.run.propose)  # type: ignore[arg-type]
-        if isinstance(result, ModelError):
-            return result
-        return [(m.mask, m.score, None) for m in result]
+            kept = kept if cap is None else kept[:cap]
+            misfit = next((m for m in (_misfit(d.mask, image.shape[:2]) for d in kept) if m is not None), None)
+            if misfit is not None:
+                return misfit
+            masks = [(BoxMask.of(d.mask), d.score, d.label) for d in kept]
+        else:
+            dense = dense_proposals(image, self.adapters["segmentor"], self.run.propose)  # type: ignore[arg-type]
+            if isinstance(dense, ModelError):
+                return dense
+            masks = [(mask, score, None) for mask, score in dense]
+        for _, score, _ in masks:
+            if not 0.0 <= score <= 1.0 or score != score:
+                return ModelError("parse", f"proposer returned score {score!r} outside [0, 1]")
+        return masks
 
     def process(self, batch: ShardBatch) -> ShardResult:
         out = ShardResult()
@@ -159,7 +173,7 @@ class ProposeStage(Stage):
         h, w = image.shape[:2]
         out.count("images")
         for rank, (mask, score, label) in enumerate(masks):
-            x, y, bw, bh = bbox(mask)
+            x, y, bw, bh = mask.box
             out.rows.append(
                 {
                     "image_id": iid,
@@ -168,12 +182,12 @@ class ProposeStage(Stage):
                     "rank": rank,
                     "width": w,
                     "height": h,
-                    "mask_rle": encode_rle(mask),
+                    "mask_rle": encode_box_rle(mask),
                     "bbox_x": x,
                     "bbox_y": y,
                     "bbox_w": bw,
                     "bbox_h": bh,
-                    "area": mask_area(mask),
+                    "area": mask_area(mask.crop),
                     "score": round(float(score), 6),
                     "source_label": label,
                 }

@@ -77,7 +77,7 @@ def test_a_failed_prompt_does_not_end_the_dense_loop(demo_images):
 
     masks = dense_proposals(demo_images[0], _FirstPromptFails(), ProposeConfig())
     assert len(masks) >= 10
-    assert np.stack([m.mask for m in masks]).any(axis=0).mean() > 0.8  # most of the image ends up covered
+    assert np.stack([m.full() for m, _ in masks]).any(axis=0).mean() > 0.8  # most of the image ends up covered
 
 
 class _BrokenDetector:
@@ -141,7 +141,7 @@ def test_a_plain_image_with_one_large_background_reaches_the_budget():
     masks = dense_proposals(image, _Disks(), ProposeConfig())
     assert len(masks) == ProposeConfig().dense_budget == 40
     again = dense_proposals(image, _Disks(), ProposeConfig())
-    assert [m.mask.tobytes() for m in masks] == [m.mask.tobytes() for m in again]  # seeded
+    assert [(m.box, m.crop.tobytes()) for m, _ in masks] == [(m.box, m.crop.tobytes()) for m, _ in again]  # seeded
 
 
 def test_query_points_are_spread_over_a_large_region_and_skip_small_ones():
@@ -167,7 +167,7 @@ def test_the_dense_loop_ends_when_no_uncovered_region_is_left(demo_images):
 
     masks = dense_proposals(demo_images[2], FakeSegmentor(), ProposeConfig(dense_budget=1000))
     assert 10 < len(masks) < 1000  # stopped by coverage, not by the budget or the round bound
-    assert np.stack([m.mask for m in masks]).any(axis=0).mean() > 0.85
+    assert np.stack([m.full() for m, _ in masks]).any(axis=0).mean() > 0.85
 
 
 def test_sparse_keeps_every_detection_by_default():
@@ -239,3 +239,21 @@ def test_query_points_are_the_draws_of_the_listed_pool_pixels():
         assert ours.random() == theirs.random(), k
         found += len(points) > 0
     assert found >= 8  # most cases have regions to draw from
+
+
+class _HalfMasks(_Disks):
+    """A segmentor whose masks are half the image's height."""
+
+    def segment(self, prepared, points):
+        from oval.adapters.base import Mask
+
+        return [Mask(mask=np.ones((prepared.shape[0] // 2, prepared.shape[1]), bool), score=0.9) for _ in points]
+
+
+def test_a_segmentor_mask_that_does_not_fit_the_image_is_an_error_not_a_crash():
+    stage = make_stage(ProposeStage, proposer="dense")
+    stage.setup({"segmentor": _HalfMasks()})
+    result = stage.process(batch([np.full((480, 640, 3), 128, np.uint8)]))
+    assert result.rows == [] and len(result.errors) == 1
+    assert result.errors[0]["error_kind"] == "parse"
+    assert result.errors[0]["message"] == "proposer returned a bool (240, 640) mask for a (480, 640) image"
