@@ -22,8 +22,10 @@ def _describe_peak(url: str, images: int, per_image: int) -> dict[str, Any]:
     what the adapter holds (encoded requests, answers). Returns the RSS before and the peak RSS after."""
     from oval.adapters.real.language import DamCaptioner
     from oval.config import CaptionerEndpointConfig, RetryConfig
+    from oval.masks import BoxMask
 
-    frame, masks = photo_frame(1296, 968), object_masks(1296, 968, per_image)
+    frame = photo_frame(1296, 968)
+    masks = [BoxMask.of(m) for m in object_masks(1296, 968, per_image)]  # as describe passes them
     dam = DamCaptioner(
         CaptionerEndpointConfig(base_url=url, model="m", max_concurrency=32, encode_threads=2), RetryConfig()
     )

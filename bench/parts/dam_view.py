@@ -22,6 +22,7 @@ def run(objects: int = 64) -> PartResults:
     results = PartResults("dam-view")
     from oval.adapters.real.chat import png_data_url
     from oval.adapters.real.dam_view import RequestImages, dam_view, view_dims
+    from oval.masks import BoxMask
 
     frame, masks = photo_frame(1296, 968), object_masks(1296, 968, objects)
 
@@ -56,8 +57,9 @@ def run(objects: int = 64) -> PartResults:
             for m in group:
                 request(m, 384)
             alone += time.process_time() - started
+            boxed = [BoxMask.of(m) for m in group]  # as describe holds them, decoded from the RLE (part dam-memory)
             started = time.process_time()
-            images = RequestImages(frame, group, 384)
+            images = RequestImages(frame, boxed, 384)
             for k in range(len(group)):
                 images.url(k)
             together += time.process_time() - started
@@ -68,7 +70,8 @@ def run(objects: int = 64) -> PartResults:
             ratio,
             "cost, no target",
             True,
-            f"{together / len(many) * 1000:.1f} ms per object encoded per frame (the adapter's path), "
+            f"{together / len(many) * 1000:.1f} ms per object encoded per frame (the adapter's path, from masks "
+            "as describe holds them, their boxes), "
             f"{alone / len(many) * 1000:.1f} ms one at a time; {len(groups)} frames, {len(many)} objects in "
             f"{sizes} request sizes (a size used twice or more in a frame is encoded once for it); the same "
             "masks as the row above",

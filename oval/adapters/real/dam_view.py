@@ -106,8 +106,9 @@ class RequestImages:
     threads."""
 
     def __init__(self, image: np.ndarray, masks: list[np.ndarray | BoxMask], view_size: int | None) -> None:
-        # Masks are held as their boxes: a shard's dense 1296x968 masks are kilobytes each, not 1.25 MB.
-        self.image, self.masks, self.view_size = image, [box_mask(m) for m in masks], view_size
+        # Held as given (describe gives boxes, BoxMask): a whole-frame mask is cut to its box only when its
+        # request is encoded, so this holds no copies of the caller's masks.
+        self.image, self.masks, self.view_size = image, masks, view_size
         self.dims = [view_dims(mask, view_size) for mask in masks]
         self._left = Counter(self.dims)  # masks still to encode at each size
         self._sizes_shared = {dims for dims, n in self._left.items() if n > 1}
@@ -116,7 +117,7 @@ class RequestImages:
 
     def url(self, k: int) -> str:
         """The data URL of mask `k`'s request."""
-        dims, mask = self.dims[k], self.masks[k]
+        dims, mask = self.dims[k], box_mask(self.masks[k])
         try:
             return self._url(dims, mask)
         finally:
