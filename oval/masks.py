@@ -1,9 +1,10 @@
 """Binary masks <-> COCO RLE, via pycocotools, plus the geometry the stages share.
 
 A stage that reads masks back takes each as a `BoxMask`: the mask's pixels inside its bounding box, decoded
-from the RLE column by column for the box's columns only. A dense ScanNet frame's masks are small objects, so
-the box is a few percent of the frame: a 1296x968 mask decodes in about a tenth of pycocotools' full-frame
-time, and a shard of 32 dense frames holds kilobytes of masks instead of 1.3 GB of full-frame bool arrays.
+from the RLE column by column for the box's columns only. At 1296x968 a mask decodes in 0.18 CPU-ms instead
+of pycocotools' 1.36 for the whole frame, and a shard of 32 dense frames (32 masks each, areas 0.1-40% of the
+frame) holds about 100 MiB of masks instead of 1.2 GiB of whole-frame bool arrays (`make bench` part
+`dam-memory`). Propose writes masks from their boxes too (`encode_box_rle`, pycocotools' strings).
 """
 
 from __future__ import annotations

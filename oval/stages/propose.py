@@ -23,7 +23,7 @@ def query_points(free: np.ndarray, cfg: ProposeConfig, rng: np.random.Generator)
     its share), kept off region borders where the region is thick enough, and at least dense_point_spacing
     apart. Erosion rather than a distance transform: integer morphology gives every worker the same points.
     """
-    free = free.view(np.uint8) if free.dtype == bool else free.astype(np.uint8)
+    free = free.view(np.uint8) if free.dtype == bool else (free != 0).view(np.uint8)  # 0/1: counted below
     n, comp, stats, _ = cv2.connectedComponentsWithStats(free, connectivity=4)
     keep = stats[:, cv2.CC_STAT_AREA] >= cfg.dense_min_area
     keep[0] = False  # label 0 is what is already covered or tried

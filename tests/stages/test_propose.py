@@ -237,6 +237,7 @@ def test_query_points_are_the_draws_of_the_listed_pool_pixels():
         points = query_points(free, cfg, ours)
         assert points == _reference_query_points(free, cfg, theirs), k
         assert ours.random() == theirs.random(), k
+        assert query_points(free.astype(np.uint8) * 255, cfg, np.random.default_rng(k)) == points, k  # 0/255
         found += len(points) > 0
     assert found >= 8  # most cases have regions to draw from
 

@@ -13,7 +13,7 @@ import numpy as np
 from oval.adapters.base import Captioner, ModelError
 from oval.adapters.fake.vision import COLOUR_NAMES, category_scores, features
 from oval.ids import stable_hash, unit_float
-from oval.masks import BoxMask, full_mask
+from oval.masks import MaskLike, full_mask
 
 _OUTLINE = {"rect": "rectangular", "circle": "round", "ellipse": "oval", "irregular": "irregular"}
 
@@ -31,7 +31,7 @@ class FakeCaptioner(Captioner):
             "colour_error_rate": self.colour_error_rate,
         }
 
-    def _caption(self, image: np.ndarray, mask: np.ndarray | BoxMask) -> str | ModelError:
+    def _caption(self, image: np.ndarray, mask: MaskLike) -> str | ModelError:
         mask = full_mask(mask)
         if not mask.any():
             return ModelError("model", "empty mask: nothing to describe")
@@ -52,5 +52,5 @@ class FakeCaptioner(Captioner):
             f"and sits in the {f.position} of the image."
         )
 
-    def describe(self, image: np.ndarray, masks: list[np.ndarray | BoxMask]) -> list[str | ModelError]:
+    def describe(self, image: np.ndarray, masks: list[MaskLike]) -> list[str | ModelError]:
         return [self._caption(image, m) for m in masks]

@@ -117,9 +117,9 @@ class RequestImages:
 
     def url(self, k: int) -> str:
         """The data URL of mask `k`'s request."""
-        dims, mask = self.dims[k], box_mask(self.masks[k])
+        dims = self.dims[k]
         try:
-            return self._url(dims, mask)
+            return self._url(dims, box_mask(self.masks[k]))
         finally:
             with self._lock:
                 self._left[dims] -= 1
