@@ -79,9 +79,8 @@ def rle_runs(counts: str, height: int, width: int) -> np.ndarray:
     return runs
 
 
-def _columns(runs: np.ndarray, height: int, x0: int, x1: int) -> np.ndarray:
-    """Columns x0 .. x1 - 1 of the mask with these runs, as a (x1 - x0, height) bool array."""
-    ends = np.cumsum(runs)
+def _columns(runs: np.ndarray, ends: np.ndarray, height: int, x0: int, x1: int) -> np.ndarray:
+    """Columns x0 .. x1 - 1 of the mask with these runs (ending at `ends`), as a (x1 - x0, height) bool array."""
     lo, hi = x0 * height, x1 * height
     j0 = int(np.searchsorted(ends, lo, side="right"))  # the run holding pixel lo
     j1 = int(np.searchsorted(ends, hi - 1, side="right"))  # the run holding pixel hi - 1
@@ -185,7 +184,7 @@ def decode_box_mask(counts: str, height: int, width: int) -> BoxMask:
         return BoxMask(np.zeros((0, 0), bool), 0, 0, height, width)
     x0 = int(ends[ones[0]] - runs[ones[0]]) // height
     x1 = int(ends[ones[-1]] - 1) // height + 1
-    columns = _columns(runs, height, x0, x1)
+    columns = _columns(runs, ends, height, x0, x1)
     rows = np.flatnonzero(columns.any(axis=0))
     y0, y1 = int(rows[0]), int(rows[-1]) + 1
     return BoxMask(np.ascontiguousarray(columns[:, y0:y1].T), x0, y0, height, width)
@@ -208,6 +207,5 @@ def bbox(mask: np.ndarray) -> tuple[int, int, int, int]:
     """(x, y, w, h) of the mask's pixels; zeros for an empty mask."""
     # OpenCV's scan of the mask, not np.nonzero: the same box without materialising every pixel's index
     # (0.3 against 6 ms for a 1296x968 mask).
-    pixels = mask.view(np.uint8) if mask.dtype == bool and mask.flags.c_contiguous else mask.astype(np.uint8)
-    x, y, w, h = cv2.boundingRect(pixels)
+    x, y, w, h = cv2.boundingRect(_bytes(np.ascontiguousarray(mask)))
     return int(x), int(y), int(w), int(h)
