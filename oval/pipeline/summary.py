@@ -10,16 +10,18 @@ from __future__ import annotations
 import functools
 from collections import Counter
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import duckdb
-import pyarrow.dataset as pads
 
 from oval.config import RunConfig
 from oval.paths import display_path
 from oval.pipeline.state import shard_state
 from oval.rundir import Marker, Markers, RunStore, shard_name
 from oval.stages import STAGES
+
+if TYPE_CHECKING:
+    import pyarrow.dataset as pads
 
 
 @dataclass
@@ -71,6 +73,8 @@ def _scan(store: RunStore, files: list[str]) -> pads.Dataset:
     """The files as one Arrow dataset on the run's own filesystem, for DuckDB to scan: the same code reads a
     local run and one on object storage (DuckDB's own S3 support, httpfs, is an extension OVAL cannot
     assume)."""
+    import pyarrow.dataset as pads  # here, not at the top: it imports pandas, a third of every command's start
+
     return pads.dataset(files, filesystem=store.fs, format="parquet")
 
 

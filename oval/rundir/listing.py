@@ -12,6 +12,7 @@ modification time in nanoseconds.
 from __future__ import annotations
 
 import os
+import stat
 import threading
 from typing import NamedTuple
 
@@ -51,7 +52,7 @@ class Listing:
 
     def lines(self, rel: str) -> str:
         """`"\n{rel}/{name} {size} {stamp}"` for every file in `rel`, by name: the folder's state as one string.
-        A local folder not yet in the snapshot is read with one scandir, without a snapshot entry per file
+        A local folder not yet in the snapshot is read with one listing (`_scan`), without a snapshot entry per file
         (what the run state of a compacted run needs, ~160k files at paper scale, and nothing else)."""
         with self._lock:
             cached = self._folders.get(rel)
@@ -92,13 +93,27 @@ class Listing:
 
     def _scan(self, rel: str) -> list[tuple[str, os.stat_result]]:
         """(name, stat) of the files in a local folder, by name; [] when it does not exist. The same names,
-        sizes and mtimes as pyarrow's listing, from os.scandir: a third of the time at 40k shards, where
+        sizes and mtimes as pyarrow's listing: the names from one `listdir`, each file's stat relative to the
+        folder's descriptor (no path lookup per file), half the time of `scandir`'s stats at 40k shards, where
         listing a run's folders was most of a report's cost."""
+        path = self.store.path(rel)
         try:
-            with os.scandir(self.store.path(rel)) as entries:
-                return sorted((e.name, e.stat()) for e in entries if e.is_file())  # names are unique
+            names = sorted(os.listdir(path))
+            folder = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
         except (FileNotFoundError, NotADirectoryError):
             return []
+        try:
+            files = []
+            for name in names:
+                try:
+                    st = os.stat(name, dir_fd=folder)  # follows a link, as a listing's file sizes do
+                except FileNotFoundError:  # removed since the listing, or a link to nothing: not a file now
+                    continue
+                if stat.S_ISREG(st.st_mode):
+                    files.append((name, st))
+            return files
+        finally:
+            os.close(folder)
 
     def _list_s3(self, rel: str) -> dict[str, Listed]:
         bucket, _, prefix = self.store.path(rel).partition("/")

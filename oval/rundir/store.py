@@ -102,6 +102,11 @@ class RunStore:
 
     def list_dir(self, rel: str) -> list[str]:
         """Base names in a folder (files and folders), sorted; [] when it does not exist."""
+        if self.is_local:  # names only: pyarrow's listing stats every entry (110 ms for a 40k-shard folder, 15 here)
+            try:
+                return sorted(os.listdir(self.path(rel)))
+            except FileNotFoundError:
+                return []
         selector = pafs.FileSelector(self.path(rel), allow_not_found=True)
         return sorted(info.base_name for info in self.fs.get_file_info(selector))
 

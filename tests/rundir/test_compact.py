@@ -92,6 +92,22 @@ def test_a_failure_record_a_new_run_json_or_a_new_commit_makes_the_compaction_st
     assert incomplete([str(run_dir)]) == [f"{run_dir}: pools {stale}; annotations {stale}"]
 
 
+def test_a_shard_file_rewritten_in_place_behind_its_marker_makes_the_compaction_stale(run_dir):
+    """The run's state holds each listed file's size and mtime: a report table's shard rewritten in place, which
+    leaves its folder's own mtime as it was, makes the reports read the shards again, as they would have."""
+    compacted = [compacted_file("annotations", 0)]
+    shard = run_dir / data_file("annotations", 1)
+    folder_mtime, before = shard.parent.stat().st_mtime_ns, shard.stat()
+    data = shard.read_bytes()
+    with open(shard, "r+b") as f:  # the same bytes, written again where they are
+        f.write(data)
+    os.utime(shard, ns=(before.st_atime_ns, before.st_mtime_ns + 1_000))  # a later mtime, whatever the clock
+    assert shard.parent.stat().st_mtime_ns == folder_mtime
+    assert _files(run_dir, "annotations") == [data_file("annotations", s) for s in range(6)]
+    os.utime(shard, ns=(before.st_atime_ns, before.st_mtime_ns))
+    assert _files(run_dir, "annotations")[:1] == compacted  # the recorded state again
+
+
 def test_a_corrupt_compacted_file_is_not_read_and_the_shards_give_the_same_report(run_dir):
     before = _stats(run_dir)
     part = run_dir / compacted_file("annotations", 0)

@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 
 import boto3
 import pyarrow as pa
+import pyarrow.fs as pafs
 import pytest
 
 from oval.rundir import Markers, RunStore, commit_shard, data_file, marker_file, record_failure
 from oval.rundir.index import read_index
 from oval.rundir.layout import index_file
+from oval.rundir.listing import Listed, Listing
 
 TABLE = "objects"
 
@@ -108,3 +111,45 @@ def test_an_etag_that_is_not_the_md5_never_condemns_a_file_the_sha256_vouches_fo
     assert listed.files_problem(other_md5, deep=True) is None  # read, and its sha256 matches
     store.write_bytes_atomic(entry.path, bytes(b ^ 1 for b in store.read_bytes(entry.path)))
     assert "does not match its sha256" in Markers.listed(store).files_problem(other_md5, deep=True)
+
+
+def _pyarrow_listing(folder) -> list[tuple[str, int, int]]:
+    """What pyarrow's own listing says of the files in `folder`: (name, size, mtime in ns), by name."""
+    infos = pafs.LocalFileSystem().get_file_info(pafs.FileSelector(str(folder)))
+    return sorted((i.base_name, i.size, i.mtime_ns) for i in infos if i.type == pafs.FileType.File)
+
+
+def test_a_local_folder_lists_its_files_as_pyarrow_does_without_its_folders_or_dangling_links(tmp_path):
+    store = RunStore.open(str(tmp_path / "run"))
+    folder = tmp_path / "run" / "annotations"
+    folder.mkdir()
+    for name, size in (("b.parquet", 3), ("a.parquet", 1000), ("c.json", 0)):
+        (folder / name).write_bytes(b"x" * size)
+    os.utime(folder / "a.parquet", ns=(1_700_000_000_123_456_789, 1_700_000_000_123_456_789))
+    (folder / "sub").mkdir()
+    (folder / "link.parquet").symlink_to(folder / "a.parquet")  # followed, as pyarrow follows it
+    (folder / "dangling.parquet").symlink_to(folder / "gone")  # nothing to list: not a file
+    listed = Listing(store).folder("annotations")
+    assert sorted((name, e.size, int(e.stamp)) for name, e in listed.items()) == _pyarrow_listing(folder)
+    assert list(listed) == ["a.parquet", "b.parquet", "c.json", "link.parquet"]
+    assert listed["link.parquet"] == listed["a.parquet"] == Listed(1000, "1700000000123456789")
+    assert Listing(store).lines("annotations") == "".join(
+        f"\nannotations/{name} {size} {mtime}" for name, size, mtime in _pyarrow_listing(folder)
+    )
+    assert Listing(store).folder("missing") == {} and Listing(store).lines("missing") == ""
+    (tmp_path / "run" / "a-file").write_bytes(b"")
+    assert Listing(store).folder("a-file") == {}
+
+
+def test_a_local_folder_names_its_entries_as_pyarrow_does(tmp_path):
+    store = RunStore.open(str(tmp_path / "run"))
+    for rel in ("frames/x.parquet", "frames/.hidden", "_commits/frames/shard-00001.json", "run.json"):
+        (tmp_path / "run" / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / "run" / rel).write_bytes(b"{}")
+    for rel in ("", "frames", "_commits", "_commits/frames"):
+        infos = pafs.LocalFileSystem().get_file_info(pafs.FileSelector(store.path(rel)))
+        assert store.list_dir(rel) == sorted(i.base_name for i in infos)
+    assert store.list_dir("") == ["_commits", "frames", "run.json"]
+    assert store.list_dir("nothing/here") == []
+    with pytest.raises(NotADirectoryError):
+        store.list_dir("run.json")
