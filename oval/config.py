@@ -536,6 +536,8 @@ def _explain(error: Any, where: str | None = None, root: type[BaseModel] | None 
         guess = difflib.get_close_matches(str(error["input"]), allowed, n=1)
         hint = f"; did you mean {guess[0]!r}?" if guess else ""
         return f"{where}: {error['input']!r} is not one of {', '.join(allowed)}{hint}"
+    if error["type"] == "missing":  # its input is the whole section around the key: not worth a screenful
+        return f"{where}: missing (a required key)"
     if error["type"] == "value_error" and isinstance(error["input"], dict):  # a rule across a section's keys
         return f"{where}: {error['msg'].removeprefix('Value error, ')}"
     return f"{where}: {error['msg']} (got {error['input']!r})"

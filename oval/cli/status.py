@@ -46,9 +46,12 @@ def status_command(
     Exits 0 when the run is complete, 1 when it is not (or a table folder holds files no marker names)."""
     try:
         status = run_status(run_dir, verify=verify)
-    except RunConflict as exc:
+    except (RunConflict, ValueError) as exc:  # not a run, or a run.json that does not validate: say which
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from exc
+    except OSError as exc:  # the machine refused a read (permissions, an unreachable bucket)
+        typer.echo(f"error: {run_dir}: {exc}", err=True)
+        raise typer.Exit(1) from exc
     if as_json:
         typer.echo(json.dumps(status.to_dict(), indent=1))
     else:

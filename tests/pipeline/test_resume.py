@@ -17,8 +17,11 @@ import yaml
 from typer.testing import CliRunner
 
 from oval.cli.main import app
+from oval.pipeline.fingerprint import stage_fingerprints
+from oval.pipeline.run import write_run_file
+from oval.rundir import RunStore
 
-from .serial import digests
+from .serial import digests, make_run
 
 runner = CliRunner()
 ARGS = ["--limit", "16", "--shard-size", "4"]  # 4 shards, so a kill can land between any two commits
@@ -154,3 +157,31 @@ def test_status_and_resume_name_a_missing_run_directory(tmp_path):
     for cmd in (["status", str(tmp_path / "nope")], ["resume", str(tmp_path / "nope")]):
         result = runner.invoke(app, cmd)
         assert result.exit_code == 2 and "no such run directory" in result.output
+
+
+def test_status_and_resume_name_what_is_wrong_in_a_run_json_that_does_not_validate(tmp_path, demo_root):
+    """A hand-edited or foreign run.json: one line per wrong key, never a traceback or a dump of the config."""
+    run = make_run(tmp_path / "run", demo_root, limit=4, shard_size=4)
+    write_run_file(RunStore.open(run.run_dir), run, stage_fingerprints(run), [0])
+    path = tmp_path / "run" / "run.json"
+    record = json.loads(path.read_text())
+    del record["config"]["root"]
+    record["config"]["shard_size"] = "many"
+    path.write_text(json.dumps(record))
+    for cmd in (["status", run.run_dir], ["resume", run.run_dir]):
+        result = runner.invoke(app, cmd)
+        assert result.exit_code == 2 and "Traceback" not in result.output, result.output
+        assert result.output == (
+            "error: invalid config: run.json: root: missing (a required key); run.json: shard_size: Input should "
+            "be a valid integer, unable to parse string as an integer (got 'many')\n"
+        )
+
+
+def test_status_says_in_one_line_when_the_machine_refuses_a_read(tmp_path, monkeypatch):
+    def refused(run_dir: str, verify: bool = False):
+        raise PermissionError(13, "Permission denied", f"{run_dir}/_commits/frames")
+
+    monkeypatch.setattr("oval.cli.status.run_status", refused)
+    result = runner.invoke(app, ["status", str(tmp_path)])
+    assert result.exit_code == 1
+    assert result.output == f"error: {tmp_path}: [Errno 13] Permission denied: '{tmp_path}/_commits/frames'\n"
