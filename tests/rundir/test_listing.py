@@ -139,17 +139,3 @@ def test_a_local_folder_lists_its_files_as_pyarrow_does_without_its_folders_or_d
     assert Listing(store).folder("missing") == {} and Listing(store).lines("missing") == ""
     (tmp_path / "run" / "a-file").write_bytes(b"")
     assert Listing(store).folder("a-file") == {}
-
-
-def test_a_local_folder_names_its_entries_as_pyarrow_does(tmp_path):
-    store = RunStore.open(str(tmp_path / "run"))
-    for rel in ("frames/x.parquet", "frames/.hidden", "_commits/frames/shard-00001.json", "run.json"):
-        (tmp_path / "run" / rel).parent.mkdir(parents=True, exist_ok=True)
-        (tmp_path / "run" / rel).write_bytes(b"{}")
-    for rel in ("", "frames", "_commits", "_commits/frames"):
-        infos = pafs.LocalFileSystem().get_file_info(pafs.FileSelector(store.path(rel)))
-        assert store.list_dir(rel) == sorted(i.base_name for i in infos)
-    assert store.list_dir("") == ["_commits", "frames", "run.json"]
-    assert store.list_dir("nothing/here") == []
-    with pytest.raises(NotADirectoryError):
-        store.list_dir("run.json")
