@@ -190,15 +190,15 @@ def decode_box_mask(counts: str, height: int, width: int) -> BoxMask:
     return BoxMask(np.ascontiguousarray(columns[:, y0:y1].T), x0, y0, height, width)
 
 
-MaskLike = np.ndarray | BoxMask  # what a captioner takes: a whole-frame bool mask or a box of one
+MaskLike = np.ndarray | BoxMask  # a whole-frame bool mask or a box of one (captioners, DAM views, anchors)
 
 
-def full_mask(mask: np.ndarray | BoxMask) -> np.ndarray:
+def full_mask(mask: MaskLike) -> np.ndarray:
     """A whole-frame mask, from either form."""
     return mask.full() if isinstance(mask, BoxMask) else mask
 
 
-def box_mask(mask: np.ndarray | BoxMask) -> BoxMask:
+def box_mask(mask: MaskLike) -> BoxMask:
     """A `BoxMask`, from either form."""
     return mask if isinstance(mask, BoxMask) else BoxMask.of(mask)
 

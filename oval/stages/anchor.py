@@ -8,18 +8,18 @@ import cv2
 import numpy as np
 
 from oval.config import AnchorConfig
-from oval.masks import BoxMask, CorruptRleError, box_mask, decode_box_mask
+from oval.masks import MaskLike, box_mask
 from oval.schemas import ObjectRow
 from oval.stages.base import ShardBatch, ShardResult, Stage
 
 
-def interior_point(mask: np.ndarray | BoxMask) -> tuple[int, int]:
+def interior_point(mask: MaskLike) -> tuple[int, int]:
     """The most interior pixel (x, y): distance-transform maximum, first in row-major order on ties."""
     x, y, _ = _interior(mask)
     return x, y
 
 
-def _interior(mask: np.ndarray | BoxMask) -> tuple[int, int, float]:
+def _interior(mask: MaskLike) -> tuple[int, int, float]:
     """The most interior pixel and its depth, over the mask's box only (outside it is background: the same
     answer, less work). The stage reads each mask as a `BoxMask`, decoded over its box alone."""
     boxed = box_mask(mask)
@@ -33,7 +33,7 @@ def _interior(mask: np.ndarray | BoxMask) -> tuple[int, int, float]:
     return int(x) + boxed.x, int(y) + boxed.y, float(np.sqrt(squared[y, x]))
 
 
-def _depth_at(mask: np.ndarray | BoxMask, x: int, y: int) -> float:
+def _depth_at(mask: MaskLike, x: int, y: int) -> float:
     """The distance from pixel (x, y) to the mask's boundary (0 outside it), over the mask's box only:
     every path to a background pixel outside the box crosses the zero ring padded around it."""
     boxed = box_mask(mask)
@@ -63,11 +63,8 @@ class AnchorStage(Stage):
     def process(self, batch: ShardBatch) -> ShardResult:
         out = ShardResult()
         for p in batch.rows("proposals"):
-            # Decoded over its box only: the box of the same pixels propose measured (and stored).
-            try:
-                mask = decode_box_mask(p["mask_rle"], p["height"], p["width"])
-            except CorruptRleError as exc:  # this object only: the shard's other masks are fine
-                out.fail(p["object_id"], "corrupt_mask", f"proposals row {p['object_id']}: {exc}")
+            mask = out.proposal_mask(p)  # over its box only: the box of the same pixels propose measured
+            if mask is None:
                 continue
             if mask.crop.size == 0:
                 out.fail(p["object_id"], "empty_mask", "proposal mask is empty")

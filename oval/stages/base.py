@@ -18,6 +18,7 @@ from pydantic import BaseModel
 from oval.adapters.base import Adapter, ModelError
 from oval.config import RunConfig
 from oval.imaging import ImageDecodeError
+from oval.masks import BoxMask, CorruptRleError, decode_box_mask
 
 
 @dataclass
@@ -60,6 +61,15 @@ class ShardResult:
 
     def count(self, key: str, n: int = 1) -> None:
         self.stats[key] = self.stats.get(key, 0) + n
+
+    def proposal_mask(self, proposal: dict[str, Any]) -> BoxMask | None:
+        """A `proposals` row's mask, decoded over its box alone; None, with the object failed as
+        `corrupt_mask`, when its RLE is not a mask of the size stored with it (the shard's other objects go on)."""
+        try:
+            return decode_box_mask(proposal["mask_rle"], proposal["height"], proposal["width"])
+        except CorruptRleError as exc:
+            self.fail(proposal["object_id"], "corrupt_mask", f"proposals row {proposal['object_id']}: {exc}")
+            return None
 
 
 class Stage(ABC):

@@ -11,7 +11,7 @@ import numpy as np
 from oval.adapters.base import Captioner, Condensed, Condenser, ModelError
 from oval.config import DescribeConfig
 from oval.imaging import ImageDecodeError
-from oval.masks import BoxMask, CorruptRleError, MaskLike, decode_box_mask
+from oval.masks import BoxMask, MaskLike
 from oval.schemas import DescriptionRow
 from oval.stages.base import ShardBatch, ShardResult, Stage
 from oval.stages.reask import ask_until_valid
@@ -137,12 +137,12 @@ class DescribeStage(Stage):
                     out.fail(p["object_id"], "decode", f"image {iid} could not be decoded for describe")
                 batch.progress(len(props))
                 continue
-            for p in props:
-                try:  # each mask as its box: the shard's masks are held until its last request is encoded
-                    items.append((p, image, decode_box_mask(p["mask_rle"], p["height"], p["width"])))
-                except CorruptRleError as exc:  # this object only: the shard's other masks are fine
-                    out.fail(p["object_id"], "corrupt_mask", f"proposals row {p['object_id']}: {exc}")
+            for p in props:  # each mask as its box: the shard's masks are held until its last request is encoded
+                mask = out.proposal_mask(p)
+                if mask is None:
                     batch.progress(1)
+                else:
+                    items.append((p, image, mask))
         captions, condensed = describe_items(captioner, condenser, items, cfg, batch.progress)
         for (p, _, _), caption in zip(items, captions, strict=True):
             if isinstance(caption, ModelError):

@@ -134,9 +134,9 @@ class ProposeStage(Stage):
             kept = [d for d in result if mask_area(d.mask) >= self.run.propose.sparse_min_area]
             cap = self.run.propose.sparse_max_detections
             kept = kept if cap is None else kept[:cap]
-            misfit = next((m for m in (_misfit(d.mask, image.shape[:2]) for d in kept) if m is not None), None)
-            if misfit is not None:
-                return misfit
+            for d in kept:
+                if (misfit := _misfit(d.mask, image.shape[:2])) is not None:
+                    return misfit
             masks = [(BoxMask.of(d.mask), d.score, d.label) for d in kept]
         else:
             dense = dense_proposals(image, self.adapters["segmentor"], self.run.propose)  # type: ignore[arg-type]

@@ -25,13 +25,13 @@ import cv2
 import numpy as np
 
 from oval.adapters.real.png import AlphaPngs, encode_png
-from oval.masks import BoxMask, bbox, box_mask, full_mask
+from oval.masks import BoxMask, MaskLike, bbox, box_mask, full_mask
 
 MIN_BOX = 48  # DAM's min_box_w / min_box_h for the focal crop
 DATA_URL = "data:image/png;base64,"
 
 
-def focal_crop(mask: np.ndarray | BoxMask) -> tuple[int, int, int, int]:
+def focal_crop(mask: MaskLike) -> tuple[int, int, int, int]:
     """(x0, y0, x1, y1) of DAM's focal crop of `mask`, in pixels of the mask's image."""
     x, y, w, h = mask.box if isinstance(mask, BoxMask) else bbox(mask)
     if w == 0 or h == 0:
@@ -43,13 +43,13 @@ def focal_crop(mask: np.ndarray | BoxMask) -> tuple[int, int, int, int]:
     return max(x0 - w, 0), max(y0 - h, 0), min(x0 + 2 * w, img_w), min(y0 + 2 * h, img_h)
 
 
-def view_scale(mask: np.ndarray | BoxMask, view_size: int) -> float:
+def view_scale(mask: MaskLike, view_size: int) -> float:
     """The factor that keeps both of DAM's views at least `view_size` px a side (1.0: send as it is)."""
     x0, y0, x1, y1 = focal_crop(mask)
     return min(1.0, max(view_size / max(x1 - x0, 1), view_size / max(y1 - y0, 1)))
 
 
-def view_dims(mask: np.ndarray | BoxMask, view_size: int | None) -> tuple[int, int]:
+def view_dims(mask: MaskLike, view_size: int | None) -> tuple[int, int]:
     """(width, height) of the request image for `mask`: the image's own unless `view_scale` is below 1."""
     h, w = mask.shape
     scale = 1.0 if view_size is None else view_scale(mask, view_size)
@@ -58,13 +58,13 @@ def view_dims(mask: np.ndarray | BoxMask, view_size: int | None) -> tuple[int, i
     return max(1, round(w * scale)), max(1, round(h * scale))
 
 
-def _view_mask(mask: np.ndarray | BoxMask, dims: tuple[int, int]) -> np.ndarray | None:
+def _view_mask(mask: MaskLike, dims: tuple[int, int]) -> np.ndarray | None:
     """`mask` area-averaged to `dims`, or None when it is too thin to survive the averaging."""
     small = cv2.resize(_alpha(mask), dims, interpolation=cv2.INTER_AREA) >= 128
     return small if small.any() else None
 
 
-def dam_view(image: np.ndarray, mask: np.ndarray | BoxMask, view_size: int | None) -> tuple[np.ndarray, np.ndarray]:
+def dam_view(image: np.ndarray, mask: MaskLike, view_size: int | None) -> tuple[np.ndarray, np.ndarray]:
     """The image and (whole-frame) mask to send: downscaled by `view_scale` (area averaging) when that is
     below 1."""
     mask = full_mask(mask)
@@ -77,7 +77,7 @@ def dam_view(image: np.ndarray, mask: np.ndarray | BoxMask, view_size: int | Non
     return cv2.resize(image, dims, interpolation=cv2.INTER_AREA), small_mask
 
 
-def _alpha(mask: np.ndarray | BoxMask) -> np.ndarray:
+def _alpha(mask: MaskLike) -> np.ndarray:
     """The whole frame's 0/255 alpha of `mask`."""
     if isinstance(mask, BoxMask):  # zeros, and the box's pixels: no whole-frame bool mask on the way
         alpha = np.zeros(mask.shape, np.uint8)
@@ -87,7 +87,7 @@ def _alpha(mask: np.ndarray | BoxMask) -> np.ndarray:
     return mask.view(np.uint8) * np.uint8(255) if mask.dtype == bool else np.where(mask, 255, 0).astype(np.uint8)
 
 
-def _png_base64(image: np.ndarray, mask: np.ndarray | BoxMask) -> str:
+def _png_base64(image: np.ndarray, mask: MaskLike) -> str:
     """One request's PNG alone: the image with the mask as its alpha."""
     # OpenCV's SIMD passes: a fourth channel, then the alpha into it (numpy's strided copies took 5x longer).
     rgba = cv2.cvtColor(image, cv2.COLOR_RGB2RGBA)
@@ -105,7 +105,7 @@ class RequestImages:
     mask is encoded, so a worker holds those of the images being encoded. `url` may be called from several
     threads."""
 
-    def __init__(self, image: np.ndarray, masks: list[np.ndarray | BoxMask], view_size: int | None) -> None:
+    def __init__(self, image: np.ndarray, masks: list[MaskLike], view_size: int | None) -> None:
         # Held as given (describe gives boxes, BoxMask): a whole-frame mask is cut to its box only when its
         # request is encoded, so this holds no copies of the caller's masks.
         self.image, self.masks, self.view_size = image, masks, view_size
@@ -156,7 +156,7 @@ class RequestImages:
         return future.result()
 
 
-def request_image_url(image: np.ndarray, mask: np.ndarray | BoxMask, view_size: int | None) -> str:
+def request_image_url(image: np.ndarray, mask: MaskLike, view_size: int | None) -> str:
     """The data URL of one DAM request (`RequestImages` of one mask)."""
     return RequestImages(image, [mask], view_size).url(0)
 
