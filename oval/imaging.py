@@ -97,6 +97,13 @@ def read_image(root: str, rel_path: str, offset: int | None = None, length: int 
                 if offset is not None:
                     f.seek(offset)
                 data = f.read(MAX_BYTES + 1 if length is None else length)
+    except FileNotFoundError as exc:
+        path = os.path.join(root, rel_path)
+        if "://" not in root and os.path.islink(path):  # listed because a dataset's listing keeps broken links
+            raise ImageDecodeError(
+                "unreadable", f"{name}: a link to {os.readlink(path)}, which does not exist"
+            ) from exc
+        raise ImageDecodeError("unreadable", f"{name}: {exc.strerror or exc}") from exc
     except OSError as exc:
         raise ImageDecodeError("unreadable", f"{name}: {exc.strerror or exc}") from exc
     if length is not None and len(data) != length:

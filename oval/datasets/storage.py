@@ -3,14 +3,25 @@
 Readers list and read through this, so a cluster reads the same layout from object storage that a
 workstation reads from disk. Every relative path a reader builds from an index is checked to stay inside
 the root (no '..', no absolute paths).
+
+A local root is listed by walking it (`os.scandir`), not by pyarrow's listing, for what only a disk has:
+links. A link to a folder is followed, as pyarrow follows it, but a link to a folder it is inside of (a
+loop, such as `latest -> .`) is an error naming the link: pyarrow follows a loop until the system refuses
+the path (about 40 levels), listing every image below it that many times under different names. A link
+whose target is gone is listed, so the stage that reads it fails that one image as `unreadable` (pyarrow
+leaves it out, and the image is missing from the run without a trace). FIFOs, sockets and devices are not
+listed: reading one could block.
 """
 
 from __future__ import annotations
 
+import os
+import stat
 from dataclasses import dataclass
 
 import pyarrow.fs as pafs
 
+from oval.datasets.base import DatasetError
 from oval.paths import UnsafePath, filesystem_for
 
 
@@ -44,7 +55,9 @@ class DataRoot:
         return self.kind(rel) == pafs.FileType.File
 
     def list_files(self, rel: str = "", recursive: bool = True) -> list[str]:
-        """Files under `rel`, as sorted paths relative to the root."""
+        """Files under `rel`, as sorted paths relative to the root (a missing folder has none)."""
+        if self.is_local:
+            return sorted(self._walk(rel, recursive))
         selector = pafs.FileSelector(self._path(rel), recursive=recursive, allow_not_found=True)
         prefix = self.base + "/"
         out = [
@@ -53,6 +66,51 @@ class DataRoot:
             if info.type == pafs.FileType.File
         ]
         return sorted(out)
+
+    def _walk(self, rel: str, recursive: bool) -> list[str]:
+        """The files below the local folder `rel` (module docstring: links, loops, special files)."""
+        top = self._path(rel)
+        try:
+            info = os.stat(top)
+        except FileNotFoundError:
+            return []
+        if not stat.S_ISDIR(info.st_mode):
+            raise DatasetError(f"{self._shown(rel)}: not a folder")
+        out: list[str] = []
+        # Each folder to list carries the (device, inode) of itself and of every folder above it up to `rel`:
+        # the folder a link leads to is a loop exactly when it is one of those.
+        pending = [(top, rel, frozenset({(info.st_dev, info.st_ino)}))]
+        while pending:
+            folder, folder_rel, above = pending.pop()
+            try:
+                entries = list(os.scandir(folder))
+            except OSError as exc:
+                raise DatasetError(
+                    f"{self._shown(folder_rel)}: cannot list this folder ({exc.strerror or exc})"
+                ) from exc
+            for entry in entries:
+                name = f"{folder_rel}/{entry.name}" if folder_rel else entry.name
+                if entry.is_file():  # a link to a file too: it is read through, as pyarrow's listing does
+                    out.append(name)
+                elif entry.is_dir():
+                    if not recursive:
+                        continue
+                    target = entry.stat()
+                    key = (target.st_dev, target.st_ino)
+                    if key in above:
+                        raise DatasetError(
+                            f"{self._shown(name)}: a link to {os.path.realpath(entry.path)}, a folder it is inside "
+                            "of, so listing it would list the same images again under ever longer paths; remove "
+                            "the link, or give a root that does not hold it"
+                        )
+                    pending.append((entry.path, name, above | {key}))
+                elif entry.is_symlink() and not os.path.exists(entry.path):
+                    out.append(name)  # a link whose target is gone: the stage that reads it fails that image
+        return out
+
+    def _shown(self, rel: str) -> str:
+        """`rel` as the user would name it: under the root they gave."""
+        return f"{self.uri.rstrip('/')}/{rel}" if rel else self.uri
 
     def list_dirs(self, rel: str = "") -> list[str]:
         selector = pafs.FileSelector(self._path(rel), recursive=False, allow_not_found=True)

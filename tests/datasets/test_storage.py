@@ -1,0 +1,100 @@
+"""A local dataset root's listing: what pyarrow lists, plus what only a disk has (links, loops, FIFOs)."""
+
+from __future__ import annotations
+
+import os
+
+import cv2
+import duckdb
+import pyarrow.fs as pafs
+import pytest
+
+from oval.datasets import DatasetError, get_reader
+from oval.datasets.storage import DataRoot
+from tests.pipeline.serial import make_run, run_serial
+
+
+def _pyarrow_files(root) -> list[str]:
+    infos = pafs.LocalFileSystem().get_file_info(pafs.FileSelector(str(root), recursive=True))
+    return sorted(i.path[len(str(root)) + 1 :] for i in infos if i.type == pafs.FileType.File)
+
+
+def _touch(path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(b"x")
+
+
+def test_a_plain_tree_lists_as_pyarrow_lists_it(tmp_path):
+    for rel in ("a.jpg", ".hidden.png", "scene 1/color/frame-000001.jpg", "ünï/b c.jpeg", "x/y/z/deep.png"):
+        _touch(tmp_path / rel)
+    (tmp_path / "empty folder").mkdir()
+    root = DataRoot.open(str(tmp_path))
+    assert (
+        root.list_files()
+        == _pyarrow_files(tmp_path)
+        == [
+            ".hidden.png",
+            "a.jpg",
+            "scene 1/color/frame-000001.jpg",
+            "x/y/z/deep.png",
+            "ünï/b c.jpeg",
+        ]
+    )
+    assert root.list_files("scene 1") == ["scene 1/color/frame-000001.jpg"]
+    assert root.list_files("", recursive=False) == [".hidden.png", "a.jpg"]
+    assert root.list_files("missing") == []
+    with pytest.raises(DatasetError, match=r"a\.jpg: not a folder"):
+        root.list_files("a.jpg")
+
+
+def test_links_to_files_and_folders_are_followed(tmp_path):
+    _touch(tmp_path / "elsewhere" / "s1" / "f.jpg")
+    _touch(tmp_path / "root" / "a.jpg")
+    (tmp_path / "root" / "b.jpg").symlink_to(tmp_path / "root" / "a.jpg")
+    (tmp_path / "root" / "scene").symlink_to(tmp_path / "elsewhere" / "s1", target_is_directory=True)
+    # The same folder by two names is not a loop: both are listed, as the user laid them out.
+    (tmp_path / "root" / "again").symlink_to(tmp_path / "elsewhere" / "s1", target_is_directory=True)
+    files = DataRoot.open(str(tmp_path / "root")).list_files()
+    assert files == _pyarrow_files(tmp_path / "root") == ["a.jpg", "again/f.jpg", "b.jpg", "scene/f.jpg"]
+
+
+def test_a_link_loop_is_an_error_naming_the_link(tmp_path):
+    # pyarrow follows `latest -> .` until the system refuses the path: on Linux the image and 40 copies.
+    _touch(tmp_path / "s0" / "f.jpg")
+    (tmp_path / "s0" / "latest").symlink_to(".", target_is_directory=True)
+    assert len([f for f in _pyarrow_files(tmp_path) if f.endswith("f.jpg")]) > 1
+    with pytest.raises(DatasetError) as err:
+        DataRoot.open(str(tmp_path)).list_files()
+    assert str(err.value) == (
+        f"{tmp_path}/s0/latest: a link to {tmp_path}/s0, a folder it is inside of, so listing it would list the "
+        "same images again under ever longer paths; remove the link, or give a root that does not hold it"
+    )
+    # A loop through two links, each to the folder above the other's.
+    (tmp_path / "s0" / "latest").unlink()
+    _touch(tmp_path / "s1" / "g.jpg")
+    (tmp_path / "s1" / "up").symlink_to(tmp_path, target_is_directory=True)
+    with pytest.raises(DatasetError, match=r"s1/up: a link to .*, a folder it is inside of"):
+        DataRoot.open(str(tmp_path)).list_files()
+    assert DataRoot.open(str(tmp_path / "s0")).list_files() == ["f.jpg"]  # a root without the link lists
+
+
+def test_broken_links_are_listed_and_fifos_are_not(tmp_path):
+    _touch(tmp_path / "a.jpg")
+    (tmp_path / "gone.jpg").symlink_to(tmp_path / "deleted.jpg")
+    (tmp_path / "gone-folder").symlink_to(tmp_path / "deleted", target_is_directory=True)
+    os.mkfifo(tmp_path / "pipe.jpg")  # reading it would block the worker for ever
+    assert _pyarrow_files(tmp_path) == ["a.jpg"]  # pyarrow drops the broken link without a word
+    assert DataRoot.open(str(tmp_path)).list_files() == ["a.jpg", "gone-folder", "gone.jpg"]
+
+
+def test_a_broken_link_fails_its_image_and_the_run_labels_the_rest(tmp_path, demo_images):
+    root = tmp_path / "data"
+    root.mkdir()
+    cv2.imwrite(str(root / "ok.png"), demo_images[0])
+    (root / "gone.png").symlink_to("moved/away.png")
+    assert [f["image_path"] for f in get_reader("folder").frames(str(root))] == ["gone.png", "ok.png"]
+    run_serial(make_run(tmp_path / "run", str(root), dataset="folder", limit=None))
+    errors = duckdb.sql(f"select image_path, error_kind, message from '{tmp_path}/run/errors/*/*.parquet'").fetchall()
+    assert errors == [("gone.png", "unreadable", "gone.png: a link to moved/away.png, which does not exist")]
+    ((labeled,),) = duckdb.sql(f"select count(*) from '{tmp_path}/run/annotations/*.parquet'").fetchall()
+    assert labeled > 0
