@@ -10,7 +10,8 @@ loop, such as `latest -> .`) is an error naming the link: pyarrow follows a loop
 the path (about 40 levels), listing every image below it that many times under different names. A link
 whose target is gone is listed, so the stage that reads it fails that one image as `unreadable` (pyarrow
 leaves it out, and the image is missing from the run without a trace). FIFOs, sockets and devices are not
-listed: reading one could block.
+listed: reading one could block. A file name that is not UTF-8 (an old archive's Latin-1, say) is an
+error naming it: the tables store paths as UTF-8 text, so such an image could be neither stored nor named.
 """
 
 from __future__ import annotations
@@ -23,6 +24,20 @@ import pyarrow.fs as pafs
 
 from oval.datasets.base import DatasetError
 from oval.paths import UnsafePath, filesystem_for
+
+
+def _is_utf8(name: str) -> bool:
+    """Whether a name from the disk is UTF-8: Python decodes other bytes to lone surrogates."""
+    try:
+        name.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
+def _escaped(name: str) -> str:
+    """`name` with its undecodable bytes shown as \\xNN."""
+    return os.fsencode(name).decode("utf-8", "backslashreplace")
 
 
 @dataclass(frozen=True)
@@ -77,6 +92,7 @@ class DataRoot:
         if not stat.S_ISDIR(info.st_mode):
             raise DatasetError(f"{self._shown(rel)}: not a folder")
         out: list[str] = []
+        not_utf8: list[str] = []
         # Each folder to list carries the (device, inode) of itself and of every folder above it up to `rel`:
         # the folder a link leads to is a loop exactly when it is one of those.
         pending = [(top, rel, frozenset({(info.st_dev, info.st_ino)}))]
@@ -90,6 +106,9 @@ class DataRoot:
                 ) from exc
             for entry in entries:
                 name = f"{folder_rel}/{entry.name}" if folder_rel else entry.name
+                if not entry.name.isascii() and not _is_utf8(entry.name):
+                    not_utf8.append(name)
+                    continue
                 if entry.is_file():  # a link to a file too: it is read through, as pyarrow's listing does
                     out.append(name)
                 elif entry.is_dir():
@@ -106,6 +125,14 @@ class DataRoot:
                     pending.append((entry.path, name, above | {key}))
                 elif entry.is_symlink() and not os.path.exists(entry.path):
                     out.append(name)  # a link whose target is gone: the stage that reads it fails that image
+        if not_utf8:
+            shown = ", ".join(self._shown(_escaped(n)) for n in sorted(not_utf8)[:5])
+            more = f" and {len(not_utf8) - 5} more" if len(not_utf8) > 5 else ""
+            them = "it" if len(not_utf8) == 1 else "them"
+            raise DatasetError(
+                f"{shown}{more}: not a UTF-8 file name, which OVAL's tables cannot store; rename {them} (for "
+                f"example `convmv -r -f latin1 -t utf8 --notest {self._shown(rel)}`)"
+            )
         return out
 
     def _shown(self, rel: str) -> str:

@@ -98,3 +98,17 @@ def test_a_broken_link_fails_its_image_and_the_run_labels_the_rest(tmp_path, dem
     assert errors == [("gone.png", "unreadable", "gone.png: a link to moved/away.png, which does not exist")]
     ((labeled,),) = duckdb.sql(f"select count(*) from '{tmp_path}/run/annotations/*.parquet'").fetchall()
     assert labeled > 0
+
+
+def test_a_file_name_that_is_not_utf8_is_an_error_naming_it(tmp_path):
+    _touch(tmp_path / "ok.jpg")
+    for name in (b"caf\xe9.jpg", b"d\xe9j\xe0/x.jpg"):  # Latin-1 names, as an old archive unpacks them
+        path = os.fsencode(tmp_path) + b"/" + name
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        open(path, "wb").close()
+    with pytest.raises(DatasetError) as err:
+        DataRoot.open(str(tmp_path)).list_files()
+    assert str(err.value) == (
+        f"{tmp_path}/caf\\xe9.jpg, {tmp_path}/d\\xe9j\\xe0: not a UTF-8 file name, which OVAL's tables cannot "
+        f"store; rename them (for example `convmv -r -f latin1 -t utf8 --notest {tmp_path}`)"
+    )
