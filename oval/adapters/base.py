@@ -30,7 +30,7 @@ class ModelError:
 
 @dataclass(frozen=True)
 class Detection:
-    mask: np.ndarray  # bool HxW in the upright image
+    mask: MaskLike  # bool HxW in the upright image, or a BoxMask of one (the fake detector's: no whole frames)
     score: float
     label: str | None
     box: tuple[float, float, float, float] | None = None  # x1 y1 x2 y2 in image pixels, when the model gives one

@@ -11,7 +11,7 @@ from oval.adapters.base import Detector, ModelError, Segmentor
 from oval.config import ProposeConfig
 from oval.ids import object_id
 from oval.imaging import ImageDecodeError
-from oval.masks import BoxMask, encode_box_rle, mask_area, overlap_area
+from oval.masks import BoxMask, MaskLike, box_mask, encode_box_rle, mask_area, overlap_area
 from oval.schemas import ProposalRow
 from oval.stages.base import ShardBatch, ShardResult, Stage
 
@@ -51,8 +51,22 @@ def query_points(free: np.ndarray, cfg: ProposeConfig, rng: np.random.Generator)
     return chosen
 
 
-def _misfit(mask: np.ndarray, shape: tuple[int, ...]) -> ModelError | None:
+def _area(mask: MaskLike) -> int:
+    return mask_area(mask.crop if isinstance(mask, BoxMask) else mask)
+
+
+def _misfit(mask: MaskLike, shape: tuple[int, ...]) -> ModelError | None:
     """Why a proposer's mask cannot be one of the image's masks, if it cannot."""
+    if isinstance(mask, BoxMask):
+        x, y, w, h = mask.box
+        inside = x >= 0 and y >= 0 and x + w <= mask.width and y + h <= mask.height
+        if mask.shape != shape or mask.crop.dtype != bool or not inside:
+            return ModelError(
+                "parse",
+                f"proposer returned a {mask.crop.dtype} {w}x{h} box at ({x}, {y}) of a {mask.shape} mask for a "
+                f"{shape} image",
+            )
+        return None
     if mask.shape != shape or mask.dtype != bool:
         return ModelError("parse", f"proposer returned a {mask.dtype} {mask.shape} mask for a {shape} image")
     return None
@@ -131,13 +145,13 @@ class ProposeStage(Stage):
             (result,) = detector.detect([image])
             if isinstance(result, ModelError):
                 return result
-            kept = [d for d in result if mask_area(d.mask) >= self.run.propose.sparse_min_area]
+            kept = [d for d in result if _area(d.mask) >= self.run.propose.sparse_min_area]
             cap = self.run.propose.sparse_max_detections
             kept = kept if cap is None else kept[:cap]
             for d in kept:
                 if (misfit := _misfit(d.mask, image.shape[:2])) is not None:
                     return misfit
-            masks = [(BoxMask.of(d.mask), d.score, d.label) for d in kept]
+            masks = [(box_mask(d.mask).tight(), d.score, d.label) for d in kept]
         else:
             dense = dense_proposals(image, self.adapters["segmentor"], self.run.propose)  # type: ignore[arg-type]
             if isinstance(dense, ModelError):

@@ -1,7 +1,7 @@
 import numpy as np
 
 from oval.imaging import ImageDecodeError
-from oval.masks import decode_rle
+from oval.masks import BoxMask, decode_rle
 from oval.stages import ProposeStage
 from tests.stages.helpers import batch, make_stage
 
@@ -30,6 +30,24 @@ def test_sparse_proposals_of_a_known_blob():
     (row,) = make_stage(ProposeStage).process(batch([image])).rows
     assert (row["bbox_x"], row["bbox_y"], row["bbox_w"], row["bbox_h"]) == (60, 40, 140, 80)
     assert row["area"] == 140 * 80 and row["rank"] == 0
+
+
+def test_a_detection_as_a_box_gives_the_rows_of_its_whole_frame_mask(demo_images):
+    from oval.adapters.base import Detection
+
+    image = demo_images[0]
+    h, w = image.shape[:2]
+    mask = np.zeros((h, w), bool)
+    mask[100:180, 50:300] = True
+    mask[120, 50:300] = False  # a hole row: the box's pixels are not all set
+    loose = BoxMask(np.ascontiguousarray(mask[90:200, 40:310]), 40, 90, h, w)  # empty rows and columns around
+    rows = {}
+    for form in (mask, loose):
+        stage = make_stage(ProposeStage)
+        stage.setup({"detector": _BrokenDetector([Detection(mask=form, score=0.8, label="sofa")])})
+        (rows[type(form).__name__],) = stage.process(batch([image])).rows
+    assert rows["BoxMask"] == rows["ndarray"]
+    assert (rows["BoxMask"]["bbox_x"], rows["BoxMask"]["bbox_y"], rows["BoxMask"]["area"]) == (50, 100, 250 * 79)
 
 
 def test_object_ids_are_stable_and_distinct(demo_images):
@@ -101,6 +119,9 @@ def test_detections_that_do_not_fit_the_image_are_errors_not_labels(demo_images)
     for answer, why in (
         ([Detection(mask=np.ones((h // 2, w), bool), score=0.9, label=None)], "mask for a"),
         ([Detection(mask=np.ones((h, w), bool), score=1.7, label=None)], "outside [0, 1]"),
+        # Boxes (the fake detector's form): of another frame's size, and reaching past the frame's edge.
+        ([Detection(mask=BoxMask(np.ones((30, 30), bool), 0, 0, h // 2, w), score=0.9, label=None)], "mask for a"),
+        ([Detection(mask=BoxMask(np.ones((40, 40), bool), w - 20, 0, h, w), score=0.9, label=None)], "40x40 box at"),
     ):
         stage = make_stage(ProposeStage)
         stage.setup({"detector": _BrokenDetector(answer)})

@@ -13,7 +13,7 @@ import numpy as np
 from oval.adapters.base import Captioner, ModelError
 from oval.adapters.fake.vision import COLOUR_NAMES, category_scores, features
 from oval.ids import stable_hash, unit_float
-from oval.masks import MaskLike, full_mask
+from oval.masks import MaskLike, box_mask, full_mask
 
 _OUTLINE = {"rect": "rectangular", "circle": "round", "ellipse": "oval", "irregular": "irregular"}
 
@@ -32,11 +32,11 @@ class FakeCaptioner(Captioner):
         }
 
     def _caption(self, image: np.ndarray, mask: MaskLike) -> str | ModelError:
-        mask = full_mask(mask)
-        if not mask.any():
+        box = box_mask(mask)
+        if not box.crop.any():
             return ModelError("model", "empty mask: nothing to describe")
-        f = features(image, mask)
-        key = stable_hash(np.packbits(mask).tobytes(), mask.shape)
+        f = features(image, box)  # over the box: a 12-megapixel frame's pass per object took most of a second
+        key = stable_hash(np.packbits(full_mask(mask)).tobytes(), mask.shape)
         ranked = category_scores(f)
         category = ranked[1][1] if unit_float(key, "category") < self.category_error_rate else ranked[0][1]
         colour = f.colour

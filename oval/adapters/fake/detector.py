@@ -1,4 +1,8 @@
-"""A fake open-vocabulary detector: connected blobs of one named colour, scored by compactness."""
+"""A fake open-vocabulary detector: connected blobs of one named colour, scored by compactness.
+
+Each blob is measured and returned inside its bounding box (a `BoxMask`): a 12-megapixel photo has
+thousands of blobs, and a whole-frame mask each (12 MB apiece, and a pass over the frame to measure it)
+took minutes and tens of GB per image."""
 
 from __future__ import annotations
 
@@ -9,6 +13,7 @@ import numpy as np
 
 from oval.adapters.base import Detection, ModelError
 from oval.adapters.fake.vision import category_scores, features, quantize
+from oval.masks import BoxMask
 
 
 class FakeDetector:
@@ -38,11 +43,15 @@ class FakeDetector:
                 area = int(stats[k, cv2.CC_STAT_AREA])
                 if area < self.min_area or area > self.max_area_fraction * h * w:
                     continue
-                mask = comp == k
-                extent = area / float(stats[k, cv2.CC_STAT_WIDTH] * stats[k, cv2.CC_STAT_HEIGHT])
+                x, y, bw, bh = (
+                    int(stats[k, c])
+                    for c in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT)
+                )
+                mask = BoxMask(comp[y : y + bh, x : x + bw] == k, x, y, h, w)
+                extent = area / float(bw * bh)
                 score = float(np.clip(0.4 + 0.5 * extent + 0.1 * min(1.0, area / 20000), 0.0, 1.0))
                 label = category_scores(features(image, mask))[0][1]
-                found.append((score, int(stats[k, cv2.CC_STAT_TOP]), int(stats[k, cv2.CC_STAT_LEFT]), mask, label))
+                found.append((score, y, x, mask, label))
         found.sort(key=lambda t: (-t[0], t[1], t[2]))
         return [Detection(mask=m, score=s, label=lab) for s, _, _, m, lab in found[: self.max_detections]]
 

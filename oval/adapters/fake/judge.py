@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from oval.adapters.base import Judge, JudgeRequest, ModelError, Verdict
-from oval.adapters.fake.vision import category_scores, colour_name, features, grow_region, known_category
+from oval.adapters.fake.vision import category_scores, colour_name, features, grow_box, known_category
 from oval.config import JudgeConfig
 from oval.ids import unit_float
 from oval.prompts.judge import verdict_model
@@ -43,7 +43,7 @@ class FakeJudge(Judge):
         if not cfg.pixel_grounding:  # without coordinates the judge localises the point less precisely
             x = int(np.clip(x + (unit_float(req.object_id, "gx") - 0.5) * 0.06 * w, 0, w - 1))
             y = int(np.clip(y + (unit_float(req.object_id, "gy") - 0.5) * 0.06 * h, 0, h - 1))
-        region = grow_region(image, x, y, self.tolerance)
+        region = grow_box(image, x, y, self.tolerance)
         f = features(image, region)
         patch = image[max(0, y - 2) : y + 3, max(0, x - 2) : x + 3].reshape(-1, 3)
         colour = colour_name(np.median(patch, axis=0))

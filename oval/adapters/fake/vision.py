@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 
 from oval.catalog import ALL_CATEGORIES, CATEGORIES, COLOURS, FLOOR, WALL
+from oval.masks import BoxMask, MaskLike
 
 COLOUR_NAMES = list(COLOURS)
 _PALETTE = np.array([COLOURS[n] for n in COLOUR_NAMES], np.float32)
@@ -48,14 +49,22 @@ class RegionFeatures:
     position: str  # e.g. 'upper left'
 
 
-def features(image: np.ndarray, mask: np.ndarray) -> RegionFeatures:
+def features(image: np.ndarray, mask: MaskLike) -> RegionFeatures:
+    """The region's measurements, from a whole-frame mask or from a `BoxMask` (then over its box only: the
+    same numbers, at the cost of the box instead of the frame)."""
+    if isinstance(mask, BoxMask):
+        crop, ox, oy = mask.crop, mask.x, mask.y
+    else:
+        crop, ox, oy = mask, 0, 0
     h_img, w_img = mask.shape
-    ys, xs = np.nonzero(mask)
+    ys, xs = np.nonzero(crop)
     area = len(xs)
-    x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+    x0, x1, y0, y1 = xs.min() + ox, xs.max() + 1 + ox, ys.min() + oy, ys.max() + 1 + oy
     bw, bh = x1 - x0, y1 - y0
-    colour = colour_name(np.median(image[mask], axis=0))
-    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    colour = colour_name(np.median(image[oy : oy + crop.shape[0], ox : ox + crop.shape[1]][crop], axis=0))
+    # A zero border, so the contour of a region on the box's edge is traced as in the whole frame.
+    padded = cv2.copyMakeBorder(crop.view(np.uint8), 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+    contours, _ = cv2.findContours(padded, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     perimeter = sum(cv2.arcLength(c, True) for c in contours) or 1.0
     circularity = 4 * np.pi * area / perimeter**2
     extent = area / float(bw * bh)
@@ -70,7 +79,8 @@ def features(image: np.ndarray, mask: np.ndarray) -> RegionFeatures:
         shape = "irregular"
     bottom = y1 / h_img
     zone = "floor" if bottom > 0.72 else "wall" if bottom < 0.5 else "surface"
-    cy, cx = ys.mean() / h_img, xs.mean() / w_img
+    # The frame's mean coordinate from the exact integer sum: ys.mean() + oy could round differently.
+    cy, cx = (int(ys.sum()) + oy * area) / area / h_img, (int(xs.sum()) + ox * area) / area / w_img
     vertical = "upper" if cy < 0.34 else "lower" if cy > 0.66 else "middle"
     horizontal = "left" if cx < 0.34 else "right" if cx > 0.66 else "centre"
     position = "centre" if (vertical, horizontal) == ("middle", "centre") else f"{vertical} {horizontal}"
@@ -121,12 +131,28 @@ def known_category(label: str) -> str | None:
     return None
 
 
-def grow_region(image: np.ndarray, x: int, y: int, tolerance: int) -> np.ndarray:
-    """Pixels 4-connected to (x, y) whose colour is within `tolerance` of the seed's (a fixed-range flood fill)."""
+def _flood(image: np.ndarray, x: int, y: int, tolerance: int) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+    """OpenCV's flood mask (one pixel wider all round than the image) of the fixed-range fill from (x, y), and
+    the (x, y, w, h) of the filled pixels."""
     h, w = image.shape[:2]
     flood = np.zeros((h + 2, w + 2), np.uint8)
     tol = (tolerance,) * 3
     flags = 4 | cv2.FLOODFILL_MASK_ONLY | cv2.FLOODFILL_FIXED_RANGE | (1 << 8)
     # MASK_ONLY leaves the pixels alone, but OpenCV still refuses a read-only array (decoded frames are).
-    cv2.floodFill(image if image.flags.writeable else image.copy(), flood, (int(x), int(y)), 0, tol, tol, flags)
+    _, _, _, rect = cv2.floodFill(
+        image if image.flags.writeable else image.copy(), flood, (int(x), int(y)), 0, tol, tol, flags
+    )
+    return flood, rect
+
+
+def grow_region(image: np.ndarray, x: int, y: int, tolerance: int) -> np.ndarray:
+    """Pixels 4-connected to (x, y) whose colour is within `tolerance` of the seed's (a fixed-range flood fill)."""
+    flood, _ = _flood(image, x, y, tolerance)
     return flood[1:-1, 1:-1].astype(bool)
+
+
+def grow_box(image: np.ndarray, x: int, y: int, tolerance: int) -> BoxMask:
+    """`grow_region` as a `BoxMask`: the frame's pixels are never copied, only the filled box's."""
+    flood, (bx, by, bw, bh) = _flood(image, x, y, tolerance)
+    h, w = image.shape[:2]
+    return BoxMask(flood[1 + by : 1 + by + bh, 1 + bx : 1 + bx + bw].astype(bool), bx, by, h, w).tight()
