@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import itertools
+import posixpath
 from typing import Any
 
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from oval.config import RunConfig
 from oval.datasets import DatasetError, get_reader
@@ -43,7 +45,45 @@ def frame_table(run: RunConfig) -> pa.Table:
     table = pa.concat_tables(batches)
     if not table.num_rows:
         raise DatasetError(f"dataset {run.dataset!r}: no frames under {run.root} (after exclusions and subsampling)")
+    repeated = repeated_images(table)
+    if repeated:
+        more = f" and {len(repeated) - 5} more" if len(repeated) > 5 else ""
+        raise DatasetError(
+            f"dataset {run.dataset!r}: {len(repeated)} image(s) listed more than once under {run.root}: "
+            f"{'; '.join(repeated[:5])}{more}. Each copy would be labelled as another image (its objects counted "
+            "again in every report and mixture): list each image once"
+        )
     return table
+
+
+def repeated_images(table: pa.Table) -> list[str]:
+    """The images a frame table lists more than once, each as its spellings and count, e.g. `'a.jpg' (2 rows:
+    'a.jpg', './a.jpg')`. One image is one path, spelled as `posixpath.normpath` spells it, and one byte
+    offset in it (the frames of a container file, a ScanNet .sens, are its offsets). Listings of files give
+    each path once; a manifest can repeat a row, or name a file twice in two spellings."""
+    paths = table.column("image_path").combine_chunks()
+    key = paths
+    odd = pc.or_(pc.match_substring(paths, "./"), pc.match_substring(paths, "//"))
+    if pc.any(odd).as_py():  # rare, so normalised in Python: the rest of a 1.3M-row listing is left alone
+        spelled = pc.filter(paths, odd).to_pylist()
+        key = pc.replace_with_mask(paths, odd, pa.array([posixpath.normpath(p) for p in spelled], pa.string()))
+    offsets = table.column("byte_offset").combine_chunks()
+    if offsets.null_count < len(offsets):
+        key = pc.binary_join_element_wise(key, pc.fill_null(pc.cast(offsets, pa.string()), ""), "#")
+    if len(pc.unique(key)) == len(key):
+        return []
+    groups = (
+        pa.table({"key": key, "path": paths})
+        .group_by("key", use_threads=False)
+        .aggregate([("path", "count"), ("path", "distinct")])
+        .filter(pc.field("path_count") > 1)
+        .sort_by("key")
+    )
+    out = []
+    for count, spellings in zip(groups["path_count"].to_pylist(), groups["path_distinct"].to_pylist(), strict=True):
+        shown = f"{spellings[0]!r} ({count} rows"
+        out.append(shown + (": " + ", ".join(repr(s) for s in spellings) + ")" if len(spellings) > 1 else ")"))
+    return out
 
 
 def list_frames(run: RunConfig) -> list[dict[str, Any]]:
@@ -51,4 +91,4 @@ def list_frames(run: RunConfig) -> list[dict[str, Any]]:
     return frame_table(run).to_pylist()
 
 
-__all__ = ["FRAME_BATCH", "frame_table", "list_frames"]
+__all__ = ["FRAME_BATCH", "frame_table", "list_frames", "repeated_images"]

@@ -257,6 +257,34 @@ def test_manifest_paths_are_relative_and_checked(tmp_path, demo_images):
         _frames("manifest", manifest)
 
 
+def test_an_image_a_manifest_lists_twice_is_an_error_naming_it(tmp_path, demo_images):
+    cv2.imwrite(str(tmp_path / "a.png"), demo_images[0])
+    cv2.imwrite(str(tmp_path / "b.png"), demo_images[1])
+    manifest = tmp_path / "list.csv"
+    # Excel's CSV: a byte-order mark and CRLF line ends; a repeated row; b.png spelled a second way.
+    manifest.write_bytes(b"\xef\xbb\xbfimage_path\r\na.png\r\nb.png\r\na.png\r\n./b.png\r\n")
+    with pytest.raises(DatasetError) as err:
+        list_frames(_run("manifest", manifest))
+    assert str(err.value) == (
+        f"dataset 'manifest': 2 image(s) listed more than once under {manifest}: 'a.png' (2 rows); 'b.png' (2 rows: "
+        "'b.png', './b.png'). Each copy would be labelled as another image (its objects counted again in every "
+        "report and mixture): list each image once"
+    )
+    manifest.write_bytes(b"image_path\na.png\n./b.png\n")  # one spelling each: labelled as written
+    assert [f["image_path"] for f in list_frames(_run("manifest", manifest))] == ["a.png", "./b.png"]
+
+
+def test_the_frames_of_one_container_file_are_not_repeats():
+    import pyarrow as pa
+
+    from oval.datasets.listing import repeated_images
+
+    sens = pa.table({"image_path": ["s/s.sens"] * 3, "byte_offset": pa.array([100, 200, 300], pa.int64())})
+    assert repeated_images(sens) == []
+    again = pa.table({"image_path": ["s/s.sens", "s//s.sens"], "byte_offset": pa.array([100, 100], pa.int64())})
+    assert repeated_images(again) == ["'s/s.sens' (2 rows: 's/s.sens', 's//s.sens')"]
+
+
 def test_shards_are_stable_when_frames_are_added():
     ids = ["c1", "c2", "c3", "d1"]
     first = assign_shards(ids, {}, 2)
