@@ -4,9 +4,8 @@ import numpy as np
 import pytest
 
 from oval.adapters.base import Mask, ModelError
-from oval.adapters.real.vision import SamSegmentor, YoloeDetector, letterbox
+from oval.adapters.real.vision import SamSegmentor, YoloeDetector, letterbox, masks_to_image
 from oval.config import DetectorModelConfig, SegmentorModelConfig
-from oval.masks import bbox
 
 from .tiny_onnx import sam_decoder, sam_encoder, yoloe_end2end_layout, yoloe_nms_layout
 
@@ -15,6 +14,34 @@ def test_letterbox_matches_ultralytics_geometry():
     padded, r, (left, top) = letterbox(np.zeros((96, 128, 3), np.uint8), 64)
     assert padded.shape == (64, 64, 3) and r == 0.5 and (left, top) == (0, 8)
     assert (padded[:8] == 114).all() and (padded[8:56] == 0).all()
+
+
+def _whole_frame_masks(logits: np.ndarray, boxes: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """ultralytics' `process_mask_native` for a frame whose letterbox has no padding: each mask resized to the
+    whole frame, thresholded at 0, and every pixel whose centre lies outside its box cleared."""
+    import cv2
+
+    h, w = shape
+    out = np.zeros((len(logits), h, w), bool)
+    for mask, logit, (x1, y1, x2, y2) in zip(out, logits, boxes, strict=True):
+        mask[:] = cv2.resize(logit, (w, h), interpolation=cv2.INTER_LINEAR) > 0
+        c0, c1, r0, r1 = (max(0, int(np.ceil(v))) for v in (x1, x2, y1, y2))
+        mask[:r0], mask[r1:], mask[:, :c0], mask[:, c1:] = False, False, False, False
+    return out
+
+
+def test_masks_come_back_as_their_boxes_with_the_whole_frame_pixels():
+    rng = np.random.default_rng(0)
+    h, w = 480, 640  # 4:3 prototypes of a 4:3 frame: no padding to cut
+    logits = rng.normal(size=(5, 120, 160)).astype(np.float32)
+    logits[3] = -1.0  # a mask with no pixel: an empty box
+    boxes = np.array(
+        [[0, 0, 640, 480], [10.5, 20.2, 200.9, 300.0], [600, 400, 640, 480], [5, 5, 50, 50], [9, 9, 9, 40]]
+    )
+    masks = masks_to_image(logits, boxes, (h, w))
+    for mask, expected in zip(masks, _whole_frame_masks(logits, boxes, (h, w)), strict=True):
+        assert mask.shape == (h, w) and mask.tight() is mask and np.array_equal(mask.full(), expected)
+    assert masks[3].crop.size == 0 and masks[4].crop.size == 0  # no pixels; a box of no width
 
 
 @pytest.mark.parametrize("model", [yoloe_nms_layout, yoloe_end2end_layout])
@@ -28,7 +55,7 @@ def test_yoloe_box_comes_back_at_its_place_in_the_original_image(tmp_path, model
     assert len(detections) == 1
     d = detections[0]
     assert d.label == "chair" and d.score == pytest.approx(0.9)
-    x, y, w, h = bbox(d.mask)
+    x, y, w, h = d.mask.box
     assert abs(x - 48) <= 2 and abs(y - 16) <= 2 and abs(w - 32) <= 3 and abs(h - 32) <= 3
     assert detector.identity()["sha256"]
 

@@ -15,6 +15,7 @@ import pytest
 from oval.adapters.base import Mask
 from oval.adapters.real.vision import SamSegmentor, YoloeDetector, stability_score
 from oval.config import DetectorModelConfig, SegmentorModelConfig
+from oval.masks import BoxMask
 from tests.reference_models import (
     CONF,
     IOU,
@@ -56,7 +57,8 @@ def test_yoloe_detections_equal_ultralytics_on_the_exported_graph(reference_expo
         for ref, det in pairs:
             assert np.abs(np.array(det.box) - ref["box"]).max() <= 1e-3
             assert det.score == pytest.approx(ref["score"], abs=1e-6)
-            assert mask_iou(det.mask, ref["mask"]) >= 0.995
+            assert isinstance(det.mask, BoxMask) and det.mask.tight() is det.mask  # its box, never a whole frame
+            assert mask_iou(det.mask.full(), ref["mask"]) >= 0.995
             assert det.mask.shape == shape
         total += len(pairs)
     assert total >= 3, "the random-weight model must give detections, or the comparison proves nothing"
@@ -85,7 +87,7 @@ def test_yoloe_detections_equal_ultralytics_on_the_torch_model(reference_exports
         for ref, det in pairs:
             assert np.abs(np.array(det.box) - ref["box"]).max() <= 1.0
             assert det.score == pytest.approx(ref["score"], abs=1e-4)
-            assert mask_iou(det.mask, ref["mask"]) >= 0.98
+            assert mask_iou(det.mask.full(), ref["mask"]) >= 0.98
         total += len(pairs)
     assert total >= 3, "the random-weight model must give detections, or the comparison proves nothing"
 

@@ -21,6 +21,7 @@ from PIL import Image
 
 from oval.adapters.base import Detection, Mask, ModelError
 from oval.config import DetectorModelConfig, SegmentorModelConfig
+from oval.masks import BoxMask
 
 log = logging.getLogger(__name__)
 PIXEL_MEAN = np.array([123.675, 116.28, 103.53], np.float32)
@@ -102,12 +103,15 @@ def boxes_to_image(boxes: np.ndarray, shape: tuple[int, int], size: int) -> np.n
     return out
 
 
-def masks_to_image(logits: np.ndarray, boxes: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+def masks_to_image(logits: np.ndarray, boxes: np.ndarray, shape: tuple[int, int]) -> list[BoxMask]:
     """Prototype-resolution mask logits (n, mh, mw) to boolean masks of the original image, cropped to `boxes`.
 
     The steps of ultralytics' `process_mask_native` (its `retina_masks=True` path): upsample the logits by the
     smallest factor that puts the letterbox padding on whole pixels, cut the padding away, resize bilinearly to
     the image, threshold at 0 (= sigmoid 0.5), and keep only the pixels whose centre column and row lie in the box.
+
+    Each mask is kept as the pixels of its box (`BoxMask`, tight), never as a whole frame: 300 detections of a
+    12-megapixel photo were 3.6 GB of whole-frame masks, and propose keeps only the boxes anyway.
     """
     n, mh, mw = logits.shape
     h, w = shape
@@ -118,7 +122,7 @@ def masks_to_image(logits: np.ndarray, boxes: np.ndarray, shape: tuple[int, int]
     g = min(sh / h, sw / w)
     ch, cw = max(round(h * g), 1), max(round(w * g), 1)
     top, left = round((sh - ch) / 2 - 0.1), round((sw - cw) / 2 - 0.1)
-    out = np.zeros((n, h, w), bool)
+    out: list[BoxMask] = []
     # OpenCV resizes up to 512 channels at once; chunks keep the float intermediate near 64 MB.
     step = max(1, min(256, (16 << 20) // (h * w)))
     for i in range(0, n, step):
@@ -128,14 +132,12 @@ def masks_to_image(logits: np.ndarray, boxes: np.ndarray, shape: tuple[int, int]
         chunk = chunk.reshape(sh, sw, -1)[top : top + ch, left : left + cw]
         if (ch, cw) != (h, w):
             chunk = cv2.resize(np.ascontiguousarray(chunk), (w, h), interpolation=cv2.INTER_LINEAR)
-        out[i : i + step] = chunk.reshape(h, w, -1).transpose(2, 0, 1) > 0
-    for mask, (x1, y1, x2, y2) in zip(out, boxes, strict=True):
-        # Pixel column c is kept when x1 <= c < x2, i.e. ceil(x1) <= c < ceil(x2): clear the strips outside.
-        c0, c1, r0, r1 = (max(0, math.ceil(float(v))) for v in (x1, x2, y1, y2))
-        mask[:r0] = False
-        mask[r1:] = False
-        mask[:, :c0] = False
-        mask[:, c1:] = False
+        chunk = chunk.reshape(h, w, -1)
+        for k, (x1, y1, x2, y2) in enumerate(boxes[i : i + step]):
+            # Pixel column c is kept when x1 <= c < x2, i.e. ceil(x1) <= c < ceil(x2): only the box's pixels.
+            c0, c1, r0, r1 = (max(0, math.ceil(float(v))) for v in (x1, x2, y1, y2))
+            crop = np.ascontiguousarray(chunk[r0:r1, c0:c1, k] > 0)
+            out.append(BoxMask(crop, c0, r0, h, w).tight() if crop.size else BoxMask(crop.reshape(0, 0), 0, 0, h, w))
     return out
 
 
@@ -216,7 +218,7 @@ class YoloeDetector:
         masks = masks_to_image(logits, boxes, (h, w))
         detections = []
         for box, score, cls, mask in zip(boxes, scores, classes, masks, strict=True):
-            if not mask.any():  # ultralytics drops detections whose mask is empty
+            if not mask.crop.any():  # ultralytics drops detections whose mask is empty
                 continue
             label = self.names[int(cls)] if 0 <= int(cls) < len(self.names) else None
             x1, y1, x2, y2 = (float(v) for v in box)
