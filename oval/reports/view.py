@@ -247,7 +247,10 @@ def view_report(
     frames = con.execute(
         "SELECT count(*) FROM read_parquet(?)", [table_files(run_dir, "frames", with_table="annotations")]
     ).fetchone()[0]
-    counts = [len(v) for v in by_image.values()] + [0] * max(0, frames - len(by_image))
+    failed = _failed_images(con, run_dir)
+    # An image that failed (undecodable, or its proposer's call failed) has no objects, but it is not an image
+    # with none: the histogram counts only the images that were labelled.
+    counts = [len(v) for v in by_image.values()] + [0] * max(0, frames - failed - len(by_image))
     rates = con.execute(
         "SELECT dataset, avg((verdict = 'accept')::INT), count(*) FROM read_parquet(?) GROUP BY 1 ORDER BY 1",
         [files],
@@ -263,6 +266,7 @@ def view_report(
     accepted = sum(o["verdict"] == "accept" for o in objects)
     config = meta.get("config", {})
     share = accepted / len(objects) if objects else 0.0
+    failed_note = f" ({failed} failed, left out of the plots)" if failed else ""
     csp = f"default-src 'none'; img-src data:; style-src 'unsafe-inline'; script-src 'sha256-{SCRIPT_HASH}'"
     filters = (
         '<div class="filters">'
@@ -280,7 +284,7 @@ def view_report(
 <h1>OVAL run {esc(run_dir)}</h1>
 {f'<p class="partial"><strong>{esc(banner)}</strong></p>' if banner else ""}
 <p>{esc(config.get("dataset", "?"))}, {esc(config.get("proposer", "?"))} proposals:
-{frames} images, {len(objects)} objects, {accepted} accepted ({share:.1%}).
+{frames} images{failed_note}, {len(objects)} objects, {accepted} accepted ({share:.1%}).
 Green dot: accepted; red cross: rejected; amber ring: skipped. Hover a marker for its reason; click an
 image to open it large.</p>
 <h2>Objects per image</h2>{_histogram(counts)}
@@ -290,6 +294,15 @@ image to open it large.</p>
 <script>{SCRIPT}</script>
 </body></html>
 """
+
+
+def _failed_images(con: Any, run_dir: str) -> int:
+    """Images that failed in propose, in the shards the page shows (those whose annotations are complete)."""
+    try:
+        files = table_files(run_dir, "proposals", "errors/propose", with_table="annotations")
+    except ReportError:  # a folder written by another tool, without error files
+        return 0
+    return con.execute("SELECT count(DISTINCT record_id) FROM read_parquet(?)", [files]).fetchone()[0]
 
 
 def write_view(

@@ -138,3 +138,26 @@ def test_stats_count_reasons_the_same_from_reason_key_and_from_older_files(demo_
     both = stats_report([str(demo_run), str(old)])["rows"]
     doubled = [[{**r, "n": 2 * r["n"]} for r in row["top_rejection_reasons"]] for row in new_rows]
     assert [r["top_rejection_reasons"] for r in both] == doubled
+
+
+def test_the_view_counts_a_failed_image_as_failed_not_as_an_image_without_objects(ray_session, tmp_path, demo_images):
+    import re
+
+    import cv2
+    import numpy as np
+
+    root = tmp_path / "data"
+    root.mkdir()
+    cv2.imwrite(str(root / "a.png"), demo_images[0])  # objects
+    cv2.imwrite(str(root / "b.png"), np.full((480, 640, 3), 128, np.uint8))  # flat grey: no object at all
+    (root / "c.png").write_bytes(b"")  # fails: empty
+    (root / "d.jpg").write_bytes(b"\xff\xd8 not a jpeg")  # fails: corrupt
+    labeled = runner.invoke(app, ["label", "folder", "--root", str(root), "--run-dir", str(tmp_path / "run"), "-q"])
+    assert labeled.exit_code == 1 and "2 of 4 images failed" in labeled.output  # complete, with failures
+    result = runner.invoke(app, ["report", "view", str(tmp_path / "run"), "--out", str(tmp_path / "v.html")])
+    assert result.exit_code == 0, result.output
+    page = (tmp_path / "v.html").read_text()
+    assert "4 images (2 failed, left out of the plots)," in page
+    bars = dict(re.findall(r"<title>(\d+) objects: (\d+) images</title>", page))
+    assert bars["0"] == "1"  # b.png alone: before, the two failed images were counted here too
+    assert sum(int(n) for n in bars.values()) == 2
