@@ -5,13 +5,13 @@ workstation reads from disk. Every relative path a reader builds from an index i
 the root (no '..', no absolute paths).
 
 A local root is listed by walking it (`os.scandir`), not by pyarrow's listing, for what only a disk has:
-links. A link to a folder is followed, as pyarrow follows it, but a link to a folder it is inside of (a
-loop, such as `latest -> .`) is an error naming the link: pyarrow follows a loop until the system refuses
-the path (about 40 levels), listing every image below it that many times under different names. A link
-whose target is gone is listed, so the stage that reads it fails that one image as `unreadable` (pyarrow
-leaves it out, and the image is missing from the run without a trace). FIFOs, sockets and devices are not
-listed: reading one could block. A file name that is not UTF-8 (an old archive's Latin-1, say) is an
-error naming it: the tables store paths as UTF-8 text, so such an image could be neither stored nor named.
+links. A link to a folder is followed, as pyarrow follows it, but a path that leads back to a folder it is
+inside of (a loop through a link, such as `latest -> .`) is an error naming it: pyarrow follows a loop until
+the system refuses the path (about 40 levels), listing every image below it that many times under different
+names. A link whose target is gone is listed, so the stage that reads it fails that one image as `unreadable`
+(pyarrow leaves it out, and the image is missing from the run without a trace). FIFOs, sockets and devices are
+not listed: reading one could block. A file name that is not UTF-8 (an old archive's Latin-1, say) is an error
+naming it: the tables store paths as UTF-8 text, so such an image could be neither stored nor named.
 """
 
 from __future__ import annotations
@@ -118,9 +118,9 @@ class DataRoot:
                     key = (target.st_dev, target.st_ino)
                     if key in above:
                         raise DatasetError(
-                            f"{self._shown(name)}: a link to {os.path.realpath(entry.path)}, a folder it is inside "
-                            "of, so listing it would list the same images again under ever longer paths; remove "
-                            "the link, or give a root that does not hold it"
+                            f"{self._shown(name)}: leads back to {os.path.realpath(entry.path)}, a folder it is "
+                            "inside of (a loop through a link), so listing it would list the same images again "
+                            "under ever longer paths; remove the link, or give a root that does not hold it"
                         )
                     pending.append((entry.path, name, above | {key}))
                 elif entry.is_symlink() and not os.path.exists(entry.path):

@@ -66,15 +66,22 @@ def test_a_link_loop_is_an_error_naming_the_link(tmp_path):
     with pytest.raises(DatasetError) as err:
         DataRoot.open(str(tmp_path)).list_files()
     assert str(err.value) == (
-        f"{tmp_path}/s0/latest: a link to {tmp_path}/s0, a folder it is inside of, so listing it would list the "
-        "same images again under ever longer paths; remove the link, or give a root that does not hold it"
+        f"{tmp_path}/s0/latest: leads back to {tmp_path}/s0, a folder it is inside of (a loop through a link), so "
+        "listing it would list the same images again under ever longer paths; remove the link, or give a root that "
+        "does not hold it"
     )
     # A loop through two links, each to the folder above the other's.
     (tmp_path / "s0" / "latest").unlink()
     _touch(tmp_path / "s1" / "g.jpg")
     (tmp_path / "s1" / "up").symlink_to(tmp_path, target_is_directory=True)
-    with pytest.raises(DatasetError, match=r"s1/up: a link to .*, a folder it is inside of"):
+    with pytest.raises(DatasetError, match=r"s1/up: leads back to .*, a folder it is inside of"):
         DataRoot.open(str(tmp_path)).list_files()
+    # A link above the root: the loop closes where the root comes round again, inside the link's target.
+    root = tmp_path / "outer" / "root"
+    _touch(root / "s2" / "h.jpg")
+    (root / "s2" / "up").symlink_to(tmp_path / "outer", target_is_directory=True)
+    with pytest.raises(DatasetError, match=r"root/s2/up/root: leads back to .*/outer/root, a folder it is inside"):
+        DataRoot.open(str(root)).list_files()
     assert DataRoot.open(str(tmp_path / "s0")).list_files() == ["f.jpg"]  # a root without the link lists
 
 

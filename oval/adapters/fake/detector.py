@@ -1,8 +1,8 @@
 """A fake open-vocabulary detector: connected blobs of one named colour, scored by compactness.
 
-Each blob is measured and returned inside its bounding box (a `BoxMask`): a 12-megapixel photo has
-thousands of blobs, and a whole-frame mask each (12 MB apiece, and a pass over the frame to measure it)
-took minutes and tens of GB per image."""
+Each blob is measured and returned inside its bounding box (a `BoxMask`): a noisy 12-megapixel photo has
+hundreds of blobs, and a whole-frame mask each (12 MB apiece, and passes over the frame to measure it) took
+minutes and over 8 GB per image."""
 
 from __future__ import annotations
 
