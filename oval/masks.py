@@ -29,9 +29,10 @@ def encode_rle(mask: np.ndarray) -> str:
     return rle["counts"].decode("ascii")
 
 
-def mask_area(mask: np.ndarray) -> int:
-    """Pixels in the mask: OpenCV's count, 0.008 against numpy's 0.10 ms (sum) at 640x480."""
-    return int(cv2.countNonZero(_bytes(mask)))
+def mask_area(mask: MaskLike) -> int:
+    """Pixels in the mask, a whole frame's or a box's: OpenCV's count, 0.008 against numpy's 0.10 ms (sum) at
+    640x480."""
+    return int(cv2.countNonZero(_bytes(mask.crop if isinstance(mask, BoxMask) else mask)))
 
 
 def overlap_area(mask: np.ndarray, other: np.ndarray) -> int:
@@ -123,13 +124,19 @@ class BoxMask:
         x, y, w, h = bbox(mask)
         return cls(np.ascontiguousarray(mask[y : y + h, x : x + w], dtype=bool), x, y, *mask.shape)
 
+    @classmethod
+    def empty(cls, height: int, width: int) -> BoxMask:
+        """The mask of no pixels of a `height` x `width` frame: an empty crop at (0, 0)."""
+        return cls(np.zeros((0, 0), bool), 0, 0, height, width)
+
     def tight(self) -> BoxMask:
-        """The same mask with its crop cut to the pixels' own box (a crop may have empty rows or columns)."""
+        """The same mask with its crop cut to the pixels' own box (a crop may have empty rows or columns); a
+        mask of no pixels is `empty`, wherever its crop was."""
         x, y, w, h = bbox(self.crop)
+        if w == 0:
+            return self if (self.crop.shape, self.x, self.y) == ((0, 0), 0, 0) else BoxMask.empty(*self.shape)
         if (h, w) == self.crop.shape:
             return self
-        if w == 0:
-            return BoxMask(np.zeros((0, 0), bool), 0, 0, self.height, self.width)
         return BoxMask(np.ascontiguousarray(self.crop[y : y + h, x : x + w]), self.x + x, self.y + y, *self.shape)
 
 
@@ -181,7 +188,7 @@ def decode_box_mask(counts: str, height: int, width: int) -> BoxMask:
     ends = np.cumsum(runs)
     ones = np.flatnonzero(runs[1::2]) * 2 + 1  # the runs of mask pixels that hold any
     if ones.size == 0:
-        return BoxMask(np.zeros((0, 0), bool), 0, 0, height, width)
+        return BoxMask.empty(height, width)
     x0 = int(ends[ones[0]] - runs[ones[0]]) // height
     x1 = int(ends[ones[-1]] - 1) // height + 1
     columns = _columns(runs, ends, height, x0, x1)

@@ -124,6 +124,16 @@ def test_the_rle_of_a_box_is_pycocotools_rle_of_the_whole_mask(name):
     assert loose.tight().box == boxed.box and np.array_equal(loose.tight().crop, boxed.crop)
 
 
+def test_a_mask_of_no_pixels_tightens_to_the_empty_mask_wherever_its_crop_was():
+    empty = BoxMask.empty(48, 64)
+    assert (empty.crop.shape, empty.box, empty.shape) == ((0, 0), (0, 0, 0, 0), (48, 64))
+    assert empty.tight() is empty
+    for crop, x, y in ((np.zeros((0, 0), bool), 5, 7), (np.zeros((0, 9), bool), 5, 7), (np.zeros((3, 4), bool), 2, 1)):
+        tight = BoxMask(crop, x, y, 48, 64).tight()
+        assert (tight.crop.shape, tight.box) == ((0, 0), (0, 0, 0, 0))
+        assert encode_box_rle(tight) == encode_rle(np.zeros((48, 64), bool))
+
+
 def test_random_boxes_of_every_small_size_write_pycocotools_strings():
     rng = np.random.default_rng(2)
     for trial in range(600):

@@ -81,8 +81,8 @@ def repeated_images(table: pa.Table) -> list[str]:
     )
     out = []
     for count, spellings in zip(groups["path_count"].to_pylist(), groups["path_distinct"].to_pylist(), strict=True):
-        shown = f"{spellings[0]!r} ({count} rows"
-        out.append(shown + (": " + ", ".join(repr(s) for s in spellings) + ")" if len(spellings) > 1 else ")"))
+        each = ": " + ", ".join(map(repr, spellings)) if len(spellings) > 1 else ""
+        out.append(f"{spellings[0]!r} ({count} rows{each})")
     return out
 
 

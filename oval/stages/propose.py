@@ -51,10 +51,6 @@ def query_points(free: np.ndarray, cfg: ProposeConfig, rng: np.random.Generator)
     return chosen
 
 
-def _area(mask: MaskLike) -> int:
-    return mask_area(mask.crop if isinstance(mask, BoxMask) else mask)
-
-
 def _misfit(mask: MaskLike, shape: tuple[int, ...]) -> ModelError | None:
     """Why a proposer's mask cannot be one of the image's masks, if it cannot."""
     if isinstance(mask, BoxMask):
@@ -145,7 +141,7 @@ class ProposeStage(Stage):
             (result,) = detector.detect([image])
             if isinstance(result, ModelError):
                 return result
-            kept = [d for d in result if _area(d.mask) >= self.run.propose.sparse_min_area]
+            kept = [d for d in result if mask_area(d.mask) >= self.run.propose.sparse_min_area]
             cap = self.run.propose.sparse_max_detections
             kept = kept if cap is None else kept[:cap]
             for d in kept:

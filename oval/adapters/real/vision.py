@@ -137,7 +137,7 @@ def masks_to_image(logits: np.ndarray, boxes: np.ndarray, shape: tuple[int, int]
             # Pixel column c is kept when x1 <= c < x2, i.e. ceil(x1) <= c < ceil(x2): only the box's pixels.
             c0, c1, r0, r1 = (max(0, math.ceil(float(v))) for v in (x1, x2, y1, y2))
             crop = np.ascontiguousarray(chunk[r0:r1, c0:c1, k] > 0)
-            out.append(BoxMask(crop, c0, r0, h, w).tight() if crop.size else BoxMask(crop.reshape(0, 0), 0, 0, h, w))
+            out.append(BoxMask(crop, c0, r0, h, w).tight())
     return out
 
 
