@@ -99,7 +99,7 @@ def run(shards: int = 40_625, rows: int = 263, frames: int = 32) -> PartResults:
     from oval.reports.agreement import golden_report
     from oval.reports.stats import stats_report
     from oval.rundir import RunDir
-    from oval.rundir.compact import REPORT_TABLES, compact
+    from oval.rundir.compact import compact
     from oval.rundir.layout import COMPACTED_FILE, VERIFIED_FILE
 
     run_dir = TMP / "paper-run"
@@ -150,7 +150,7 @@ def run(shards: int = 40_625, rows: int = 263, frames: int = 32) -> PartResults:
     # The run's final step, as `oval label` ends a complete run (`pipeline.run._compact`).
     started, cpu = time.perf_counter(), time.process_time()
     rd = RunDir.open(str(run_dir))
-    chosen = {t: [rd.current(t, s) for s in rd.shard_ids] for t in REPORT_TABLES}
+    chosen = {t: [rd.current(t, s) for s in rd.shard_ids] for t in rd.tables}
     compaction = compact(rd.store, rd.tables, chosen)
     compact_wall, compact_cpu = time.perf_counter() - started, time.process_time() - cpu
     compacted = both()

@@ -266,7 +266,8 @@ def report_stats(
     dataset: Annotated[str | None, typer.Option(metavar="NAME", help="Only this dataset.")] = None,
     allow_partial: Annotated[bool, ALLOW_PARTIAL] = False,
 ) -> None:
-    """Per dataset and proposer: frames, accepted / rejected objects, objects per image, top rejection reasons."""
+    """Per dataset and proposer: frames, failed images, accepted / rejected objects, objects per labeled image, top
+    rejection reasons."""
     from oval.reports.stats import COLUMNS, stats_markdown, stats_report
 
     banner = check_complete(runs, allow_partial)

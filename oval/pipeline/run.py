@@ -59,7 +59,7 @@ from oval.rundir import (
     shard_name,
     unnamed_files,
 )
-from oval.rundir.compact import REPORT_TABLES, compact, current_compaction
+from oval.rundir.compact import compact, current_compaction
 from oval.schemas import FrameRow, to_table
 from oval.sharding import assign_shards
 from oval.sharding.split import split_frames
@@ -353,9 +353,10 @@ def _compact(
     if markers.listing is None:
         return
     current = current_compaction(store, fingerprints, markers.listing)
-    if current is not None and current.keeps_shard_rows():
-        return  # made from this very state (a record from before shard_rows were kept is made again)
-    chosen = {t: [markers.current(t, s, fingerprints[t]) for s in shard_ids] for t in REPORT_TABLES}
+    if current is not None and current.keeps_shard_rows() and current.error_rows is not None:
+        return  # made from this very state (a record from before shard_rows or error_rows is made again)
+    # Every table's markers, not only the compacted tables': the record counts each one's error rows.
+    chosen = {t: [markers.current(t, s, fingerprints[t]) for s in shard_ids] for t in fingerprints}
     if any(m is None for ms in chosen.values() for m in ms):
         return  # not complete after all (a marker vanished since the summary): nothing to compact
     started = time.perf_counter()

@@ -17,8 +17,11 @@ import os
 from collections.abc import Iterator
 from typing import Any
 
+import pyarrow.parquet as pq
+
 from oval.rundir import RunConflict, RunDir, VerifyCache
 from oval.rundir.compact import Compaction
+from oval.rundir.layout import ERRORS, errors_file
 
 
 class ReportError(Exception):
@@ -104,6 +107,38 @@ def table_files(run_dir: str, table: str, folder: str | None = None, with_table:
     return files
 
 
+PROPOSE, PROPOSALS = "propose", "proposals"  # the stage whose errors are failed images, and its table
+
+
+def failed_images(run_dir: str) -> int:
+    """Images that failed in propose (undecodable, or the proposer's call failed) in the shards whose
+    annotations are complete: they have no objects, so a per-image average must leave them out.
+
+    Every propose error is one image. The count comes from the compaction record, or from the row counts
+    the proposals markers keep for their error files: no error file is opened (at the paper's 40,625 shards
+    that would cost seconds). A folder another tool wrote is counted from its `errors/propose/` files."""
+    rd = open_run(run_dir)
+    if rd.run_file is None:
+        files = glob.glob(os.path.join(glob.escape(run_dir), ERRORS, PROPOSE, "*.parquet"))
+        return sum(pq.ParquetFile(f).metadata.num_rows for f in files)
+    if PROPOSALS not in rd.tables:
+        return 0
+    cache = _cache(rd)
+    compacted = rd.compaction(cache)
+    if compacted is not None and compacted.error_rows is not None and PROPOSALS in compacted.error_rows:
+        cache.save()
+        return compacted.error_rows[PROPOSALS]
+    # A compaction record from before error_rows vouches that every shard is complete.
+    shards = rd.shard_ids if compacted is not None else rd.coverage("annotations", cache).complete
+    cache.save()
+    failed = 0
+    for s in shards:
+        marker = rd.current(PROPOSALS, s)
+        entry = marker.files.get(errors_file(PROPOSE, s)) if marker else None
+        failed += entry.rows if entry else 0
+    return failed
+
+
 def incomplete(run_dirs: list[str], verify: tuple[str, ...] = ("frames", "annotations")) -> list[str]:
     """One line per run that is not complete, naming how many shards of which tables are missing or corrupt.
 
@@ -145,6 +180,7 @@ __all__ = [
     "PartialRun",
     "ReportError",
     "anchor_method",
+    "failed_images",
     "incomplete",
     "one_snapshot",
     "open_run",

@@ -1,4 +1,5 @@
-"""`oval report stats`: per dataset and proposer, frames, accepted / rejected objects, and why objects fail.
+"""`oval report stats`: per dataset and proposer, frames, failed images, accepted / rejected objects, and why
+objects fail.
 
 The shape of the paper's appendix table "Training mixture, per dataset". DuckDB reads only the columns it
 needs from the committed shards, so this stays interactive at tens of millions of objects.
@@ -10,7 +11,8 @@ from typing import Any
 
 from oval.reports.agreement import fmt
 from oval.reports.db import report_connection
-from oval.reports.runs import table_files
+from oval.reports.runs import PROPOSALS, PROPOSE, failed_images, table_files
+from oval.rundir.layout import ERRORS
 
 TOP_REASONS = 3
 REASON_KEY_SQL = "regexp_replace(regexp_replace(lower(reason), '\\b[0-9a-f]{16}\\b', '<id>', 'g'), '[0-9]+', '#', 'g')"
@@ -18,6 +20,7 @@ COLUMNS = (
     "dataset",
     "proposer",
     "frames",
+    "failed_images",
     "accepted",
     "rejected",
     "skipped",
@@ -43,13 +46,36 @@ def stats_report(run_dirs: list[str], dataset: str | None = None) -> dict[str, A
         if "reason_key" in names:
             with_key.add(r)
     # Frames of the shards that have annotations: a partial run's objects per image must not divide by frames
-    # whose objects were never counted.
-    con.execute("CREATE TEMP TABLE frame_counts (dataset VARCHAR, proposer VARCHAR, frames BIGINT)")
-    for run_dir in run_dirs:
+    # whose objects were never counted. Nor by the images that failed (undecodable, or the proposer's call
+    # failed): they have no objects, and counted as images they would lower every average without a word.
+    con.execute(
+        "CREATE TEMP TABLE frame_counts (run INTEGER, dataset VARCHAR, proposer VARCHAR, frames BIGINT, failed BIGINT)"
+    )
+    for run, run_dir in enumerate(run_dirs):
+        frame_files = table_files(run_dir, "frames", with_table="annotations")
         con.execute(
-            "INSERT INTO frame_counts SELECT dataset, ?, count(*) FROM read_parquet(?) GROUP BY dataset",
-            [proposers[run_dir], table_files(run_dir, "frames", with_table="annotations")],
+            "INSERT INTO frame_counts SELECT ?, dataset, ?, count(*), 0 FROM read_parquet(?) GROUP BY dataset",
+            [run, proposers[run_dir], frame_files],
         )
+        failed = failed_images(run_dir)
+        datasets = con.execute("SELECT count(*) FROM frame_counts WHERE run = ?", [run]).fetchall()[0][0]
+        if failed and datasets == 1:  # an OVAL run is one dataset: the count needs no error file
+            con.execute("UPDATE frame_counts SET failed = ? WHERE run = ?", [failed, run])
+        elif failed:  # a folder holding several datasets: each failed image's dataset, from its frame
+            con.execute(
+                """
+                UPDATE frame_counts SET failed = x.n
+                FROM (SELECT f.dataset, count(DISTINCT e.record_id) AS n
+                      FROM read_parquet($errors) e JOIN read_parquet($frames) f ON e.record_id = f.image_id
+                      GROUP BY 1) x
+                WHERE frame_counts.run = $run AND frame_counts.dataset = x.dataset
+                """,
+                {
+                    "errors": table_files(run_dir, PROPOSALS, f"{ERRORS}/{PROPOSE}", "annotations"),
+                    "frames": frame_files,
+                    "run": run,
+                },
+            )
     # Annotations written since reason_key existed carry it (oval.text.reason_key); older files get the same
     # key from SQL, which costs two regular expressions per rejected row (a mix of runs reads NULL for the
     # column where it is missing, and coalesce computes the key). Where every run has the key, the reason
@@ -82,13 +108,14 @@ def stats_report(run_dirs: list[str], dataset: str | None = None) -> dict[str, A
                    sum(n) AS total
             FROM counted WHERE by_reason = 0 GROUP BY ALL
         ), frames AS (
-            SELECT dataset, proposer, sum(frames) AS frames FROM frame_counts
+            SELECT dataset, proposer, sum(frames) AS frames, sum(failed) AS failed FROM frame_counts
             WHERE $dataset IS NULL OR dataset = $dataset GROUP BY ALL
         )
-        SELECT f.dataset, f.proposer, f.frames::BIGINT AS frames,
+        SELECT f.dataset, f.proposer, f.frames::BIGINT AS frames, f.failed::BIGINT AS failed_images,
                coalesce(accepted, 0)::BIGINT AS accepted, coalesce(rejected, 0)::BIGINT AS rejected,
                coalesce(skipped, 0)::BIGINT AS skipped, coalesce(total, 0)::BIGINT AS total,
-               CASE WHEN f.frames = 0 THEN NULL ELSE coalesce(total, 0)::DOUBLE / f.frames END AS objects_per_image,
+               CASE WHEN f.frames = f.failed THEN NULL
+                    ELSE coalesce(total, 0)::DOUBLE / (f.frames - f.failed) END AS objects_per_image,
                CASE WHEN coalesce(total, 0) = 0 THEN NULL ELSE accepted::DOUBLE / total END AS accept_rate
         FROM frames f LEFT JOIN objects o USING (dataset, proposer)
         ORDER BY f.dataset, f.proposer

@@ -26,7 +26,7 @@ from oval.ids import stable_hash
 from oval.imaging import ImageDecodeError, read_image
 from oval.reports.db import report_connection
 from oval.reports.golden import pixel_of
-from oval.reports.runs import ReportError, run_meta, table_files
+from oval.reports.runs import ReportError, failed_images, run_meta, table_files
 
 CARD_WIDTH = 480  # shown in the grid
 PICTURE_WIDTH = 960  # encoded, so the enlarged view stays sharp
@@ -247,7 +247,7 @@ def view_report(
     frames = con.execute(
         "SELECT count(*) FROM read_parquet(?)", [table_files(run_dir, "frames", with_table="annotations")]
     ).fetchone()[0]
-    failed = _failed_images(con, run_dir)
+    failed = failed_images(run_dir)
     # An image that failed (undecodable, or its proposer's call failed) has no objects, but it is not an image
     # with none: the histogram counts only the images that were labelled.
     counts = [len(v) for v in by_image.values()] + [0] * max(0, frames - failed - len(by_image))
@@ -294,15 +294,6 @@ image to open it large.</p>
 <script>{SCRIPT}</script>
 </body></html>
 """
-
-
-def _failed_images(con: Any, run_dir: str) -> int:
-    """Images that failed in propose, in the shards the page shows (those whose annotations are complete)."""
-    try:
-        files = table_files(run_dir, "proposals", "errors/propose", with_table="annotations")
-    except ReportError:  # a folder written by another tool, without error files
-        return 0
-    return con.execute("SELECT count(DISTINCT record_id) FROM read_parquet(?)", [files]).fetchone()[0]
 
 
 def write_view(

@@ -27,7 +27,7 @@ import pyarrow.parquet as pq
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from oval.rundir.commit import ShardCorrupt, read_committed
-from oval.rundir.layout import COMMITS, COMPACTED, COMPACTED_FILE, RUN_FILE, compacted_file, data_file
+from oval.rundir.layout import COMMITS, COMPACTED, COMPACTED_FILE, ERRORS, RUN_FILE, compacted_file, data_file
 from oval.rundir.listing import Listing
 from oval.rundir.marker import FileEntry, Marker
 from oval.rundir.store import RunStore
@@ -55,6 +55,12 @@ class Compaction(BaseModel):
         default_factory=dict,
         description="Rows of each shard of each compacted table, in shard order (where shard k's rows start in "
         "the concatenation of the table's files); empty in records written before it was kept.",
+    )
+    error_rows: dict[str, int] | None = Field(
+        default=None,
+        description="Rows of each table's error files (the records that failed in the stage writing it), summed "
+        "over the shards, for the tables whose markers the compaction was given; None in records written before "
+        "it was kept.",
     )
     made_at: float = Field(description="Unix time of the compaction.")
 
@@ -109,6 +115,11 @@ def _parts(tables: Iterator[pa.Table], rows_per_file: int) -> Iterator[pa.Table]
         yield pa.concat_tables(held)
 
 
+def _error_rows(marker: Marker) -> int:
+    """Rows of the error files a marker vouches for (`errors/<stage>/...`)."""
+    return sum(entry.rows for rel, entry in marker.files.items() if rel.startswith(f"{ERRORS}/"))
+
+
 def _encode(table: pa.Table) -> bytes:
     sink = io.BytesIO()
     pq.write_table(table, sink, compression="zstd", write_page_checksum=True, row_group_size=ROW_GROUP)
@@ -124,7 +135,9 @@ def compact(
     """Write the compacted copy of `REPORT_TABLES` from `markers` (each table's current marker of every shard,
     in shard order, taken from a complete run) and its record, last. Every shard file is verified by sha256
     as it is read. The caller holds the run's lock and has checked that the run is complete; `tables` are
-    all of the run's tables (their marker folders make the state)."""
+    all of the run's tables (their marker folders make the state). The record counts the error rows of every
+    table in `markers` from the markers' file entries: a report learns how many images failed without
+    opening an error file."""
     tables = list(tables)
     state = run_state(store, tables, Listing(store))  # before reading: a change meanwhile makes it stale
     store.remove(COMPACTED_FILE)  # an old record must never vouch for new bytes
@@ -160,6 +173,7 @@ def compact(
         tables=by_table,
         files=files,
         shard_rows=shard_rows,
+        error_rows={t: sum(_error_rows(m) for m in ms) for t, ms in markers.items()},
         made_at=time.time(),
     )
     store.write_bytes_atomic(COMPACTED_FILE, record.model_dump_json(indent=1).encode())

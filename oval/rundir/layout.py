@@ -32,6 +32,7 @@ EPOCH_FILE = f"{COMMITS}/epoch.json"
 VERIFIED_FILE = f"{COMMITS}/verified.json"
 INDEX = f"{COMMITS}/_index"
 COMPACTED = "_compacted"
+ERRORS = "errors"
 COMPACTED_FILE = f"{COMMITS}/compacted.json"
 LOGS = "logs"
 REPORTS = "reports"
@@ -49,7 +50,7 @@ def data_file(table: str, shard_id: int, ext: str = "parquet") -> str:
 
 
 def errors_file(stage: str, shard_id: int) -> str:
-    return f"errors/{stage}/{shard_name(shard_id)}.parquet"
+    return f"{ERRORS}/{stage}/{shard_name(shard_id)}.parquet"
 
 
 def compacted_file(table: str, part: int) -> str:
@@ -93,6 +94,7 @@ def legacy_marker(name: str) -> tuple[int, str] | None:
 __all__ = [
     "COMMITS",
     "EPOCH_FILE",
+    "ERRORS",
     "LOCK_FILE",
     "LOGS",
     "REPORTS",

@@ -140,24 +140,91 @@ def test_stats_count_reasons_the_same_from_reason_key_and_from_older_files(demo_
     assert [r["top_rejection_reasons"] for r in both] == doubled
 
 
-def test_the_view_counts_a_failed_image_as_failed_not_as_an_image_without_objects(ray_session, tmp_path, demo_images):
-    import re
-
+@pytest.fixture(scope="module")
+def failed_run(ray_session, tmp_path_factory, demo_images):
+    """A complete folder run of 4 images, 2 of which fail in propose: an empty file and a corrupt JPEG."""
     import cv2
     import numpy as np
 
-    root = tmp_path / "data"
+    base = tmp_path_factory.mktemp("failed-run")
+    root = base / "data"
     root.mkdir()
     cv2.imwrite(str(root / "a.png"), demo_images[0])  # objects
     cv2.imwrite(str(root / "b.png"), np.full((480, 640, 3), 128, np.uint8))  # flat grey: no object at all
     (root / "c.png").write_bytes(b"")  # fails: empty
     (root / "d.jpg").write_bytes(b"\xff\xd8 not a jpeg")  # fails: corrupt
-    labeled = runner.invoke(app, ["label", "folder", "--root", str(root), "--run-dir", str(tmp_path / "run"), "-q"])
+    labeled = runner.invoke(app, ["label", "folder", "--root", str(root), "--run-dir", str(base / "run"), "-q"])
     assert labeled.exit_code == 1 and "2 of 4 images failed" in labeled.output  # complete, with failures
-    result = runner.invoke(app, ["report", "view", str(tmp_path / "run"), "--out", str(tmp_path / "v.html")])
+    return base / "run"
+
+
+def test_the_view_counts_a_failed_image_as_failed_not_as_an_image_without_objects(failed_run, tmp_path):
+    import re
+
+    result = runner.invoke(app, ["report", "view", str(failed_run), "--out", str(tmp_path / "v.html")])
     assert result.exit_code == 0, result.output
     page = (tmp_path / "v.html").read_text()
     assert "4 images (2 failed, left out of the plots)," in page
     bars = dict(re.findall(r"<title>(\d+) objects: (\d+) images</title>", page))
     assert bars["0"] == "1"  # b.png alone: before, the two failed images were counted here too
     assert sum(int(n) for n in bars.values()) == 2
+
+
+def _stats_row(run_dir, tmp_path) -> dict:
+    result = runner.invoke(app, ["report", "stats", str(run_dir), "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    (row,) = json.loads((tmp_path / "stats.json").read_text())["rows"]
+    return row
+
+
+def test_stats_leaves_failed_images_out_of_objects_per_image(failed_run, tmp_path):
+    """An image that failed has no objects: before, it counted as an image with none, and lowered the average."""
+    objects = duckdb.sql(f"select count(*) from '{failed_run}/annotations/*.parquet'").fetchall()[0][0]
+    assert objects > 0
+    row = _stats_row(failed_run, tmp_path)
+    assert (row["dataset"], row["frames"], row["failed_images"], row["total"]) == ("folder", 4, 2, objects)
+    assert row["objects_per_image"] == pytest.approx(objects / 2)
+    table = (tmp_path / "stats.md").read_text().splitlines()
+    assert table[2].startswith("| dataset | proposer | frames | failed_images | accepted |")
+    assert table[4].startswith(f"| folder | sparse | 4 | 2 | {row['accepted']} |")
+    # The compaction record counts them from the markers' file entries, so no error file is read.
+    record = json.loads((failed_run / "_commits" / "compacted.json").read_text())
+    assert record["error_rows"]["proposals"] == 2
+
+
+def test_stats_counts_failed_images_from_the_markers_without_a_compaction(failed_run, tmp_path):
+    """A record from before `error_rows`, and a run with no compaction at all, give the same count."""
+    run = tmp_path / "run"
+    shutil.copytree(failed_run, run)
+    record_file = run / "_commits" / "compacted.json"
+    record = json.loads(record_file.read_text())
+    del record["error_rows"]
+    record_file.write_text(json.dumps(record))
+    assert _stats_row(run, tmp_path / "old-record")["failed_images"] == 2
+    record_file.unlink()
+    row = _stats_row(run, tmp_path / "no-record")
+    assert (row["frames"], row["failed_images"]) == (4, 2)
+
+
+def test_stats_of_a_folder_holding_two_datasets_gives_each_its_failed_images(failed_run, tmp_path):
+    """A folder another tool wrote (no run.json) may hold several datasets: each failed image is counted in
+    its own frame's dataset."""
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    folder = tmp_path / "other-tool"
+    for table in ("frames", "annotations", "errors"):
+        shutil.copytree(failed_run / table, folder / table)
+    (frames_file,) = (folder / "frames").glob("*.parquet")
+    frames = pq.read_table(frames_file)
+    moved = pc.equal(frames["image_path"], "c.png")  # one failed image becomes another dataset's
+    frames = frames.set_column(
+        frames.schema.get_field_index("dataset"), "dataset", pc.if_else(moved, "other", frames["dataset"])
+    )
+    pq.write_table(frames, frames_file)
+    result = runner.invoke(app, ["report", "stats", str(folder), "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    rows = {r["dataset"]: r for r in json.loads((tmp_path / "stats.json").read_text())["rows"]}
+    assert {d: (r["frames"], r["failed_images"]) for d, r in rows.items()} == {"folder": (3, 1), "other": (1, 1)}
+    assert rows["other"]["objects_per_image"] is None  # its one image failed: no average to give
+    assert rows["folder"]["objects_per_image"] == pytest.approx(rows["folder"]["total"] / 2)

@@ -213,9 +213,11 @@ def test_a_flipped_bit_in_a_compacted_page_fails_the_read_never_gives_other_rows
     assert failed > 0
 
 
-def test_a_finished_run_whose_compaction_predates_shard_rows_is_compacted_again(demo_run, demo_root, tmp_path):
-    """`oval mix` reads a compacted run's rows by shard only with the record's `shard_rows`; a record written
-    before they were kept is otherwise current, so the next `oval label` of the finished run writes it again."""
+@pytest.mark.parametrize("key", ["shard_rows", "error_rows"])
+def test_a_finished_run_whose_compaction_predates_a_key_is_compacted_again(key, demo_run, demo_root, tmp_path):
+    """`oval mix` reads a compacted run's rows by shard only with the record's `shard_rows`, and the reports
+    count failed images from its `error_rows`; a record written before either was kept is otherwise current,
+    so the next `oval label` of the finished run writes it again."""
     import shutil
 
     from typer.testing import CliRunner
@@ -228,14 +230,19 @@ def test_a_finished_run_whose_compaction_predates_shard_rows_is_compacted_again(
     assert CliRunner().invoke(app, args).exit_code == 0  # the copy's compaction is current now, whatever the copy did
     assert "compacted" not in CliRunner().invoke(app, args).output
     record = json.loads((copy / COMPACTED_FILE).read_text())
-    del record["shard_rows"]
+    del record[key]
     (copy / COMPACTED_FILE).write_text(json.dumps(record))
     store = RunStore.open(str(copy))
-    assert read_compaction(store).shard_rows == {}
+    assert not getattr(read_compaction(store), key)
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     assert "compacted frames (24 rows), annotations (164 rows)" in result.output
-    rows = read_compaction(store).shard_rows
-    assert rows["annotations"] == [RunDir.open(str(copy)).current("annotations", s).rows for s in range(3)]
+    rd = RunDir.open(str(copy))
+    record = read_compaction(store)
+    assert record.shard_rows["annotations"] == [rd.current("annotations", s).rows for s in range(3)]
+    # Every table's error rows, from its markers' file entries (the demo's images all decode: no failed image).
+    errors = {t: sum(e.rows for s in range(3) for r, e in rd.current(t, s).files.items() if r.startswith("errors/"))
+              for t in rd.tables}  # fmt: skip
+    assert record.error_rows == errors and set(errors) == set(rd.tables) and errors["proposals"] == 0
     again = CliRunner().invoke(app, args)
     assert again.exit_code == 0 and "compacted" not in again.output  # current now: not made a third time
