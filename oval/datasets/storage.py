@@ -12,6 +12,8 @@ names. A link whose target is gone is listed, so the stage that reads it fails t
 (pyarrow leaves it out, and the image is missing from the run without a trace). FIFOs, sockets and devices are
 not listed: reading one could block. A file name that is not UTF-8 (an old archive's Latin-1, say) is an error
 naming it: the tables store paths as UTF-8 text, so such an image could be neither stored nor named.
+One folder or one file reached under two names (a link beside its target, two links to one folder) is an
+error naming both: pyarrow lists both, and each copy would be labelled as another image.
 """
 
 from __future__ import annotations
@@ -93,11 +95,14 @@ class DataRoot:
             raise DatasetError(f"{self._shown(rel)}: not a folder")
         out: list[str] = []
         not_utf8: list[str] = []
+        folders = {(info.st_dev, info.st_ino): rel}  # every folder listed, by (device, inode): reached once
+        real_folders = {os.path.realpath(top): rel}  # the same folders by real path, to find a link's target
+        file_links: list[tuple[str, str]] = []  # (listed name, link path) of every link to a file
         # Each folder to list carries the (device, inode) of itself and of every folder above it up to `rel`:
         # the folder a link leads to is a loop exactly when it is one of those.
-        pending = [(top, rel, frozenset({(info.st_dev, info.st_ino)}))]
+        pending = [(top, rel, frozenset({(info.st_dev, info.st_ino)}), os.path.realpath(top))]
         while pending:
-            folder, folder_rel, above = pending.pop()
+            folder, folder_rel, above, real = pending.pop()
             try:
                 entries = list(os.scandir(folder))
             except OSError as exc:
@@ -111,6 +116,8 @@ class DataRoot:
                     continue
                 if entry.is_file():  # a link to a file too: it is read through, as pyarrow's listing does
                     out.append(name)
+                    if entry.is_symlink():
+                        file_links.append((name, entry.path))
                 elif entry.is_dir():
                     if not recursive:
                         continue
@@ -122,9 +129,21 @@ class DataRoot:
                             "inside of (a loop through a link), so listing it would list the same images again "
                             "under ever longer paths; remove the link, or give a root that does not hold it"
                         )
-                    pending.append((entry.path, name, above | {key}))
+                    if key in folders:
+                        first, second = sorted([folders[key], name])
+                        raise DatasetError(
+                            f"{self._shown(first)} and {self._shown(second)} are one folder (reached through a "
+                            "link), so each of its images would be listed twice, under both paths, and labelled as "
+                            "two images; remove the link, or give a root that holds the folder once"
+                        )
+                    folders[key] = name
+                    entry_real = os.path.realpath(entry.path) if entry.is_symlink() else os.path.join(real, entry.name)
+                    real_folders[entry_real] = name
+                    pending.append((entry.path, name, above | {key}, entry_real))
                 elif entry.is_symlink() and not os.path.exists(entry.path):
                     out.append(name)  # a link whose target is gone: the stage that reads it fails that image
+        if file_links:
+            self._refuse_linked_twice(out, file_links, real_folders)
         if not_utf8:
             shown = ", ".join(self._shown(_escaped(n)) for n in sorted(not_utf8)[:5])
             more = f" and {len(not_utf8) - 5} more" if len(not_utf8) > 5 else ""
@@ -134,6 +153,34 @@ class DataRoot:
                 f"example `convmv -r -f latin1 -t utf8 --notest {self._shown(rel)}`)"
             )
         return out
+
+    def _refuse_linked_twice(
+        self, out: list[str], file_links: list[tuple[str, str]], real_folders: dict[str, str]
+    ) -> None:
+        """A DatasetError naming the files listed under two names through a link (up to five), if any.
+
+        A link's target is found among the listed files by its real folder: the name it has there may run
+        through links to folders, or the target may be another link's too."""
+        listed = set(out)
+        names: dict[str, list[str]] = {}  # a linked file's real path -> its names in the listing
+        for name, path in file_links:
+            real = os.path.realpath(path)
+            group = names.setdefault(real, [])
+            folder, base = os.path.split(real)
+            at = real_folders.get(folder)
+            if at is not None:  # the target's folder is listed: the target is, under this name
+                there = f"{at}/{base}" if at else base
+                if there in listed and there not in group:
+                    group.append(there)
+            group.append(name)
+        twice = sorted(sorted(n) for n in names.values() if len(n) > 1)
+        if twice:
+            shown = "; ".join(" and ".join(self._shown(n) for n in group) for group in twice[:5])
+            more = f" and {len(twice) - 5} more" if len(twice) > 5 else ""
+            raise DatasetError(
+                f"{shown}{more}: the same file under two names (through a link), and each copy would be "
+                "labelled as another image; remove the link, or give a root that holds each image once"
+            )
 
     def _shown(self, rel: str) -> str:
         """`rel` as the user would name it: under the root they gave."""

@@ -49,13 +49,61 @@ def test_a_plain_tree_lists_as_pyarrow_lists_it(tmp_path):
 
 def test_links_to_files_and_folders_are_followed(tmp_path):
     _touch(tmp_path / "elsewhere" / "s1" / "f.jpg")
+    _touch(tmp_path / "elsewhere" / "g.jpg")
     _touch(tmp_path / "root" / "a.jpg")
-    (tmp_path / "root" / "b.jpg").symlink_to(tmp_path / "root" / "a.jpg")
+    (tmp_path / "root" / "b.jpg").symlink_to(tmp_path / "elsewhere" / "g.jpg")
     (tmp_path / "root" / "scene").symlink_to(tmp_path / "elsewhere" / "s1", target_is_directory=True)
-    # The same folder by two names is not a loop: both are listed, as the user laid them out.
-    (tmp_path / "root" / "again").symlink_to(tmp_path / "elsewhere" / "s1", target_is_directory=True)
     files = DataRoot.open(str(tmp_path / "root")).list_files()
-    assert files == _pyarrow_files(tmp_path / "root") == ["a.jpg", "again/f.jpg", "b.jpg", "scene/f.jpg"]
+    assert files == _pyarrow_files(tmp_path / "root") == ["a.jpg", "b.jpg", "scene/f.jpg"]
+
+
+def test_one_folder_or_file_under_two_names_is_an_error_naming_both(tmp_path):
+    """pyarrow lists both names, and each copy would be labelled as another image (object ids differ, so
+    reports and mixtures would count it twice)."""
+    _touch(tmp_path / "elsewhere" / "s1" / "f.jpg")
+    root = tmp_path / "root"
+    _touch(root / "a.jpg")
+    (root / "scene").symlink_to(tmp_path / "elsewhere" / "s1", target_is_directory=True)
+    (root / "again").symlink_to(tmp_path / "elsewhere" / "s1", target_is_directory=True)
+    assert _pyarrow_files(root) == ["a.jpg", "again/f.jpg", "scene/f.jpg"]
+    with pytest.raises(DatasetError) as err:
+        DataRoot.open(str(root)).list_files()
+    assert str(err.value) == (
+        f"{root}/again and {root}/scene are one folder (reached through a link), so each of its images would be "
+        "listed twice, under both paths, and labelled as two images; remove the link, or give a root that holds "
+        "the folder once"
+    )
+    (root / "again").unlink()
+    (root / "latest").symlink_to("scene", target_is_directory=True)  # a link beside the folder it names
+    with pytest.raises(DatasetError, match=r"/root/latest and .*/root/scene are one folder"):
+        DataRoot.open(str(root)).list_files()
+    (root / "latest").unlink()
+    # Links to files: beside the target, to a file listed through a folder link, and two links to one file.
+    (root / "b.jpg").symlink_to("a.jpg")
+    (root / "sub").mkdir()
+    (root / "sub" / "f-again.jpg").symlink_to(tmp_path / "elsewhere" / "s1" / "f.jpg")
+    _touch(tmp_path / "elsewhere" / "g.jpg")
+    (root / "sub" / "g1.jpg").symlink_to(tmp_path / "elsewhere" / "g.jpg")
+    (root / "sub" / "g2.jpg").symlink_to(tmp_path / "elsewhere" / "g.jpg")
+    with pytest.raises(DatasetError) as err:
+        DataRoot.open(str(root)).list_files()
+    assert str(err.value) == (
+        f"{root}/a.jpg and {root}/b.jpg; {root}/scene/f.jpg and {root}/sub/f-again.jpg; {root}/sub/g1.jpg and "
+        f"{root}/sub/g2.jpg: the same file under two names (through a link), and each copy would be labelled as "
+        "another image; remove the link, or give a root that holds each image once"
+    )
+    for name in ("b.jpg", "sub/f-again.jpg", "sub/g2.jpg"):
+        (root / name).unlink()
+    assert DataRoot.open(str(root)).list_files() == ["a.jpg", "scene/f.jpg", "sub/g1.jpg"]
+
+
+def test_a_dataset_reader_stops_on_a_folder_listed_twice(tmp_path, demo_images):
+    root = tmp_path / "data"
+    (root / "scene0").mkdir(parents=True)
+    cv2.imwrite(str(root / "scene0" / "00000.png"), demo_images[0])
+    (root / "latest").symlink_to("scene0", target_is_directory=True)
+    with pytest.raises(DatasetError, match=r"data/latest and .*data/scene0 are one folder"):
+        list(get_reader("folder").frames(str(root)))
 
 
 def test_a_link_loop_is_an_error_naming_the_link(tmp_path):
