@@ -103,7 +103,9 @@ def read_image(root: str, rel_path: str, offset: int | None = None, length: int 
             raise ImageDecodeError(
                 "unreadable", f"{name}: a link to {os.readlink(path)}, which does not exist"
             ) from exc
-        raise ImageDecodeError("unreadable", f"{name}: {exc.strerror or exc}") from exc
+        # A manifest written by hand or exported from a spreadsheet may carry a space around a path.
+        spaced = "; the path has a space at its start or end" if rel_path != rel_path.strip() else ""
+        raise ImageDecodeError("unreadable", f"{name}: {exc.strerror or exc}{spaced}") from exc
     except OSError as exc:
         raise ImageDecodeError("unreadable", f"{name}: {exc.strerror or exc}") from exc
     if length is not None and len(data) != length:

@@ -58,8 +58,16 @@ class ManifestReader:
         problems = []
         for line, row in enumerate(itertools.chain([first], rows), start=2 if name.endswith(".csv") else 1):
             rel = str(row.get("image_path") or "")
+            if "\\" in rel and not rel.startswith(("/", "\\")) and ":" not in rel:
+                # Shown as written: repr would double every backslash.
+                problems.append(
+                    f"row {line}: image_path '{rel}' is written with backslashes (a Windows path); write it with "
+                    f"forward slashes, as '{rel.replace(chr(92), '/')}'"
+                )
+                continue
             if not rel or rel.startswith("/") or "\\" in rel or ".." in rel.split("/") or "://" in rel:
-                problems.append(f"row {line}: image_path {rel!r} must be a relative path inside {folder or '.'}")
+                shown = f"'{rel}'" if "\\" in rel else repr(rel)  # a Windows path as written, not doubled
+                problems.append(f"row {line}: image_path {shown} must be a relative path inside {folder or '.'}")
                 continue
             fields: dict[str, Any] = {}
             for key, kind in OPTIONAL.items():

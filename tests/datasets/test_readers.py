@@ -257,6 +257,33 @@ def test_manifest_paths_are_relative_and_checked(tmp_path, demo_images):
         _frames("manifest", manifest)
 
 
+def test_a_manifest_written_on_windows_is_refused_with_the_path_to_write(tmp_path):
+    """Backslashes are shown as written (repr would double them), with the path in forward slashes."""
+    manifest = tmp_path / "list.csv"
+    manifest.write_bytes(b"image_path\r\nimgs\\s1\\a.png\r\nC:\\data\\x.png\r\n")
+    with pytest.raises(DatasetError) as err:
+        _frames("manifest", manifest)
+    assert str(err.value) == (
+        f"{manifest}: 2 bad row(s): row 2: image_path 'imgs\\s1\\a.png' is written with backslashes (a Windows "
+        "path); write it with forward slashes, as 'imgs/s1/a.png'; row 3: image_path 'C:\\data\\x.png' must be a "
+        f"relative path inside {tmp_path}"
+    )
+
+
+def test_a_path_with_a_space_at_its_end_fails_its_image_saying_so(tmp_path, demo_images):
+    from oval.imaging import ImageDecodeError, read_image
+
+    cv2.imwrite(str(tmp_path / "a.png"), demo_images[0])
+    with pytest.raises(ImageDecodeError) as err:
+        read_image(str(tmp_path), "a.png ")
+    assert (err.value.kind, str(err.value)) == (
+        "unreadable",
+        "a.png : No such file or directory; the path has a space at its start or end",
+    )
+    with pytest.raises(ImageDecodeError, match=r"^b.png: No such file or directory$"):
+        read_image(str(tmp_path), "b.png")
+
+
 def test_an_image_a_manifest_lists_twice_is_an_error_naming_it(tmp_path, demo_images):
     cv2.imwrite(str(tmp_path / "a.png"), demo_images[0])
     cv2.imwrite(str(tmp_path / "b.png"), demo_images[1])
