@@ -142,7 +142,8 @@ def test_stats_count_reasons_the_same_from_reason_key_and_from_older_files(demo_
 
 @pytest.fixture(scope="module")
 def failed_run(ray_session, tmp_path_factory, demo_images):
-    """A complete folder run of 4 images, 2 of which fail in propose: an empty file and a corrupt JPEG."""
+    """A complete folder run of 4 images in 2 shards; the 2 of the second shard fail in propose (an empty file
+    and a corrupt JPEG)."""
     import cv2
     import numpy as np
 
@@ -153,7 +154,8 @@ def failed_run(ray_session, tmp_path_factory, demo_images):
     cv2.imwrite(str(root / "b.png"), np.full((480, 640, 3), 128, np.uint8))  # flat grey: no object at all
     (root / "c.png").write_bytes(b"")  # fails: empty
     (root / "d.jpg").write_bytes(b"\xff\xd8 not a jpeg")  # fails: corrupt
-    labeled = runner.invoke(app, ["label", "folder", "--root", str(root), "--run-dir", str(base / "run"), "-q"])
+    args = ["label", "folder", "--root", str(root), "--run-dir", str(base / "run"), "--shard-size", "2", "-q"]
+    labeled = runner.invoke(app, args)
     assert labeled.exit_code == 1 and "2 of 4 images failed" in labeled.output  # complete, with failures
     return base / "run"
 
@@ -206,6 +208,26 @@ def test_stats_counts_failed_images_from_the_markers_without_a_compaction(failed
     assert (row["frames"], row["failed_images"]) == (4, 2)
 
 
+@pytest.mark.parametrize("shard, frames, failed", [(0, 2, 2), (1, 2, 0)])
+def test_stats_of_a_partial_run_counts_the_failed_images_of_its_annotated_shards(
+    failed_run, tmp_path, shard, frames, failed
+):
+    """With one shard's annotations missing, only the other shard's frames and failures count."""
+    from oval.rundir.layout import marker_file
+
+    run = tmp_path / "run"
+    shutil.copytree(failed_run, run)
+    (run / marker_file("annotations", shard)).unlink()  # as if the run were still labeling that shard
+    result = runner.invoke(app, ["report", "stats", str(run), "--out", str(tmp_path), "--allow-partial"])
+    assert result.exit_code == 0 and result.output.startswith("PARTIAL"), result.output
+    (row,) = json.loads((tmp_path / "stats.json").read_text())["rows"]
+    assert (row["frames"], row["failed_images"]) == (frames, failed)
+    if failed == frames:  # shard 1 alone: both of its images failed, so there is no average to give
+        assert row["total"] == 0 and row["objects_per_image"] is None
+    else:
+        assert row["objects_per_image"] == pytest.approx(row["total"] / 2)
+
+
 def test_stats_of_a_folder_holding_two_datasets_gives_each_its_failed_images(failed_run, tmp_path):
     """A folder another tool wrote (no run.json) may hold several datasets: each failed image is counted in
     its own frame's dataset."""
@@ -215,13 +237,13 @@ def test_stats_of_a_folder_holding_two_datasets_gives_each_its_failed_images(fai
     folder = tmp_path / "other-tool"
     for table in ("frames", "annotations", "errors"):
         shutil.copytree(failed_run / table, folder / table)
-    (frames_file,) = (folder / "frames").glob("*.parquet")
-    frames = pq.read_table(frames_file)
-    moved = pc.equal(frames["image_path"], "c.png")  # one failed image becomes another dataset's
-    frames = frames.set_column(
-        frames.schema.get_field_index("dataset"), "dataset", pc.if_else(moved, "other", frames["dataset"])
-    )
-    pq.write_table(frames, frames_file)
+    for frames_file in (folder / "frames").glob("*.parquet"):
+        frames = pq.read_table(frames_file)
+        moved = pc.equal(frames["image_path"], "c.png")  # one failed image becomes another dataset's
+        frames = frames.set_column(
+            frames.schema.get_field_index("dataset"), "dataset", pc.if_else(moved, "other", frames["dataset"])
+        )
+        pq.write_table(frames, frames_file)
     result = runner.invoke(app, ["report", "stats", str(folder), "--out", str(tmp_path)])
     assert result.exit_code == 0, result.output
     rows = {r["dataset"]: r for r in json.loads((tmp_path / "stats.json").read_text())["rows"]}
