@@ -3,12 +3,19 @@
 from __future__ import annotations
 
 import os
+from collections import Counter
 from collections.abc import Iterator
 from typing import Any, ClassVar, Protocol
 
 from oval.ids import image_id
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+# Image formats a folder may hold that OVAL does not decode (phones' HEIC, cameras' raw files, ...): a reader
+# that skips them says so, because a run that left them out would look complete.
+UNDECODED_SUFFIXES = (
+    ".heic", ".heif", ".avif", ".gif", ".jxl", ".jp2", ".j2k", ".psd", ".exr", ".hdr",
+    ".dng", ".cr2", ".cr3", ".nef", ".arw", ".orf", ".rw2", ".raf",
+)  # fmt: skip
 FRAME_FIELDS = (
     "split",
     "scene",
@@ -71,6 +78,20 @@ def walk_images(root: str) -> list[str]:
 
 def is_image(rel: str) -> bool:
     return rel.lower().endswith(IMAGE_SUFFIXES)
+
+
+def undecoded_note(paths: list[str], shown: str) -> str | None:
+    """A line saying how many of `paths` (relative to the folder `shown`) are images in formats OVAL does not
+    decode, by suffix, with one of them named; None when there are none."""
+    skipped = [p for p in paths if p.lower().endswith(UNDECODED_SUFFIXES)]
+    if not skipped:
+        return None
+    by_suffix = Counter(os.path.splitext(p)[1].lower() for p in skipped)
+    kinds = ", ".join(f"{suffix} {n}" for suffix, n in sorted(by_suffix.items(), key=lambda kv: (-kv[1], kv[0])))
+    return (
+        f"skipped {len(skipped)} image(s) in formats OVAL does not decode ({kinds}), e.g. "
+        f"{shown.rstrip('/')}/{min(skipped)}; convert them to JPEG or PNG to label them"
+    )
 
 
 def require_root(dataset: str, root: str, env: str) -> None:

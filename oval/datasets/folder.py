@@ -5,7 +5,7 @@ from __future__ import annotations
 import fnmatch
 from collections.abc import Iterator
 
-from oval.datasets.base import DatasetError, frame, is_image, require_root
+from oval.datasets.base import DatasetError, frame, is_image, require_root, undecoded_note
 from oval.datasets.storage import DataRoot
 
 GLOB_CHARS = "*?["
@@ -34,6 +34,7 @@ class FolderReader:
 
     def __init__(self, dataset: str = "folder") -> None:
         self.dataset = dataset
+        self.notes: list[str] = []  # what the listing left out, for the user (filled by `frames`)
 
     def image_root(self, root: str) -> str:
         return split_glob(root)[0]
@@ -42,9 +43,12 @@ class FolderReader:
         base, pattern = split_glob(root)
         require_root(self.dataset, base, self.root_env)
         data = DataRoot.open(base)
-        paths = [r for r in data.list_files() if is_image(r) and (pattern is None or matches(r, pattern))]
+        listed = [r for r in data.list_files() if pattern is None or matches(r, pattern)]
+        paths = [r for r in listed if is_image(r)]
+        note = undecoded_note(listed, base)
         if not paths:
-            raise DatasetError(f"dataset {self.dataset!r}: no images under {root}")
+            raise DatasetError(f"dataset {self.dataset!r}: no images under {root}" + (f" ({note})" if note else ""))
+        self.notes = [note] if note else []
         for rel in paths:
             parts = rel.split("/")
             yield frame(self.dataset, rel, scene=parts[0] if len(parts) > 1 else None)

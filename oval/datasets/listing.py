@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import posixpath
+from collections.abc import Callable
 from typing import Any
 
 import pyarrow as pa
@@ -18,9 +19,9 @@ from oval.schemas import FrameRow, to_table
 FRAME_BATCH = 65_536  # frames converted to Arrow at a time while listing
 
 
-def frame_table(run: RunConfig) -> pa.Table:
+def frame_table(run: RunConfig, note: Callable[[str], None] | None = None) -> pa.Table:
     """The frames to label, as one Arrow table: the reader's listing minus excluded scenes, subsampled,
-    then limited.
+    then limited. `note` is given each line a reader has for the user about files it left out.
 
     The listing streams through the filters into Arrow batches, so the driver holds the frames in columnar
     form (a few hundred bytes each, against 1-2 KB as Python dicts): about 0.5 GB for 1.3 M ScanNet frames
@@ -28,7 +29,8 @@ def frame_table(run: RunConfig) -> pa.Table:
     patterns = [
         p for ps in exclusion_patterns(run.dataset, run.root, run.exclude, run.exclude_defaults).values() for p in ps
     ]
-    frames = iter(get_reader(run.dataset).frames(run.root))
+    reader = get_reader(run.dataset)
+    frames = iter(reader.frames(run.root))
     if patterns:
         frames = (f for f in frames if not is_excluded(f.get("scene"), patterns))
     frames = subsample(frames, run.frame_step, run.min_travel)
@@ -53,6 +55,9 @@ def frame_table(run: RunConfig) -> pa.Table:
             f"{'; '.join(repeated[:5])}{more}. Each copy would be labelled as another image (its objects counted "
             "again in every report and mixture): list each image once"
         )
+    if note is not None:
+        for line in getattr(reader, "notes", []):  # what a reader left out of the listing (e.g. FolderReader)
+            note(line)
     return table
 
 

@@ -290,7 +290,13 @@ def load_run(run_dir: str, config_file: str | None = None) -> RunConfig:
 
 
 def _frame_shards(
-    store: RunStore, run: RunConfig, fingerprints: dict[str, str], reuse: bool, epoch: int, markers: Markers
+    store: RunStore,
+    run: RunConfig,
+    fingerprints: dict[str, str],
+    reuse: bool,
+    epoch: int,
+    markers: Markers,
+    console: Console,
 ) -> list[int]:
     if reuse:  # resume: the frame list is already committed, so the dataset need not be listed again
         previous = read_run_file(store)
@@ -298,7 +304,11 @@ def _frame_shards(
         current = [markers.current("frames", s, fingerprints["frames"]) for s in ids]
         if ids and all(m is not None and not markers.files_problem(m) for m in current):
             return ids
-    return commit_frames(store, run, frame_table(run), fingerprints["frames"], epoch, markers)
+
+    def note(line: str) -> None:
+        console.print(f"[yellow]{line}[/yellow]", soft_wrap=True, highlight=False)
+
+    return commit_frames(store, run, frame_table(run, note), fingerprints["frames"], epoch, markers)
 
 
 def _tidy(store: RunStore, console: Console, markers: Markers) -> None:
@@ -404,7 +414,7 @@ def label(
             _tidy(store, console, markers)
             epoch = begin_epoch(store)
             fingerprints = stage_fingerprints(run)
-            shard_ids = _frame_shards(store, run, fingerprints, retry_failed, epoch, markers)
+            shard_ids = _frame_shards(store, run, fingerprints, retry_failed, epoch, markers, console)
             write_run_file(store, run, fingerprints, shard_ids)
             candidates = (
                 [s for s in shard_ids if needs_work(store, run, s, fingerprints, markers)]

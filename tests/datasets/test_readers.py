@@ -336,3 +336,31 @@ def test_a_killed_first_run_s_holes_are_filled_back_to_the_fresh_split():
     # Fewer new frames than holes: the hole left over is empty (the caller skips it), the kept shard stays.
     assert assign_shards(ids[8:12], only_two, 4) == [[], [], [0, 1, 2, 3]]
     assert assign_shards(ids[8:14], only_two, 4) == [[4, 5], [], [0, 1, 2, 3]]
+
+
+def test_a_folder_says_which_images_it_skips_for_their_format(tmp_path, demo_images):
+    """A phone's HEIC photos beside JPEGs: left out of the run, so the listing says so, with a count per format."""
+    from oval.datasets.listing import frame_table
+
+    (tmp_path / "s1").mkdir()
+    cv2.imwrite(str(tmp_path / "s1" / "a.png"), demo_images[0])
+    for name in ("s1/IMG_0001.HEIC", "s1/IMG_0002.HEIC", "anim.gif", "notes.txt", "s1/depth.npy"):
+        (tmp_path / name).write_bytes(b"not decoded")
+    notes: list[str] = []
+    table = frame_table(_run("folder", tmp_path), notes.append)
+    assert table.column("image_path").to_pylist() == ["s1/a.png"]
+    assert notes == [
+        f"skipped 3 image(s) in formats OVAL does not decode (.heic 2, .gif 1), e.g. {tmp_path}/anim.gif; convert "
+        "them to JPEG or PNG to label them"
+    ]
+    # A glob names the files wanted: the others are not skipped images.
+    notes.clear()
+    frame_table(_run("folder", f"{tmp_path}/**/*.png"), notes.append)
+    assert notes == []
+    (tmp_path / "s1" / "a.png").unlink()
+    with pytest.raises(DatasetError) as err:
+        _frames("folder", tmp_path)
+    assert str(err.value) == (
+        f"dataset 'folder': no images under {tmp_path} (skipped 3 image(s) in formats OVAL does not decode (.heic 2, "
+        f".gif 1), e.g. {tmp_path}/anim.gif; convert them to JPEG or PNG to label them)"
+    )
