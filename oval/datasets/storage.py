@@ -82,7 +82,26 @@ class DataRoot:
             for info in self.fs.get_file_info(selector)
             if info.type == pafs.FileType.File
         ]
+        unreadable = [name for name in out if {"", ".", ".."} & set(name.split("/"))]
+        if unreadable:
+            self._refuse_keys(sorted(unreadable))
         return sorted(out)
+
+    def _refuse_keys(self, keys: list[str]) -> None:
+        """A DatasetError naming object keys (up to five) that pyarrow's filesystems cannot open: one with an
+        empty path component (a doubled '/', as an upload script that joins 'prefix/' and '/name' makes) or a
+        '.' or '..' component lists, but reading it fails, so its image could never be labelled."""
+        shown = ", ".join(self._shown(k) for k in keys[:5])
+        more = f" and {len(keys) - 5} more" if len(keys) > 5 else ""
+        parts = keys[0].split("/")
+        example = ""
+        if ".." not in parts:  # the same key without its empty and '.' components
+            fixed = "/".join(p for p in parts if p not in ("", "."))
+            example = f" (for example `aws s3 mv '{self._shown(keys[0])}' '{self._shown(fixed)}'`)"
+        raise DatasetError(
+            f"{shown}{more}: object keys with an empty, '.' or '..' path component (such as a doubled '/'), which "
+            f"the storage client lists but cannot read; rename them{example}"
+        )
 
     def _walk(self, rel: str, recursive: bool) -> list[str]:
         """The files below the local folder `rel` (module docstring: links, loops, special files)."""

@@ -6,6 +6,7 @@ import os
 
 import cv2
 import duckdb
+import pyarrow as pa
 import pyarrow.fs as pafs
 import pytest
 
@@ -167,3 +168,27 @@ def test_a_file_name_that_is_not_utf8_is_an_error_naming_it(tmp_path):
         f"{tmp_path}/caf\\xe9.jpg, {tmp_path}/d\\xe9j\\xe0: not a UTF-8 file name, which OVAL's tables cannot "
         f"store; rename them (for example `convmv -r -f latin1 -t utf8 --notest {tmp_path}`)"
     )
+
+
+def test_object_keys_the_storage_client_cannot_read_are_an_error_naming_them(s3_server):
+    """On S3 a doubled '/' (an upload script's 'prefix/' + '/name') or a '.' component is a key pyarrow lists
+    but cannot open ('Empty path component', 'Path does not exist'): its image could never be labelled."""
+    import boto3
+
+    client = boto3.client("s3")
+    client.create_bucket(Bucket="odd-keys")
+    for key in ("data/ok.png", "data/s0/", "data/s0/b c.png", "data/ü/ä.png"):
+        client.put_object(Bucket="odd-keys", Key=key, Body=b"" if key.endswith("/") else b"x")
+    root = DataRoot.open("s3://odd-keys/data")
+    assert root.list_files() == ["ok.png", "s0/b c.png", "ü/ä.png"]  # a console's folder object is no file
+    for key in ("data//dbl.png", "data/s2/./dot.png"):
+        client.put_object(Bucket="odd-keys", Key=key, Body=b"x")
+    with pytest.raises(DatasetError) as err:
+        root.list_files()
+    assert str(err.value) == (
+        "s3://odd-keys/data//dbl.png, s3://odd-keys/data/s2/./dot.png: object keys with an empty, '.' or '..' path "
+        "component (such as a doubled '/'), which the storage client lists but cannot read; rename them (for "
+        "example `aws s3 mv 's3://odd-keys/data//dbl.png' 's3://odd-keys/data/dbl.png'`)"
+    )
+    with pytest.raises(pa.ArrowInvalid, match="Empty path component"):  # why: pyarrow's own refusal
+        root.fs.open_input_stream("odd-keys/data//dbl.png")
