@@ -181,6 +181,19 @@ class RetryConfig(_Config):
     jitter: float = Field(
         default=0.5, ge=0, le=1, description="Random share taken off each wait, so workers do not retry in step."
     )
+    down_after: int = Field(
+        default=32,
+        ge=1,
+        description="Requests to one endpoint in a row that end unanswered (refused, timed out, or 429/5xx on every "
+        "attempt) before it is taken as down: the shard being computed then fails as a whole and the next run "
+        "computes it again, instead of every one of its records being recorded as failed.",
+    )
+    down_probe_s: float = Field(
+        default=30.0,
+        ge=0,
+        description="While an endpoint is down, its requests fail at once for this many seconds (so the shards "
+        "left fail in moments, not after every retry); then requests are sent again, and one answer brings it back.",
+    )
 
 
 class OnnxModelConfig(_Config):

@@ -38,6 +38,15 @@ class PermanentModelError(Exception):
         self.kind = kind
 
 
+class EndpointDown(Exception):
+    """An endpoint left `RetryConfig.down_after` requests in a row unanswered. Raised out of the adapter, so the
+    shard fails as a whole (a failure record) and the next run computes it again: an outage must not turn
+    every record of the run into a recorded failure."""
+
+
+UNANSWERED = frozenset({"unavailable", "timeout"})  # the kinds of a request that got no answer at all
+
+
 def is_transient(exc: BaseException) -> bool:
     """Transient by type: our own marker, timeouts and connection errors, or an HTTP status worth retrying."""
     if isinstance(exc, TransientModelError | TimeoutError | ConnectionError):
@@ -116,6 +125,8 @@ async def call_with_retries_async(
 
 
 __all__ = [
+    "UNANSWERED",
+    "EndpointDown",
     "PermanentModelError",
     "TransientModelError",
     "backoff_seconds",

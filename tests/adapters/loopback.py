@@ -56,7 +56,7 @@ def text_of(request: dict[str, Any]) -> str:
 class Loopback:
     """`answer(path, request, headers) -> (status, body)`; every request is recorded in `requests`."""
 
-    def __init__(self, answer: Callable[[str, dict[str, Any], dict[str, str]], Answer]) -> None:
+    def __init__(self, answer: Callable[[str, dict[str, Any], dict[str, str]], Answer], port: int = 0) -> None:
         self.answer = answer
         self.requests: list[tuple[str, dict[str, Any], dict[str, str]]] = []
         self.arrived: list[float] = []  # time.monotonic() of each request's arrival
@@ -85,7 +85,7 @@ class Loopback:
             def log_message(self, *args: Any) -> None:
                 pass
 
-        self.server = _Server(("127.0.0.1", 0), Handler)
+        self.server = _Server(("127.0.0.1", port), Handler)  # port 0: any free one
         self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
 
     @property

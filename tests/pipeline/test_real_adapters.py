@@ -132,3 +132,43 @@ def test_two_shards_in_flight_keep_the_captioner_busy_and_change_no_output(ray_s
             assert all(("cpu_seconds" in m["stats"]) == (flight == 1) for m in markers)
     assert most == {1: 1, 2: 2}
     assert tables[2] == tables[1] and len(tables[1]) == 6
+
+
+def test_a_captioner_that_is_down_fails_its_shards_whole_and_resume_labels_them(ray_session, demo_root, tmp_path):
+    """The DAM server is not running (every connection refused): describe's shards fail as a whole after
+    `retry.down_after` unanswered requests, instead of each object being recorded as failed, and once the
+    server is up `oval resume` labels them as an uninterrupted run would."""
+    from tests.s3_server import free_port
+
+    (tmp_path / "yoloe.onnx").write_bytes(yoloe_nms_layout())
+    dam_port = free_port()
+    with Loopback(_answer) as server:
+        models = {
+            "detector": {"path": str(tmp_path / "yoloe.onnx"), "providers": ["CPUExecutionProvider"]},
+            "captioner": {"base_url": f"http://127.0.0.1:{dam_port}", "model": "describe_anything_model"},
+            "condenser": {"base_url": server.url + "/v1", "model": "qwen3"},
+            "judge": {"base_url": server.url + "/v1", "model": "qwen3-vl"},
+        }
+        (tmp_path / "models.yaml").write_text(yaml.safe_dump(models))
+        retry = {"max_attempts": 2, "initial_backoff_s": 0.01, "down_after": 2, "down_probe_s": 600}
+        (tmp_path / "run.yaml").write_text(yaml.safe_dump({"retry": retry, "shard_size": 2}))
+        run_dir = tmp_path / "run"
+        args = ["label", "demo", "--root", demo_root, "--run-dir", str(run_dir), "--limit", "4", "--adapters", "real"]
+        args += ["--models-config", str(tmp_path / "models.yaml"), "--config", str(tmp_path / "run.yaml")]
+        result = runner.invoke(app, args)
+        assert result.exit_code == 1, result.output
+        failed = json.loads((run_dir / "summary.json").read_text())["failed_shards"]
+        why = (
+            f"EndpointDown: http://127.0.0.1:{dam_port}: 2 requests in a row got no answer (the last: gave up after 2 "
+            "attempts: Connection error.); this shard is left for the next run (`oval resume RUN` once the server "
+            "answers)"
+        )
+        assert failed == [f"describe shard-00000: {why}", f"describe shard-00001: {why}"]
+        assert not list((run_dir / "_commits" / "descriptions").glob("shard-*[0-9].json"))  # nothing committed
+        with Loopback(_answer, port=dam_port):
+            resumed = runner.invoke(app, ["resume", str(run_dir)])
+        assert resumed.exit_code == 0, resumed.output
+    rows = duckdb.sql(f"select label, verdict from '{run_dir}/annotations/*.parquet'").fetchall()
+    assert rows == [("red chair", "accept")] * 4
+    errors = duckdb.sql(f"select count(*) from '{run_dir}/errors/describe/*.parquet'").fetchall()[0][0]
+    assert errors == 0  # no object was recorded as failed along the way

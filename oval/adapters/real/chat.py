@@ -18,6 +18,7 @@ import json
 import os
 import random
 import threading
+import time
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -27,7 +28,13 @@ from pydantic import BaseModel, SecretStr, ValidationError
 
 from oval.adapters.base import ModelError
 from oval.adapters.real.png import encode_png
-from oval.adapters.retry import PermanentModelError, TransientModelError, call_with_retries_async
+from oval.adapters.retry import (
+    UNANSWERED,
+    EndpointDown,
+    PermanentModelError,
+    TransientModelError,
+    call_with_retries_async,
+)
 from oval.config import EndpointConfig, RetryConfig
 
 T = TypeVar("T")
@@ -68,6 +75,11 @@ class ChatClient:
         self._http: Any = None
         self._sem: asyncio.Semaphore | None = None
         self._rng = random.Random(0)  # retry jitter only: it changes when a retry is sent, never an answer
+        # Whether the endpoint answers at all, kept by the loop thread alone: requests in a row that got no
+        # answer, and while it is taken as down, until when requests fail at once and why.
+        self._unanswered = 0
+        self._down_until: float | None = None
+        self._down_why = ""
         self.clients_made = 0  # how many HTTP clients this client has built (tests check it stays 1)
 
     def identity(self) -> dict[str, Any]:
@@ -132,6 +144,8 @@ class ChatClient:
         return self.endpoint.max_response_chars * 4 + 64 * 1024
 
     async def _one(self, request: dict[str, Any]) -> str | ModelError:
+        if self._down_until is not None and time.monotonic() < self._down_until:
+            raise EndpointDown(self._down_why)
         client, sem = self._http, self._sem
         assert sem is not None
 
@@ -153,7 +167,25 @@ class ChatClient:
                 raise PermanentModelError(f"answer cut off at max_tokens={self.endpoint.max_tokens}", kind="too_long")
             return text
 
-        return await call_with_retries_async(attempt, self.retry, self._rng)
+        result = await call_with_retries_async(attempt, self.retry, self._rng)
+        self._answered(result)
+        return result
+
+    def _answered(self, result: str | ModelError) -> None:
+        """Count a request that got no answer after its retries; raise `EndpointDown` at the `down_after`-th in
+        a row. Any answer, an unusable one too (HTTP 400, invalid JSON), shows the endpoint is up."""
+        if not isinstance(result, ModelError) or result.kind not in UNANSWERED:
+            self._unanswered, self._down_until = 0, None
+            return
+        self._unanswered += 1
+        if self._unanswered >= self.retry.down_after:
+            self._down_until = time.monotonic() + self.retry.down_probe_s
+            self._down_why = (
+                f"{self.endpoint.base_url}: {self._unanswered} requests in a row got no answer (the last: "
+                f"{result.message[:200]}); this shard is left for the next run (`oval resume RUN` once the "
+                "server answers)"
+            )
+            raise EndpointDown(self._down_why)
 
     def submit(self, request: dict[str, Any]) -> concurrent.futures.Future[str | ModelError]:
         """Send one request now (from any thread); its future holds the answer text or why it failed."""

@@ -15,6 +15,7 @@ from pydantic import BaseModel
 from oval.adapters.base import Captioner, Condensed, Judge, JudgeRequest, ModelError, Pools, Verdict
 from oval.adapters.real.chat import ChatClient, jpeg_data_url, user_message
 from oval.adapters.real.dam_view import RequestImages
+from oval.adapters.retry import UNANSWERED
 from oval.config import EndpointConfig, JudgeConfig, RetryConfig
 from oval.masks import MaskLike
 from oval.prompts import prompt_hash, render
@@ -74,7 +75,11 @@ class DamCaptioner(Captioner):
         # (k, the answer's future) as each answer is known, or (k, the exception) if its request was never sent
         finished: queue.SimpleQueue[tuple[int, Any]] = queue.SimpleQueue()
 
+        stop = threading.Event()  # set when the stream fails: the requests not yet encoded are not built
+
         def send(k: int, pair: tuple[RequestImages, int]) -> None:
+            if stop.is_set():
+                return
             held.acquire()
             try:
                 request = {
@@ -98,15 +103,19 @@ class DamCaptioner(Captioner):
         with concurrent.futures.ThreadPoolExecutor(self.encode_threads, thread_name_prefix="oval-encode") as pool:
             for k, pair in enumerate(pairs):
                 pool.submit(send, k, pair)
-            for _ in pairs:
-                k, outcome = finished.get()
-                if isinstance(outcome, BaseException):
-                    raise outcome
-                flat[k] = outcome.result()
-                if done is not None:
-                    done(1)
-                if each is not None:
-                    each(k, flat[k])
+            try:
+                for _ in pairs:
+                    k, outcome = finished.get()
+                    if isinstance(outcome, BaseException):
+                        raise outcome
+                    flat[k] = outcome.result()
+                    if done is not None:
+                        done(1)
+                    if each is not None:
+                        each(k, flat[k])
+            except BaseException:
+                stop.set()  # e.g. EndpointDown: the shard fails as a whole, so the rest is not worth encoding
+                raise
         out, k = [], 0
         for _, masks in items:
             out.append(flat[k : k + len(masks)])
@@ -160,9 +169,13 @@ class QwenPools:
             }
             for label in todo
         ]
-        for label, answer in zip(todo, self.client.ask_json(requests, Pools, "pools"), strict=True):
-            self.cache[label] = answer  # type: ignore[assignment]
-        return [self.cache[label] for label in labels]
+        answers = dict(zip(todo, self.client.ask_json(requests, Pools, "pools"), strict=True))
+        for label, answer in answers.items():
+            # An answer, or an error the server gave, stands for the worker's life; one that got no answer at
+            # all (an outage) is asked again for the next shard that has the label.
+            if not (isinstance(answer, ModelError) and answer.kind in UNANSWERED):
+                self.cache[label] = answer  # type: ignore[assignment]
+        return [self.cache[label] if label in self.cache else answers[label] for label in labels]
 
 
 class QwenJudge(Judge):
