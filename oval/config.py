@@ -191,8 +191,9 @@ class RetryConfig(_Config):
     down_probe_s: float = Field(
         default=30.0,
         ge=0,
-        description="While an endpoint is down, its requests fail at once for this many seconds (so the shards "
-        "left fail in moments, not after every retry); then requests are sent again, and one answer brings it back.",
+        description="While an endpoint is down, its new requests wait this many seconds from the last unanswered "
+        "one before they are sent: a server back by then is used again at once (one answer brings it back), and one "
+        "still down fails the next shard too.",
     )
 
 

@@ -41,7 +41,8 @@ class PermanentModelError(Exception):
 class EndpointDown(Exception):
     """An endpoint left `RetryConfig.down_after` requests in a row unanswered. Raised out of the adapter, so the
     shard fails as a whole (a failure record) and the next run computes it again: an outage must not turn
-    every record of the run into a recorded failure."""
+    every record of the run into a recorded failure. Later requests wait `down_probe_s` before they are sent,
+    so a server that is restarted costs the shards in flight, not the rest of the run."""
 
 
 UNANSWERED = frozenset({"unavailable", "timeout"})  # the kinds of a request that got no answer at all

@@ -1,4 +1,5 @@
-"""An endpoint that stops answering: the client takes it as down, fails fast, and comes back on an answer."""
+"""An endpoint that stops answering: the client takes it as down, waits before it sends again, and comes back on
+an answer."""
 
 from __future__ import annotations
 
@@ -23,19 +24,20 @@ def _request(text: str = "Say OK.") -> dict:
 
 def test_a_server_that_refuses_every_connection_is_taken_as_down_after_down_after_requests():
     url = f"http://127.0.0.1:{free_port()}/v1"  # nothing listens there: every connection is refused
-    client = ChatClient(EndpointConfig(base_url=url, model="m"), RetryConfig(**FAST, down_after=3, down_probe_s=60))
+    client = ChatClient(EndpointConfig(base_url=url, model="m"), RetryConfig(**FAST, down_after=3, down_probe_s=0.3))
     try:
         first = [client.submit(_request()) for _ in range(2)]
         assert all(isinstance(f.result(), ModelError) and f.result().kind == "unavailable" for f in first)
         with pytest.raises(EndpointDown) as err:
             client.submit(_request()).result()
+        tripped = time.monotonic()
         message = str(err.value)
         assert message.startswith(f"{url}: 3 requests in a row got no answer (the last: gave up after 2 attempts: ")
         assert message.endswith("); this shard is left for the next run (`oval resume RUN` once the server answers)")
-        started = time.monotonic()
-        with pytest.raises(EndpointDown):  # while down: at once, without waiting on retries
-            client.run_all([_request()] * 5)
-        assert time.monotonic() - started < 0.5
+        # While down, a request waits for the probe time, is sent, and (still refused) fails its shard too.
+        with pytest.raises(EndpointDown, match=r": 4 requests in a row got no answer"):
+            client.submit(_request()).result()
+        assert time.monotonic() - tripped >= 0.3
     finally:
         client.close()
 
@@ -58,14 +60,13 @@ def test_an_answer_of_any_kind_shows_the_endpoint_is_up_and_a_probe_brings_it_ba
             assert [client.submit(_request()).result().kind for _ in range(2)] == ["unavailable"] * 2
             with pytest.raises(EndpointDown, match=r": 3 requests in a row got no answer"):
                 client.submit(_request()).result()
-            sent = len(server.requests)
-            with pytest.raises(EndpointDown):
-                client.submit(_request()).result()
-            assert len(server.requests) == sent  # failed at once: nothing reached the server
-            state["status"] = 200
-            time.sleep(0.35)  # the probe interval: the next request is sent, and it is answered
+            tripped, sent = time.monotonic(), len(server.requests)
+            state["status"] = 200  # the server is back: the next request waits for the probe time, then is answered
             assert client.submit(_request()).result() == "OK"
-            assert client.submit(_request()).result() == "OK"  # up again
+            assert server.arrived[sent] - tripped >= 0.3 and len(server.requests) == sent + 1
+            started = time.monotonic()
+            assert client.submit(_request()).result() == "OK"  # up again: sent at once
+            assert time.monotonic() - started < 0.3
         finally:
             client.close()
 

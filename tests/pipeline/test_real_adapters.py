@@ -1,6 +1,7 @@
 """The label run end to end with the real adapters: a tiny YOLOE export and a loopback model server."""
 
 import json
+import re
 import subprocess
 
 import duckdb
@@ -150,7 +151,7 @@ def test_a_captioner_that_is_down_fails_its_shards_whole_and_resume_labels_them(
             "judge": {"base_url": server.url + "/v1", "model": "qwen3-vl"},
         }
         (tmp_path / "models.yaml").write_text(yaml.safe_dump(models))
-        retry = {"max_attempts": 2, "initial_backoff_s": 0.01, "down_after": 2, "down_probe_s": 600}
+        retry = {"max_attempts": 2, "initial_backoff_s": 0.01, "down_after": 2, "down_probe_s": 0.2}
         (tmp_path / "run.yaml").write_text(yaml.safe_dump({"retry": retry, "shard_size": 2}))
         run_dir = tmp_path / "run"
         args = ["label", "demo", "--root", demo_root, "--run-dir", str(run_dir), "--limit", "4", "--adapters", "real"]
@@ -159,11 +160,11 @@ def test_a_captioner_that_is_down_fails_its_shards_whole_and_resume_labels_them(
         assert result.exit_code == 1, result.output
         failed = json.loads((run_dir / "summary.json").read_text())["failed_shards"]
         why = (
-            f"EndpointDown: http://127.0.0.1:{dam_port}: 2 requests in a row got no answer (the last: gave up after 2 "
-            "attempts: Connection error.); this shard is left for the next run (`oval resume RUN` once the server "
-            "answers)"
+            rf"EndpointDown: http://127\.0\.0\.1:{dam_port}: \d requests in a row got no answer \(the last: gave up "
+            r"after 2 attempts: Connection error\.\); this shard is left for the next run \(`oval resume RUN` once "
+            r"the server answers\)"
         )
-        assert failed == [f"describe shard-00000: {why}", f"describe shard-00001: {why}"]
+        assert len(failed) == 2 and all(re.fullmatch(f"describe shard-0000{s}: {why}", failed[s]) for s in (0, 1))
         assert not list((run_dir / "_commits" / "descriptions").glob("shard-*[0-9].json"))  # nothing committed
         with Loopback(_answer, port=dam_port):
             resumed = runner.invoke(app, ["resume", str(run_dir)])
@@ -172,3 +173,43 @@ def test_a_captioner_that_is_down_fails_its_shards_whole_and_resume_labels_them(
     assert rows == [("red chair", "accept")] * 4
     errors = duckdb.sql(f"select count(*) from '{run_dir}/errors/describe/*.parquet'").fetchall()[0][0]
     assert errors == 0  # no object was recorded as failed along the way
+
+
+def test_a_captioner_restarted_mid_run_costs_the_shard_in_flight_only(ray_session, demo_root, tmp_path):
+    """The DAM server answers 503 to everything for a while (restarting), then serves: the shard that met the
+    outage fails as a whole, the next one waits `down_probe_s`, is answered, and commits in the same run."""
+    import threading
+
+    (tmp_path / "yoloe.onnx").write_bytes(yoloe_nms_layout())
+    seen, lock = {"dam": 0}, threading.Lock()
+
+    def restarting(path, req, headers):
+        if path == "/chat/completions":
+            with lock:
+                seen["dam"] += 1
+                if seen["dam"] <= 4:  # two requests, two attempts each: both unanswered, then it is back
+                    return 503, {"error": "the server is restarting"}
+        return _answer(path, req, headers)
+
+    with Loopback(restarting) as server:
+        models = {
+            "detector": {"path": str(tmp_path / "yoloe.onnx"), "providers": ["CPUExecutionProvider"]},
+            "captioner": {"base_url": server.url, "model": "describe_anything_model"},
+            "condenser": {"base_url": server.url + "/v1", "model": "qwen3"},
+            "judge": {"base_url": server.url + "/v1", "model": "qwen3-vl"},
+        }
+        (tmp_path / "models.yaml").write_text(yaml.safe_dump(models))
+        retry = {"max_attempts": 2, "initial_backoff_s": 0.01, "down_after": 2, "down_probe_s": 0.2}
+        (tmp_path / "run.yaml").write_text(yaml.safe_dump({"retry": retry, "shard_size": 2}))
+        run_dir = tmp_path / "run"
+        args = ["label", "demo", "--root", demo_root, "--run-dir", str(run_dir), "--limit", "4", "--adapters", "real"]
+        args += ["--models-config", str(tmp_path / "models.yaml"), "--config", str(tmp_path / "run.yaml")]
+        result = runner.invoke(app, args)
+        assert result.exit_code == 1, result.output
+        (failed,) = json.loads((run_dir / "summary.json").read_text())["failed_shards"]
+        assert re.match(r"describe shard-0000[01]: EndpointDown: .*: 2 requests in a row got no answer", failed)
+        assert len(list((run_dir / "_commits" / "descriptions").glob("shard-*[0-9].json"))) == 1  # the other one
+        resumed = runner.invoke(app, ["resume", str(run_dir)])
+        assert resumed.exit_code == 0, resumed.output
+    rows = duckdb.sql(f"select label, verdict from '{run_dir}/annotations/*.parquet'").fetchall()
+    assert rows == [("red chair", "accept")] * 4

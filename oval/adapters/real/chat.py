@@ -76,7 +76,7 @@ class ChatClient:
         self._sem: asyncio.Semaphore | None = None
         self._rng = random.Random(0)  # retry jitter only: it changes when a retry is sent, never an answer
         # Whether the endpoint answers at all, kept by the loop thread alone: requests in a row that got no
-        # answer, and while it is taken as down, until when requests fail at once and why.
+        # answer, and while it is taken as down, until when new requests wait before they are sent, and why.
         self._unanswered = 0
         self._down_until: float | None = None
         self._down_why = ""
@@ -144,8 +144,10 @@ class ChatClient:
         return self.endpoint.max_response_chars * 4 + 64 * 1024
 
     async def _one(self, request: dict[str, Any]) -> str | ModelError:
-        if self._down_until is not None and time.monotonic() < self._down_until:
-            raise EndpointDown(self._down_why)
+        if self._down_until is not None and (wait := self._down_until - time.monotonic()) > 0:
+            # Down: wait for the probe time, then send. A server that is back answers, and the shard goes on; one
+            # that is still down fails this request (and so its shard) once its own retries are spent.
+            await asyncio.sleep(wait)
         client, sem = self._http, self._sem
         assert sem is not None
 
