@@ -82,7 +82,13 @@ class DataRoot:
             for info in self.fs.get_file_info(selector)
             if info.type == pafs.FileType.File
         ]
-        unreadable = [name for name in out if {"", ".", ".."} & set(name.split("/"))]
+        # The substring tests pass over an ordinary key in a fraction of the time the split takes (1.3M keys).
+        unreadable = [
+            name
+            for name in out
+            if ("//" in name or "/." in name or name.startswith((".", "/")) or name.endswith("/"))
+            and {"", ".", ".."} & set(name.split("/"))
+        ]
         if unreadable:
             self._refuse_keys(sorted(unreadable))
         return sorted(out)
