@@ -7,8 +7,8 @@ O(new events), not O(shards). Workers also post, at most once a second, how many
 hand are done, so a bar moves within a shard instead of once per shard. Without a board (`attach` never
 called) every poll re-lists the markers. Markers, not Ray internals, are the truth, so progress works the
 same on a cluster and survives restarts. On a terminal it is a live table of bars; anywhere else (a log
-file, CI, a pipe) it is one plain line per stage every `plain_every` seconds and at the end, so a log shows
-how far a run got.
+file, CI, a pipe) it is one plain line per stage every `plain_every` seconds, less often as the run goes on
+(every tenth of its time so far, at most every 5 minutes), and at the end, so a log shows how far a run got.
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ from rich.text import Text
 from oval.rundir import Markers, RunStore
 
 COUNTED = ("records", "rows", "errors", "accept", "reject")
+PLAIN_MOST_S = 300.0  # the longest wait between two plain snapshots (see `_plain_interval`)
 Fetch = Callable[[int], tuple[list[tuple[str, int, dict[str, Any]]], int, list[tuple[str, int, int, int]]]]
 
 
@@ -261,7 +262,7 @@ class MarkerProgress:
             self.progress.update(self.task_ids[table], completed=len(seen) + partial, info=self._info(table))
         if self.live:
             self.progress.refresh()
-        if not self.live and (final or time.monotonic() - self._last_plain >= self.plain_every):
+        if not self.live and (final or time.monotonic() - self._last_plain >= self._plain_interval()):
             self._last_plain = time.monotonic()
             elapsed = time.time() - self.since
             for table, stage in self.tables.items():
@@ -269,6 +270,12 @@ class MarkerProgress:
                 self.console.print(f"{line}  {elapsed:6.0f} s", highlight=False, soft_wrap=True)
             if self.labeling:
                 self.console.print(self.funnel(), highlight=False, soft_wrap=True)
+
+    def _plain_interval(self) -> float:
+        """Seconds between plain snapshots: `plain_every` at first, then a tenth of the time the run has taken,
+        at most `PLAIN_MOST_S`. A log of a run of days then holds a few thousand lines, not a snapshot every 10 s
+        (2,500 lines an hour), and still shows within minutes that a run has stalled."""
+        return min(max(self.plain_every, (time.time() - self.since) / 10), max(self.plain_every, PLAIN_MOST_S))
 
     def _loop(self) -> None:
         wait = self.interval

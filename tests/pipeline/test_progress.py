@@ -75,6 +75,21 @@ def test_progress_is_plain_lines_when_stderr_is_not_a_terminal(demo_root, tmp_pa
     assert re.match(r"funnel\s+24 img → \d+ obj → \d+ accepted, \d+ rejected · 0 failed$", funnel[-1]), funnel
 
 
+def test_plain_snapshots_thin_out_as_a_long_run_goes_on(tmp_path):
+    """Every 10 s at first, then every tenth of the run's time, at most every 5 minutes: a 3-day log holds about
+    900 snapshots, not 26,000."""
+    progress = _bars(tmp_path, 100, 4)
+    for elapsed, wait in ((0, 10), (60, 10), (100, 10), (600, 60), (2400, 240), (3000, 300), (259_200, 300)):
+        progress.since = time.time() - elapsed
+        assert progress._plain_interval() == pytest.approx(wait, abs=0.01), elapsed
+    snapshots, elapsed = 0, 0.0
+    while elapsed < 3 * 86_400:
+        progress.since = time.time() - elapsed
+        elapsed += progress._plain_interval()
+        snapshots += 1
+    assert 850 < snapshots < 950
+
+
 def test_live_progress_reads_the_workers_commit_events_not_the_markers(ray_session, demo_root, tmp_path, monkeypatch):
     """While a run works, each poll reads only the commits posted since the last one (O(new events)); the
     markers are listed once before the run and once after it, however long it takes."""
