@@ -135,28 +135,34 @@ def test_two_shards_in_flight_keep_the_captioner_busy_and_change_no_output(ray_s
     assert tables[2] == tables[1] and len(tables[1]) == 6
 
 
+def _label_with_an_outage(demo_root: str, tmp_path, dam_url: str, llm_url: str):
+    """`oval label` of 4 demo images in 2 shards with the real adapters, DAM at `dam_url`, retries cut short
+    and the captioner taken as down after 2 unanswered requests; returns the CLI result and the run folder."""
+    (tmp_path / "yoloe.onnx").write_bytes(yoloe_nms_layout())
+    models = {
+        "detector": {"path": str(tmp_path / "yoloe.onnx"), "providers": ["CPUExecutionProvider"]},
+        "captioner": {"base_url": dam_url, "model": "describe_anything_model"},
+        "condenser": {"base_url": llm_url + "/v1", "model": "qwen3"},
+        "judge": {"base_url": llm_url + "/v1", "model": "qwen3-vl"},
+    }
+    (tmp_path / "models.yaml").write_text(yaml.safe_dump(models))
+    retry = {"max_attempts": 2, "initial_backoff_s": 0.01, "down_after": 2, "down_probe_s": 0.2}
+    (tmp_path / "run.yaml").write_text(yaml.safe_dump({"retry": retry, "shard_size": 2}))
+    run_dir = tmp_path / "run"
+    args = ["label", "demo", "--root", demo_root, "--run-dir", str(run_dir), "--limit", "4", "--adapters", "real"]
+    args += ["--models-config", str(tmp_path / "models.yaml"), "--config", str(tmp_path / "run.yaml")]
+    return runner.invoke(app, args), run_dir
+
+
 def test_a_captioner_that_is_down_fails_its_shards_whole_and_resume_labels_them(ray_session, demo_root, tmp_path):
     """The DAM server is not running (every connection refused): describe's shards fail as a whole after
     `retry.down_after` unanswered requests, instead of each object being recorded as failed, and once the
     server is up `oval resume` labels them as an uninterrupted run would."""
     from tests.s3_server import free_port
 
-    (tmp_path / "yoloe.onnx").write_bytes(yoloe_nms_layout())
     dam_port = free_port()
     with Loopback(_answer) as server:
-        models = {
-            "detector": {"path": str(tmp_path / "yoloe.onnx"), "providers": ["CPUExecutionProvider"]},
-            "captioner": {"base_url": f"http://127.0.0.1:{dam_port}", "model": "describe_anything_model"},
-            "condenser": {"base_url": server.url + "/v1", "model": "qwen3"},
-            "judge": {"base_url": server.url + "/v1", "model": "qwen3-vl"},
-        }
-        (tmp_path / "models.yaml").write_text(yaml.safe_dump(models))
-        retry = {"max_attempts": 2, "initial_backoff_s": 0.01, "down_after": 2, "down_probe_s": 0.2}
-        (tmp_path / "run.yaml").write_text(yaml.safe_dump({"retry": retry, "shard_size": 2}))
-        run_dir = tmp_path / "run"
-        args = ["label", "demo", "--root", demo_root, "--run-dir", str(run_dir), "--limit", "4", "--adapters", "real"]
-        args += ["--models-config", str(tmp_path / "models.yaml"), "--config", str(tmp_path / "run.yaml")]
-        result = runner.invoke(app, args)
+        result, run_dir = _label_with_an_outage(demo_root, tmp_path, f"http://127.0.0.1:{dam_port}", server.url)
         assert result.exit_code == 1, result.output
         failed = json.loads((run_dir / "summary.json").read_text())["failed_shards"]
         why = (
@@ -180,7 +186,6 @@ def test_a_captioner_restarted_mid_run_costs_the_shard_in_flight_only(ray_sessio
     outage fails as a whole, the next one waits `down_probe_s`, is answered, and commits in the same run."""
     import threading
 
-    (tmp_path / "yoloe.onnx").write_bytes(yoloe_nms_layout())
     seen, lock = {"dam": 0}, threading.Lock()
 
     def restarting(path, req, headers):
@@ -192,19 +197,7 @@ def test_a_captioner_restarted_mid_run_costs_the_shard_in_flight_only(ray_sessio
         return _answer(path, req, headers)
 
     with Loopback(restarting) as server:
-        models = {
-            "detector": {"path": str(tmp_path / "yoloe.onnx"), "providers": ["CPUExecutionProvider"]},
-            "captioner": {"base_url": server.url, "model": "describe_anything_model"},
-            "condenser": {"base_url": server.url + "/v1", "model": "qwen3"},
-            "judge": {"base_url": server.url + "/v1", "model": "qwen3-vl"},
-        }
-        (tmp_path / "models.yaml").write_text(yaml.safe_dump(models))
-        retry = {"max_attempts": 2, "initial_backoff_s": 0.01, "down_after": 2, "down_probe_s": 0.2}
-        (tmp_path / "run.yaml").write_text(yaml.safe_dump({"retry": retry, "shard_size": 2}))
-        run_dir = tmp_path / "run"
-        args = ["label", "demo", "--root", demo_root, "--run-dir", str(run_dir), "--limit", "4", "--adapters", "real"]
-        args += ["--models-config", str(tmp_path / "models.yaml"), "--config", str(tmp_path / "run.yaml")]
-        result = runner.invoke(app, args)
+        result, run_dir = _label_with_an_outage(demo_root, tmp_path, server.url, server.url)
         assert result.exit_code == 1, result.output
         (failed,) = json.loads((run_dir / "summary.json").read_text())["failed_shards"]
         assert re.match(r"describe shard-0000[01]: EndpointDown: .*: 2 requests in a row got no answer", failed)
