@@ -58,11 +58,12 @@ class ManifestReader:
         problems = []
         for line, row in enumerate(itertools.chain([first], rows), start=2 if name.endswith(".csv") else 1):
             rel = str(row.get("image_path") or "")
-            if "\\" in rel and not rel.startswith(("/", "\\")) and ":" not in rel:
+            forward = rel.replace("\\", "/")
+            if forward != rel and not forward.startswith("/") and ":" not in rel and ".." not in forward.split("/"):
                 # Shown as written: repr would double every backslash.
                 problems.append(
                     f"row {line}: image_path '{rel}' is written with backslashes (a Windows path); write it with "
-                    f"forward slashes, as '{rel.replace(chr(92), '/')}'"
+                    f"forward slashes, as '{forward}'"
                 )
                 continue
             if not rel or rel.startswith("/") or "\\" in rel or ".." in rel.split("/") or "://" in rel:

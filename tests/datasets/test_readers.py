@@ -260,13 +260,14 @@ def test_manifest_paths_are_relative_and_checked(tmp_path, demo_images):
 def test_a_manifest_written_on_windows_is_refused_with_the_path_to_write(tmp_path):
     """Backslashes are shown as written (repr would double them), with the path in forward slashes."""
     manifest = tmp_path / "list.csv"
-    manifest.write_bytes(b"image_path\r\nimgs\\s1\\a.png\r\nC:\\data\\x.png\r\n")
+    manifest.write_bytes(b"image_path\r\nimgs\\s1\\a.png\r\nC:\\data\\x.png\r\nimgs\\..\\x.png\r\n")
     with pytest.raises(DatasetError) as err:
         _frames("manifest", manifest)
     assert str(err.value) == (
-        f"{manifest}: 2 bad row(s): row 2: image_path 'imgs\\s1\\a.png' is written with backslashes (a Windows "
+        f"{manifest}: 3 bad row(s): row 2: image_path 'imgs\\s1\\a.png' is written with backslashes (a Windows "
         "path); write it with forward slashes, as 'imgs/s1/a.png'; row 3: image_path 'C:\\data\\x.png' must be a "
-        f"relative path inside {tmp_path}"
+        f"relative path inside {tmp_path}; row 4: image_path 'imgs\\..\\x.png' must be a relative path inside "
+        f"{tmp_path}"
     )
 
 
