@@ -21,7 +21,7 @@ import pyarrow.parquet as pq
 
 from oval.rundir import RunConflict, RunDir, VerifyCache
 from oval.rundir.compact import Compaction
-from oval.rundir.layout import ERRORS, errors_file
+from oval.rundir.layout import ERRORS
 
 
 class ReportError(Exception):
@@ -131,12 +131,7 @@ def failed_images(run_dir: str) -> int:
     # A compaction record from before error_rows vouches that every shard is complete.
     shards = rd.shard_ids if compacted is not None else rd.coverage("annotations", cache).complete
     cache.save()
-    failed = 0
-    for s in shards:
-        marker = rd.current(PROPOSALS, s)
-        entry = marker.files.get(errors_file(PROPOSE, s)) if marker else None
-        failed += entry.rows if entry else 0
-    return failed
+    return sum(marker.error_rows for s in shards if (marker := rd.current(PROPOSALS, s)) is not None)
 
 
 def incomplete(run_dirs: list[str], verify: tuple[str, ...] = ("frames", "annotations")) -> list[str]:

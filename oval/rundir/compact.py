@@ -27,7 +27,7 @@ import pyarrow.parquet as pq
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from oval.rundir.commit import ShardCorrupt, read_committed
-from oval.rundir.layout import COMMITS, COMPACTED, COMPACTED_FILE, ERRORS, RUN_FILE, compacted_file, data_file
+from oval.rundir.layout import COMMITS, COMPACTED, COMPACTED_FILE, RUN_FILE, compacted_file, data_file
 from oval.rundir.listing import Listing
 from oval.rundir.marker import FileEntry, Marker
 from oval.rundir.store import RunStore
@@ -115,11 +115,6 @@ def _parts(tables: Iterator[pa.Table], rows_per_file: int) -> Iterator[pa.Table]
         yield pa.concat_tables(held)
 
 
-def _error_rows(marker: Marker) -> int:
-    """Rows of the error files a marker vouches for (`errors/<stage>/...`)."""
-    return sum(entry.rows for rel, entry in marker.files.items() if rel.startswith(f"{ERRORS}/"))
-
-
 def _encode(table: pa.Table) -> bytes:
     sink = io.BytesIO()
     pq.write_table(table, sink, compression="zstd", write_page_checksum=True, row_group_size=ROW_GROUP)
@@ -173,7 +168,7 @@ def compact(
         tables=by_table,
         files=files,
         shard_rows=shard_rows,
-        error_rows={t: sum(_error_rows(m) for m in ms) for t, ms in markers.items()},
+        error_rows={t: sum(m.error_rows for m in ms) for t, ms in markers.items()},
         made_at=time.time(),
     )
     store.write_bytes_atomic(COMPACTED_FILE, record.model_dump_json(indent=1).encode())

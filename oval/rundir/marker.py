@@ -72,6 +72,14 @@ class Marker(_Record):
     def errors(self) -> int:
         return int(self.stats.get("errors", 0))
 
+    @property
+    def error_rows(self) -> int:
+        """Rows of the error files this marker vouches for (`errors/<stage>/...`): `errors` counted from the
+        file entries, which every marker has, not from a counter some older markers lack."""
+        from oval.rundir.layout import ERRORS
+
+        return sum(entry.rows for rel, entry in self.files.items() if rel.startswith(f"{ERRORS}/"))
+
 
 class Failure(_Record):
     """A (stage, shard) that raised as a whole; it stays uncommitted and the next run tries it again."""
