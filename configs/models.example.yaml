@@ -12,6 +12,7 @@ captioner:                      # python dam_server.py --model-path nvidia/DAM-3
   model: describe_anything_model
   max_concurrency: 4
   view_size: 384                # DAM-3B's SigLIP input: each request is downscaled to what DAM sees
+  view_steps: 4                 # downscale factors rounded up to powers of 2^(-1/4): a frame's objects share sizes
 condenser:                      # vllm serve Qwen/Qwen3-8B
   base_url: http://qwen-host:8000/v1
   model: Qwen/Qwen3-8B

@@ -277,6 +277,18 @@ class CaptionerEndpointConfig(EndpointConfig):
             "falls below it (oval/adapters/real/dam_view.py); null sends every image at full resolution."
         ),
     )
+    view_steps: int | None = Field(
+        default=4,
+        ge=1,
+        le=64,
+        description=(
+            "Downscale factors per halving that a request image may take: each object's factor is rounded up "
+            "to the next 2^(-k/view_steps), which keeps both views at least view_size, so a frame's objects "
+            "share a few sizes and the frame is deflated once per size. 4 sent 5% more bytes than each "
+            "object's own factor and saved 15-35% of the encoding CPU at 1296x968 (make bench part dam-view); "
+            "null gives every object its own factor."
+        ),
+    )
     encode_threads: int = Field(
         default=2,
         ge=1,

@@ -8,17 +8,19 @@ test fails when any of them is stale, so the docs cannot drift from the code.
 from __future__ import annotations
 
 import re
+import typing
 from pathlib import Path
 
 from pydantic import BaseModel
 
-from oval.config import RunConfig
+from oval.config import ModelsConfig, RunConfig
 from oval.schemas import TABLES, arrow_schema
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
 
-def configuration_table() -> str:
+def _field_rows(model: type[BaseModel], prefix: str = "") -> list[str]:
+    """A table of `model`'s keys, nested models flattened into dotted keys."""
     rows = ["| key | default | meaning |", "|---|---|---|"]
 
     def walk(model: type[BaseModel], prefix: str) -> None:
@@ -30,8 +32,27 @@ def configuration_table() -> str:
             default = "(required)" if info.is_required() else repr(info.get_default(call_default_factory=True))
             rows.append(f"| `{prefix}{name}` | `{default}` | {info.description} |")
 
-    walk(RunConfig, "")
-    return "\n".join(rows)
+    walk(model, prefix)
+    return rows
+
+
+def configuration_table() -> str:
+    return "\n".join(_field_rows(RunConfig))
+
+
+def models_reference() -> str:
+    """The keys of each role in a models file (`models:`), one table per kind of entry: the roles are
+    optional, so the run's table above stops at them."""
+    roles: dict[type[BaseModel], list[str]] = {}
+    for name, info in ModelsConfig.model_fields.items():
+        kind = next(a for a in typing.get_args(info.annotation) if isinstance(a, type) and issubclass(a, BaseModel))
+        roles.setdefault(kind, []).append(f"**`{name}`**: {(info.description or '').rstrip('.')}.")
+    out = []
+    for kind, names in roles.items():
+        doc = " ".join((kind.__doc__ or "").split())  # a subclass without a docstring has pydantic's ""
+        out += [" ".join(names) + (f" {doc}" if doc else ""), ""]
+        out += _field_rows(kind) + [""]
+    return "\n".join(out).rstrip()
 
 
 def tables_reference() -> str:
@@ -46,7 +67,10 @@ def tables_reference() -> str:
     return "\n".join(out).rstrip()
 
 
-GENERATED = {"configuration.md": {"configuration": configuration_table}, "tables.md": {"tables": tables_reference}}
+GENERATED = {
+    "configuration.md": {"configuration": configuration_table, "models": models_reference},
+    "tables.md": {"tables": tables_reference},
+}
 _BLOCK = re.compile(r"(<!-- generated: (\w+) -->\n)(.*?)(\n<!-- /generated -->)", re.S)
 
 

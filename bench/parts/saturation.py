@@ -46,7 +46,14 @@ def run(batch_limit: int = 32, n: int = 384) -> PartResults:
     frame = photo_frame(1296, 968)
     masks = object_masks(1296, 968, 48)
     text = "\n" + render("describe")
-    bodies = [{"messages": user_message(text, request_image_url(frame, m, 384)), "max_tokens": 512} for m in masks]
+    views = {k: CaptionerEndpointConfig.model_fields[k].default for k in ("view_size", "view_steps")}  # the adapter's
+    bodies = [
+        {
+            "messages": user_message(text, request_image_url(frame, m, views["view_size"], views["view_steps"])),
+            "max_tokens": 512,
+        }
+        for m in masks
+    ]
     mib = sum(len(b["messages"][0]["content"][0]["image_url"]["url"]) for b in bodies) / len(bodies) / 2**20
     measured: dict[str, tuple[float, float]] = {}
 

@@ -13,7 +13,7 @@ from PIL import Image
 from oval.adapters.real.dam_view import RequestImages, dam_view, focal_crop, view_dims, view_scale
 from oval.adapters.real.language import DamCaptioner
 from oval.config import CaptionerEndpointConfig, EndpointConfig, RetryConfig
-from oval.masks import BoxMask
+from oval.masks import BoxMask, box_mask
 
 from .loopback import Loopback, chat_answer, image_of
 
@@ -96,8 +96,11 @@ def test_the_captioner_sends_the_downscaled_view_and_its_identity_says_so():
         dam.describe(image, [large, small])
         full = DamCaptioner(CaptionerEndpointConfig(base_url=server.url, model="m", view_size=None), retry)
         full.describe(image, [large])
-    assert sorted(sent[:2]) == sorted([(384, 514, 4), (H, W, 4)]) and sent[2] == (H, W, 4)
-    assert dam.identity()["view_size"] == 384 and "view_size" not in full.identity()
+    # The large disk's crop is the whole frame: 384 / 968 = 0.397, rounded up to 2^(-5/4) = 0.420 by the
+    # default view_steps (4): 545 x 407, not the 514 x 384 of its own factor.
+    assert sorted(sent[:2]) == sorted([(407, 545, 4), (H, W, 4)]) and sent[2] == (H, W, 4)
+    assert dam.identity()["view_size"] == 384 and dam.identity()["view_steps"] == 4
+    assert "view_size" not in full.identity() and "view_steps" not in full.identity()
     # A plain endpoint (a models file written before view_size) keeps full resolution and its identity.
     plain = DamCaptioner(EndpointConfig(base_url=server.url, model="m"), retry)
     assert plain.identity() == full.identity()
@@ -141,3 +144,37 @@ def test_the_masks_of_one_image_share_its_encoding_and_each_gets_its_own_request
     # Masks given as their boxes (as the describe stage reads them) give the same requests, byte for byte.
     boxed = RequestImages(image, [BoxMask.of(m) for m in masks], 384)
     assert [boxed.url(k) for k in range(len(masks))] == urls
+
+
+@pytest.mark.parametrize("steps", [1, 2, 4, 8])
+def test_a_rounded_downscale_is_the_rung_at_or_above_the_objects_own(steps):
+    """Every scale is 1 or a power of 2^(-1/steps), at least the object's own factor and under one rung above
+    it, so both of DAM's views still get at least 384 px; a factor that is a rung itself stays on it."""
+    rng = np.random.default_rng(steps)
+    for _ in range(200):
+        cx, cy, r = int(rng.integers(0, W)), int(rng.integers(0, H)), int(rng.integers(5, 700))
+        mask = box_mask(_disk(cx, cy, r))
+        own, rounded = view_scale(mask, 384), view_scale(mask, 384, steps)
+        if own == 1.0:
+            assert rounded == 1.0
+            continue
+        k = round(-np.log2(rounded) * steps)
+        assert rounded == pytest.approx(2.0 ** (-k / steps), abs=1e-12)
+        assert own <= rounded < own * 2 ** (1 / steps) + 1e-12
+        x0, y0, x1, y1 = focal_crop(mask)
+        assert max((x1 - x0) * rounded, (y1 - y0) * rounded) >= 384 - 1e-6
+    # A 256-px box: its crop is 768 px, so its own factor is 0.5 exactly, a rung for every `steps`; it stays.
+    on_rung = np.zeros((H, W), bool)
+    on_rung[300:556, 400:656] = True
+    assert view_scale(on_rung, 384) == 0.5 and view_scale(on_rung, 384, steps) == 0.5
+
+
+def test_rounded_downscales_put_the_objects_of_a_frame_on_fewer_sizes():
+    """Objects whose own factors are close share one size once rounded (one deflate of the frame for them);
+    each object's size is its own mask's, whatever else its frame holds."""
+    masks = [_disk(640, 480, r) for r in (100, 110, 120, 130, 140)]  # own factors 0.643 .. 0.459
+    own = {view_dims(m, 384) for m in masks}
+    rounded = [view_dims(m, 384, 4) for m in masks]  # 2^(-2/4), then 2^(-3/4) and 2^(-4/4) twice each
+    assert len(own) == 5 and rounded == [(916, 684), (771, 576), (771, 576), (648, 484), (648, 484)]
+    assert RequestImages(_frame(), masks, 384, 4).dims == rounded
+    assert RequestImages(_frame(), masks[2:3], 384, 4).dims == rounded[2:3]

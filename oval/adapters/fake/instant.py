@@ -15,6 +15,7 @@ from oval.config import CaptionerEndpointConfig
 from oval.masks import MaskLike
 
 VIEW_SIZE = CaptionerEndpointConfig.model_fields["view_size"].default
+VIEW_STEPS = CaptionerEndpointConfig.model_fields["view_steps"].default
 
 BOXES = [
     (0.1, 0.1, 0.3, 0.3),
@@ -67,8 +68,8 @@ class InstantCaptioner(Captioner):
         return {"kind": "instant-captioner", "version": 1}
 
     def describe(self, image: np.ndarray, masks: list[MaskLike]) -> list[str]:
-        images = RequestImages(image, masks, VIEW_SIZE)
-        for k in range(len(masks)):  # what DAM's requests cost to build, at the real adapter's default view size
+        images = RequestImages(image, masks, VIEW_SIZE, VIEW_STEPS)
+        for k in range(len(masks)):  # what DAM's requests cost to build, at the real adapter's default views
             images.url(k)
         return ["A medium-sized gray box in the middle of the image."] * len(masks)
 

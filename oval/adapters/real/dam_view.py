@@ -10,14 +10,22 @@ So OVAL downscales the image and its mask by s = max(384 / crop width, 384 / cro
 before encoding. Both views keep at least 384 px a side, so DAM sees what it would have seen, up to
 resampling. A large object's request shrinks up to 6x at 1296x968; a small object's stays full size. The
 48-px floor gives the same crop after scaling: when s < 1 the crop is over 384 px, so the box was over
-128 px before the floor. `view_size` is a field of the captioner's endpoint (`models.captioner`), and the
-adapter's identity carries it, so changing it recomputes descriptions.
+128 px before the floor.
+
+With `steps` (the endpoint's `view_steps`), s is rounded up to the next of 1, 2^(-1/steps), 2^(-2/steps),
+...: rounding up keeps both views at least 384 px, and the objects of a frame then fall on a few sizes
+instead of one each. Masks sent at one size share one deflate of the frame at that size (`RequestImages`),
+so each object after the first re-deflates only the rows its mask touches. Each object's size still depends
+on its own mask alone, never on the other objects of its frame. `view_size` and `view_steps` are fields of
+the captioner's endpoint (`models.captioner`), and the adapter's identity carries them, so changing either
+recomputes descriptions.
 """
 
 from __future__ import annotations
 
 import base64
 import concurrent.futures
+import math
 import threading
 from collections import Counter
 
@@ -43,16 +51,22 @@ def focal_crop(mask: MaskLike) -> tuple[int, int, int, int]:
     return max(x0 - w, 0), max(y0 - h, 0), min(x0 + 2 * w, img_w), min(y0 + 2 * h, img_h)
 
 
-def view_scale(mask: MaskLike, view_size: int) -> float:
-    """The factor that keeps both of DAM's views at least `view_size` px a side (1.0: send as it is)."""
+def view_scale(mask: MaskLike, view_size: int, steps: int | None = None) -> float:
+    """The factor that keeps both of DAM's views at least `view_size` px a side (1.0: send as it is),
+    rounded up to the next power of 2^(-1/steps) when `steps` is given."""
     x0, y0, x1, y1 = focal_crop(mask)
-    return min(1.0, max(view_size / max(x1 - x0, 1), view_size / max(y1 - y0, 1)))
+    scale = min(1.0, max(view_size / max(x1 - x0, 1), view_size / max(y1 - y0, 1)))
+    if steps is None or scale >= 1.0:
+        return scale
+    # The rung at or above `scale`; the tolerance keeps a scale that is a rung itself on that rung, not
+    # one below it (log2 of 2^(-k/steps) may come out a hair above k/steps).
+    return 2.0 ** (-math.floor(-math.log2(scale) * steps + 1e-9) / steps)
 
 
-def view_dims(mask: MaskLike, view_size: int | None) -> tuple[int, int]:
+def view_dims(mask: MaskLike, view_size: int | None, steps: int | None = None) -> tuple[int, int]:
     """(width, height) of the request image for `mask`: the image's own unless `view_scale` is below 1."""
     h, w = mask.shape
-    scale = 1.0 if view_size is None else view_scale(mask, view_size)
+    scale = 1.0 if view_size is None else view_scale(mask, view_size, steps)
     if scale >= 1.0:
         return w, h
     return max(1, round(w * scale)), max(1, round(h * scale))
@@ -64,11 +78,13 @@ def _view_mask(mask: MaskLike, dims: tuple[int, int]) -> np.ndarray | None:
     return small if small.any() else None
 
 
-def dam_view(image: np.ndarray, mask: MaskLike, view_size: int | None) -> tuple[np.ndarray, np.ndarray]:
+def dam_view(
+    image: np.ndarray, mask: MaskLike, view_size: int | None, steps: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """The image and (whole-frame) mask to send: downscaled by `view_scale` (area averaging) when that is
     below 1."""
     mask = full_mask(mask)
-    dims = view_dims(mask, view_size)
+    dims = view_dims(mask, view_size, steps)
     if dims == (mask.shape[1], mask.shape[0]):
         return image, mask
     small_mask = _view_mask(mask, dims)
@@ -105,11 +121,13 @@ class RequestImages:
     mask is encoded, so a worker holds those of the images being encoded. `url` may be called from several
     threads."""
 
-    def __init__(self, image: np.ndarray, masks: list[MaskLike], view_size: int | None) -> None:
+    def __init__(
+        self, image: np.ndarray, masks: list[MaskLike], view_size: int | None, steps: int | None = None
+    ) -> None:
         # Held as given (describe gives boxes, BoxMask): a whole-frame mask is cut to its box only when its
         # request is encoded, so this holds no copies of the caller's masks.
         self.image, self.masks, self.view_size = image, masks, view_size
-        self.dims = [view_dims(mask, view_size) for mask in masks]
+        self.dims = [view_dims(mask, view_size, steps) for mask in masks]
         self._left = Counter(self.dims)  # masks still to encode at each size
         self._sizes_shared = {dims for dims, n in self._left.items() if n > 1}
         self._shared: dict[tuple[int, int], concurrent.futures.Future[AlphaPngs]] = {}
@@ -156,9 +174,9 @@ class RequestImages:
         return future.result()
 
 
-def request_image_url(image: np.ndarray, mask: MaskLike, view_size: int | None) -> str:
+def request_image_url(image: np.ndarray, mask: MaskLike, view_size: int | None, steps: int | None = None) -> str:
     """The data URL of one DAM request (`RequestImages` of one mask)."""
-    return RequestImages(image, [mask], view_size).url(0)
+    return RequestImages(image, [mask], view_size, steps).url(0)
 
 
 __all__ = ["MIN_BOX", "RequestImages", "dam_view", "focal_crop", "request_image_url", "view_dims", "view_scale"]

@@ -40,12 +40,15 @@ class DamCaptioner(Captioner):
         self.endpoint = endpoint
         # A plain endpoint (no view_size field) sends full resolution, as before the field existed.
         self.view_size: int | None = getattr(endpoint, "view_size", None)
+        self.view_steps: int | None = getattr(endpoint, "view_steps", None)
         self.encode_threads: int = getattr(endpoint, "encode_threads", 1)
 
     def identity(self) -> dict[str, Any]:
         identity = {"kind": "dam", **self.client.identity(), "prompt": prompt_hash("describe")}
         if self.view_size is not None:  # absent at full resolution, so such runs keep their fingerprints
             identity["view_size"] = self.view_size
+            if self.view_steps is not None:  # no downscale, no rounding of it
+                identity["view_steps"] = self.view_steps
         return identity
 
     def describe(self, image: np.ndarray, masks: list[MaskLike]) -> list[str | ModelError]:
@@ -68,7 +71,7 @@ class DamCaptioner(Captioner):
         # (an image's request images, which mask): the masks of one image share the image's encoding
         pairs = [
             (images, k)
-            for images in (RequestImages(i, m, self.view_size) for i, m in items)
+            for images in (RequestImages(i, m, self.view_size, self.view_steps) for i, m in items)
             for k in range(len(images.masks))
         ]
         held = threading.BoundedSemaphore(2 * self.endpoint.max_concurrency)
