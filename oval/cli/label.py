@@ -138,6 +138,10 @@ def print_plan(summary: RunSummary) -> None:
         todo = sum(reasons.values())
         why = ", ".join(f"{n} {reason}" for reason, n in sorted(reasons.items()))
         typer.echo(f"  {stage:<9} {todo} of {summary.shards} shards to compute" + (f" ({why})" if why else ""))
+    for line in summary.superseded:
+        typer.echo(line)
+    if summary.superseded:
+        typer.echo("a run deletes those shards and computes them again; this plan deleted nothing")
 
 
 def fault_lines(faults: list[str], run_dir: str) -> list[str]:

@@ -194,7 +194,12 @@ class MarkerProgress:
         verdicts = next((self.totals[t] for t in ("annotations", "judgments") if t in self.totals), None)
         failed = sum(t["errors"] for t in self.totals.values())
         img, obj = ("img", "obj") if self.narrow else ("images", "objects")
-        line = f"{'funnel':<10}{number(images)} {img} → {number(proposed)} {obj}"
+        if "proposals" in self.totals:
+            line = f"{'funnel':<10}{number(images)} {img} → {number(proposed)} {obj}"
+        else:  # computing again from a later stage (a new judge config): this run proposes nothing, so its
+            # funnel starts at the objects its first stage takes up, not at "0 images → 0 objects"
+            first = next(t for t in self.tables if t in _LABEL_TABLES)
+            line = f"{'funnel':<10}{number(self.records(first))} {obj}"
         if verdicts is not None:
             line += f" → {number(verdicts['accept'])} accepted, {number(verdicts['reject'])} rejected"
         return line + f" · {number(failed)} failed"

@@ -15,6 +15,7 @@ import time
 from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import Any
 
 import pyarrow as pa
 from rich.console import Console
@@ -24,7 +25,8 @@ from oval.datasets import DatasetError, image_root
 from oval.datasets.listing import frame_table
 from oval.datasets.sizes import SizeReader
 from oval.ids import stable_hash
-from oval.pipeline.fingerprint import fingerprint_inputs, stage_fingerprints
+from oval.pipeline.changes import superseded_lines
+from oval.pipeline.fingerprint import fingerprint_inputs, fingerprint_parts, fingerprints_of
 from oval.pipeline.progress import MarkerProgress
 from oval.pipeline.quiet import native_stderr_to
 from oval.pipeline.state import ShardState, shard_state
@@ -74,6 +76,8 @@ TABLE_FOLDERS = ["frames", *TABLES, *(f"errors/{s.name}" for s in STAGES)]  # fo
 class Plan:
     states: dict[str, dict[int, ShardState]]  # stage -> shard -> what it needs
     corrupt: list[str] = field(default_factory=list)  # 'table/shard-N: why'; their markers are already dropped
+    # table -> the fingerprints its superseded shards were made under, counted (those shards are deleted)
+    superseded: dict[str, Counter[str]] = field(default_factory=dict)
 
     def pending(self, stage: str) -> list[int]:
         return [s for s, st in self.states[stage].items() if st.action != "skip"]
@@ -215,39 +219,50 @@ def plan(
     retry_failed: bool = False,
     deep: bool = True,
     markers: Markers | None = None,
+    apply: bool = True,
 ) -> Plan:
     """What each (stage, shard) needs, from the markers and (with `deep`) the content of every committed file:
     its sha256, or on S3 the MD5 that the listing's ETag gives without a download.
 
     A corrupt file or an unreadable marker loses its marker here, so it is recomputed and no worker trusts it
-    on a size match; a shard made under another fingerprint is deleted with its errors.
+    on a size match; a shard made under another fingerprint is deleted with its errors. Without `apply`
+    (`oval label --plan`) nothing is removed: `markers` only forgets them, so the plan is the same.
     Files are hashed on a thread pool: hashing releases the GIL, and on object storage the reads overlap.
     """
     stages = [cls(run) for cls in STAGES]
     markers = markers or Markers.listed(store)
 
-    def one(shard_id: int) -> tuple[int, dict[str, ShardState], list[str]]:
+    def one(shard_id: int) -> tuple[int, dict[str, ShardState], list[str], dict[str, str]]:
         # A shard's stages are decided in order, upstream first; shards are independent of each other.
-        states, corrupt = {}, []
+        states, corrupt, superseded = {}, [], {}
         for stage in stages:
+            table = stage.output_table
             state = shard_state(markers, stage, shard_id, fingerprints, retry_failed, deep)
             if state.corrupt:
-                corrupt.append(f"{stage.output_table}/{shard_name(shard_id)}: {state.reason}")
-                store.remove(marker_file(stage.output_table, shard_id))
-                markers.forget(stage.output_table, shard_id)
+                corrupt.append(f"{table}/{shard_name(shard_id)}: {state.reason}")
+                if apply:
+                    store.remove(marker_file(table, shard_id))
+                markers.forget(table, shard_id)
             elif state.stale:
+                old = markers.get(table, shard_id)  # read by shard_state: from the snapshot
+                superseded[table] = old.fingerprint if old is not None else ""
                 # Superseded by a new config: removed now, so a table never holds two configs' rows, even
                 # while (or if) the recomputation is interrupted.
-                drop_table_shard(store, stage.output_table, shard_id, markers)
+                if apply:
+                    drop_table_shard(store, table, shard_id, markers)
+                else:
+                    markers.forget(table, shard_id)
             states[stage.name] = state
-        return shard_id, states, corrupt
+        return shard_id, states, corrupt, superseded
 
     result = Plan(states={s.name: {} for s in stages})
     with ThreadPoolExecutor(max_workers=8) as pool:
-        for shard_id, states, corrupt in pool.map(one, shard_ids):
+        for shard_id, states, corrupt, superseded in pool.map(one, shard_ids):
             for name, state in states.items():
                 result.states[name][shard_id] = state
             result.corrupt.extend(corrupt)
+            for table, old in superseded.items():
+                result.superseded.setdefault(table, Counter())[old] += 1
     return result
 
 
@@ -272,8 +287,15 @@ def needs_work(
     return False
 
 
-def write_run_file(store: RunStore, run: RunConfig, fingerprints: dict[str, str], shard_ids: list[int]) -> None:
-    record = RunFile(**fingerprint_inputs(run), fingerprints=fingerprints, shards=len(shard_ids))
+def write_run_file(
+    store: RunStore,
+    run: RunConfig,
+    fingerprints: dict[str, str],
+    shard_ids: list[int],
+    parts: dict[str, dict[str, Any]] | None = None,
+) -> None:
+    """run.json; `parts` (`fingerprint_parts`) lets the next plan say why a table is computed again."""
+    record = RunFile(**fingerprint_inputs(run), fingerprints=fingerprints, shards=len(shard_ids), inputs=parts or {})
     store.write_bytes_atomic(RUN_FILE, record.model_dump_json(indent=1).encode())
 
 
@@ -410,20 +432,28 @@ def label(
     try:
         with run_lock(store):
             check_identity(store, run)
+            previous = read_run_file(store)
             markers = Markers.listed(store)  # the planning snapshot: one listing per folder
             _tidy(store, console, markers)
             epoch = begin_epoch(store)
-            fingerprints = stage_fingerprints(run)
+            parts = fingerprint_parts(run)
+            fingerprints = fingerprints_of(parts)
             shard_ids = _frame_shards(store, run, fingerprints, retry_failed, epoch, markers, console)
-            write_run_file(store, run, fingerprints, shard_ids)
+            # A plan changes nothing a run made: run.json keeps the config `oval resume` would use, unless
+            # this is a new run or the same config (its frame shards may have been committed just now).
+            if not plan_only or previous is None or previous.fingerprints == fingerprints:
+                write_run_file(store, run, fingerprints, shard_ids, parts)
             candidates = (
                 [s for s in shard_ids if needs_work(store, run, s, fingerprints, markers)]
                 if failed_only
                 else shard_ids
             )
-            work = plan(store, run, candidates, fingerprints, retry_failed or failed_only, markers=markers)
-            for problem in work.corrupt:
-                console.print(f"[yellow]recomputing {problem}[/yellow]", soft_wrap=True, highlight=False)
+            work = plan(
+                store, run, candidates, fingerprints, retry_failed or failed_only, markers=markers, apply=not plan_only
+            )
+            order = {s.output_table: i for i, s in enumerate(STAGES)}
+            superseded = dict(sorted(work.superseded.items(), key=lambda item: order[item[0]]))
+            changes = superseded_lines(superseded, previous, parts, fingerprints)
             problems: list[str] = []
             if plan_only:
                 summary = summarize(store, run, shard_ids, fingerprints, time.perf_counter() - started, [], 0, markers)
@@ -431,8 +461,15 @@ def label(
                     name: dict(Counter(st.reason for st in states.values() if st.action != "skip"))
                     for name, states in work.states.items()
                 }
+                summary.superseded = changes
+                for problem in work.corrupt:  # its marker is kept: a plan removes nothing
+                    console.print(f"[yellow]a run recomputes {problem}[/yellow]", soft_wrap=True, highlight=False)
                 _save_index(markers)
                 return summary
+            for problem in work.corrupt:
+                console.print(f"[yellow]recomputing {problem}[/yellow]", soft_wrap=True, highlight=False)
+            for line in changes:
+                console.print(f"[yellow]{line}: deleted, computing again[/yellow]", soft_wrap=True, highlight=False)
             if work.stages_to_run:
                 tables = {s.output_table: s.name for s in STAGES if s.name in work.stages_to_run}
                 # Ray's native log goes beside the run when it is local; on object storage, to the temp dir.
@@ -476,6 +513,7 @@ def label(
                 len(work.corrupt),
                 markers,
             )
+            summary.superseded = changes
             _save_index(markers)
             summary.faults = sorted({p.split(": ", 1)[1] for p in problems if p.startswith("fault: ")})
             _record_faults(store, summary.faults, fingerprints, epoch)

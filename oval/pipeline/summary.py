@@ -45,6 +45,7 @@ class RunSummary:
     faults: list[str] = field(default_factory=list)  # machine faults met by workers (full disk, ...), one line each
     fenced: int = 0  # commits refused because a newer driver took the run over
     planned: dict[str, dict[str, int]] | None = None  # `--plan`: stage -> why -> shards it would compute
+    superseded: list[str] = field(default_factory=list)  # per table: shards made under another fingerprint, and why
 
     @property
     def complete(self) -> bool:

@@ -105,6 +105,14 @@ class RunFile(BaseModel):
     config: dict[str, Any] = Field(description="The resolved RunConfig.")
     fingerprints: dict[str, str] = Field(description="Fingerprint of every table, by table name.")
     shards: int = Field(ge=0, description="Number of frame shards.")
+    inputs: dict[str, dict[str, Any]] = Field(
+        default_factory=dict,
+        description=(
+            "What each table's fingerprint hashed, by table name: its stage and code version, config, adapters' "
+            "identity, the fingerprints of the tables it reads and the seed (empty in a run.json of an older "
+            "OVAL). A plan compares it with the new run's to say why a table is computed again."
+        ),
+    )
 
 
 def why_invalid(exc: ValidationError) -> str:

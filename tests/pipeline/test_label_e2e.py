@@ -195,3 +195,44 @@ def test_fused_stages_write_the_same_files_and_judge_decodes_no_image(sparse_run
     images_with_objects = len(duckdb.sql(f"select distinct image_id from '{run_dir}/objects/*.parquet'").fetchall())
     assert decoded(sparse_run[0]) == {"proposals": 24, "judgments": images_with_objects}
     assert decoded(run_dir) == {"proposals": 24, "judgments": 0}  # the describe stage's decodes, shared
+
+
+def _contents(run_dir) -> dict[str, bytes]:
+    """Every file of a run (tables, markers, errors, run.json, summary), by path; not the fencing epoch, which
+    every driver that takes the run's lock moves on, a plan's included."""
+    files = {str(p.relative_to(run_dir)): p.read_bytes() for p in sorted(run_dir.rglob("*")) if p.is_file()}
+    return {k: v for k, v in files.items() if k != "_commits/epoch.json"}
+
+
+def test_a_plan_under_a_new_config_deletes_nothing_and_names_what_changed(sparse_run, demo_root, tmp_path):
+    """`--plan` with a new judge setting says which shards a run would delete and why, and changes nothing:
+    every table, marker and run.json stay as they were, so `oval resume` goes on under the old config. The
+    run itself then deletes them, says so with the same reason, and records the lines in its summary."""
+    import shutil
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(sparse_run[0], run_dir)
+    config = tmp_path / "judge.yaml"
+    config.write_text("judge:\n  image: annotated\n")
+    before = _contents(run_dir)
+    planned = _label(run_dir, demo_root, "--config", str(config), "--plan")
+    assert planned.exit_code == 0, planned.output
+    lines = [
+        'judgments: 3 shards made under another fingerprint (judge.image: "plain" -> "annotated")',
+        "pools: 3 shards made under another fingerprint (its input judgments changed)",
+        "annotations: 3 shards made under another fingerprint (its inputs judgments, pools changed)",
+    ]
+    for line in lines:
+        assert line + "\n" in planned.output, planned.output
+    assert "a run deletes those shards and computes them again; this plan deleted nothing" in planned.output
+    assert "judge     3 of 3 shards to compute (3 config, code or model changed)" in planned.output
+    after = _contents(run_dir)
+    assert after == before
+    resumed = runner.invoke(app, ["resume", str(run_dir)])
+    assert resumed.exit_code == 0 and "0 of 3 shards computed" in resumed.output, resumed.output
+    ran = _label(run_dir, demo_root, "--config", str(config), "--json")
+    assert ran.exit_code == 0, ran.output
+    assert all(f"{line}: deleted, computing again" in ran.stderr for line in lines), ran.stderr
+    assert json.loads(ran.stdout)["superseded"] == lines
+    again = _label(run_dir, demo_root, "--config", str(config), "--plan")
+    assert "fingerprint" not in again.output and "judge     0 of 3 shards to compute" in again.output

@@ -183,6 +183,28 @@ def test_a_shard_in_flight_moves_its_bar_and_its_counts(tmp_path):
         progress.detach()
 
 
+def test_a_run_from_a_later_stage_starts_its_funnel_at_the_objects_it_takes_up(tmp_path):
+    """A new judge config computes judge, pools and annotate again: nothing is proposed, so the funnel says how
+    many objects were judged, not '0 images → 0 objects'."""
+    from rich.console import Console
+
+    from oval.pipeline.progress import MarkerProgress
+    from oval.rundir import RunStore
+
+    console = Console(width=120, force_terminal=True, file=open(os.devnull, "w"))
+    tables = {t: s for t, s in TABLES.items() if s in ("judge", "pools", "annotate")}
+    progress = MarkerProgress(RunStore.open(str(tmp_path / "run")), tables, dict.fromkeys(tables, "fp"), [0, 1],
+                              console, events=True)  # fmt: skip
+    verdicts = {"accept": 150, "reject": 63}
+    events = [("judgments", 0, {"records": 214, "rows": 213, "errors": 1, **verdicts})]
+    events.append(("annotations", 0, {"records": 213, "rows": 213, "errors": 0, **verdicts}))
+    with progress:
+        progress.attach(lambda cursor: (events[cursor:], len(events), []))
+        progress.poll()
+        assert progress.funnel() == "funnel    214 objects → 150 accepted, 63 rejected · 1 failed"
+        progress.detach()
+
+
 @pytest.mark.parametrize("width", [80, 99, 100, 119, 120, 200])
 def test_the_bars_fit_the_terminal_at_paper_scale(tmp_path, width):
     """40,625 shards, 10.5M objects, rates in the thousands: every line fits its width, nothing is cut."""
