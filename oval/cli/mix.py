@@ -156,6 +156,7 @@ def mix_command(
     from oval.cli.reports import check_complete
     from oval.mixtures.driver import build_mixture
     from oval.reports.runs import one_snapshot
+    from oval.rundir.commit import ShardCorrupt
 
     with one_snapshot():
         check_complete(runs, allow_partial)
@@ -166,7 +167,7 @@ def mix_command(
         manifest = build_mixture(
             runs, out, cfg, ray_address=ray_address, image_root=image_root, absolute_paths=absolute_paths
         )
-    except (ReportError, ValueError, FileNotFoundError, RunConflict) as exc:
+    except (ReportError, ValueError, FileNotFoundError, RunConflict, ShardCorrupt) as exc:
         fail(exc)
     stats = manifest["stats"]
     if stats["examples"] == 0:

@@ -26,7 +26,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from oval.rundir.commit import ShardCorrupt, read_committed
+from oval.rundir.commit import ShardCorrupt, read_committed, sha_problem
 from oval.rundir.layout import COMMITS, COMPACTED, COMPACTED_FILE, RUN_FILE, compacted_file, data_file
 from oval.rundir.listing import Listing
 from oval.rundir.marker import FileEntry, Marker
@@ -194,7 +194,7 @@ def read_compacted_rows(
         rows = record.files[rel].rows
         lo, hi = max(start, offset), min(stop, offset + rows)
         if lo < hi or (start == stop and not parts):  # an empty range still gives the columns
-            parts.append(_file_rows(store, rel, rows, lo - offset, max(lo, hi) - offset, columns))
+            parts.append(_file_rows(store, rel, record.files[rel], lo - offset, max(lo, hi) - offset, columns))
         offset += rows
         if offset >= stop and parts:
             break
@@ -216,8 +216,9 @@ def row_group_starts(store: RunStore, record: Compaction, table: str) -> list[in
     return starts
 
 
-def _file_rows(store: RunStore, rel: str, rows: int, lo: int, hi: int, columns: list[str] | None) -> pa.Table:
+def _file_rows(store: RunStore, rel: str, entry: FileEntry, lo: int, hi: int, columns: list[str] | None) -> pa.Table:
     """Rows [lo, hi) of one compacted file."""
+    rows = entry.rows
     with store.fs.open_input_file(store.path(rel)) as handle:
         # On object storage each column chunk's bytes come in one coalesced range read, not one per page.
         source = pq.ParquetFile(handle, page_checksum_verification=True, pre_buffer=not store.is_local)
@@ -238,13 +239,23 @@ def _file_rows(store: RunStore, rel: str, rows: int, lo: int, hi: int, columns: 
         batches = []
         if hi > lo:
             seen = first
-            for batch in source.iter_batches(batch_size=8192, row_groups=groups, columns=columns, use_threads=False):
-                end = seen + batch.num_rows
-                if end > lo:
-                    batches.append(batch.slice(max(lo - seen, 0), min(hi, end) - max(lo, seen)))
-                seen = end
-                if seen >= hi:
-                    break
+            try:
+                for batch in source.iter_batches(
+                    batch_size=8192, row_groups=groups, columns=columns, use_threads=False
+                ):
+                    end = seen + batch.num_rows
+                    if end > lo:
+                        batches.append(batch.slice(max(lo - seen, 0), min(hi, end) - max(lo, seen)))
+                    seen = end
+                    if seen >= hi:
+                        break
+            except (OSError, pa.ArrowInvalid) as exc:
+                # A page that fails its CRC, or whose header no longer decodes (ArrowInvalid or OSError, by
+                # where the bytes flipped): corrupt if the file no longer has the bytes the record vouches for;
+                # otherwise a fault of the storage (a dropped connection), raised as it is.
+                if hashlib.sha256(store.read_bytes(rel)).hexdigest() != entry.sha256:
+                    raise ShardCorrupt(f"{store.path(rel)}: {sha_problem(rel)}: {exc}") from exc
+                raise
         return pa.Table.from_batches(batches, schema=schema)
 
 

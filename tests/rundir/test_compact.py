@@ -191,7 +191,9 @@ def test_a_range_past_the_end_or_a_part_of_other_rows_is_an_error_naming_the_fil
 
 def test_a_flipped_bit_in_a_compacted_page_fails_the_read_never_gives_other_rows(small_groups):
     """The mixture reads row ranges of compacted files without hashing the whole file (the driver checked its
-    sha256 once); each page it reads is checked against its CRC."""
+    sha256 once); each page it reads is checked against its CRC, and a page whose header no longer decodes
+    fails too: either is `ShardCorrupt` naming the file, never other rows."""
+    from oval.rundir.commit import ShardCorrupt
     from oval.rundir.compact import read_compacted_rows
 
     store = RunStore.open(str(small_groups))
@@ -208,7 +210,8 @@ def test_a_flipped_bit_in_a_compacted_page_fails_the_read_never_gives_other_rows
         part.write_bytes(bytes(data))
         try:
             assert read_compacted_rows(store, record, "annotations", 0, rows).equals(expected)
-        except OSError:
+        except ShardCorrupt as exc:
+            assert str(exc).startswith(f"{part}: {part.relative_to(small_groups)} does not match its sha256")
             failed += 1
     assert failed > 0
 
