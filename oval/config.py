@@ -285,7 +285,7 @@ class CaptionerEndpointConfig(EndpointConfig):
             "Downscale factors per halving that a request image may take: each object's factor is rounded up "
             "to the next 2^(-k/view_steps), which keeps both views at least view_size, so a frame's objects "
             "share a few sizes and the frame is deflated once per size. 4 sent 5% more bytes than each "
-            "object's own factor and saved 15-35% of the encoding CPU at 1296x968 (make bench part dam-view); "
+            "object's own factor and saved 18-38% of the encoding CPU at 1296x968 (make bench part dam-view); "
             "null gives every object its own factor."
         ),
     )

@@ -75,7 +75,7 @@ TABLE_FOLDERS = ["frames", *TABLES, *(f"errors/{s.name}" for s in STAGES)]  # fo
 @dataclass
 class Plan:
     states: dict[str, dict[int, ShardState]]  # stage -> shard -> what it needs
-    corrupt: list[str] = field(default_factory=list)  # 'table/shard-N: why'; their markers are already dropped
+    corrupt: list[str] = field(default_factory=list)  # 'table/shard-N: why'; their markers dropped (unless --plan)
     # table -> the fingerprints its superseded shards were made under, counted (those shards are deleted)
     superseded: dict[str, Counter[str]] = field(default_factory=dict)
 

@@ -224,7 +224,7 @@ def test_a_plan_under_a_new_config_deletes_nothing_and_names_what_changed(sparse
     ]
     for line in lines:
         assert line + "\n" in planned.output, planned.output
-    assert "a run deletes those shards and computes them again; this plan deleted nothing" in planned.output
+    assert "a run deletes those shards and computes them again; this plan deleted none of them" in planned.output
     assert "judge     3 of 3 shards to compute (3 config, code or model changed)" in planned.output
     after = _contents(run_dir)
     assert after == before
