@@ -431,8 +431,8 @@ def label(
     store = RunStore.open(run.run_dir)
     try:
         with run_lock(store):
-            check_identity(store, run)
-            previous = read_run_file(store)
+            previous = read_run_file(store)  # read once: the identity check, the plan's reasons, a dry run
+            check_identity(store, run, previous)
             markers = Markers.listed(store)  # the planning snapshot: one listing per folder
             _tidy(store, console, markers)
             epoch = begin_epoch(store)

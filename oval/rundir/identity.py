@@ -7,15 +7,15 @@ from typing import Any
 
 from oval.rundir.fence import RunConflict
 from oval.rundir.layout import RUN_FILE
+from oval.rundir.marker import RunFile
 from oval.rundir.store import RunStore
-from oval.rundir.view import read_run_file
 
 IDENTITY_KEYS = ("dataset", "root", "proposer")
 
 
-def check_identity(store: RunStore, run: Any) -> None:
-    """Raise `RunConflict` naming each key that differs between `run` and the run the directory was made for."""
-    previous = read_run_file(store)
+def check_identity(store: RunStore, run: Any, previous: RunFile | None) -> None:
+    """Raise `RunConflict` naming each key that differs between `run` and the run the directory was made for
+    (`previous`, its run.json as `read_run_file` gives it; None for a new run)."""
     if previous is None:
         return
     old = previous.config
