@@ -141,7 +141,7 @@ def print_plan(summary: RunSummary) -> None:
     for line in summary.superseded:
         typer.echo(line)
     if summary.superseded:
-        typer.echo("a run deletes those shards and computes them again; this plan deleted none of them")
+        typer.echo("a run deletes those shards; this plan deleted none of them")
 
 
 def fault_lines(faults: list[str], run_dir: str) -> list[str]:

@@ -14,6 +14,7 @@ import json
 from collections import Counter
 from typing import Any
 
+from oval.pipeline.frames import FrameCommit
 from oval.rundir import RunFile
 
 MAX_REASONS = 3  # per table; the rest are counted
@@ -92,22 +93,71 @@ def superseded_lines(
     for table, olds in superseded.items():
         reasons: list[str] = []
         for old_fp, _ in olds.most_common():
-            if old_fp == fingerprints[table]:
-                why = ["its commit markers are of an older format"]
-            elif previous is not None and previous.fingerprints.get(table) == old_fp and table in previous.inputs:
-                why = fingerprint_change(previous.inputs[table], parts[table]) or ["OVAL's code changed"]
-            elif previous is not None and previous.fingerprints.get(table) == old_fp:
-                why = [f"the run.json of OVAL {previous.oval_version} does not record what changed"]
-            elif previous is None:
-                why = ["no run.json says what they were made under"]
-            else:  # e.g. made by a run whose config was changed again before it finished
-                why = ["made under an older config than the one run.json records"]
-            reasons += [r for r in why if r not in reasons]
-        shown = "; ".join(reasons[:MAX_REASONS])
-        more = f"; and {len(reasons) - MAX_REASONS} more" if len(reasons) > MAX_REASONS else ""
+            reasons += [r for r in _why(table, old_fp, previous, parts, fingerprints) if r not in reasons]
         n = sum(olds.values())
-        lines.append(f"{table}: {n} shard{'s' if n != 1 else ''} made under another fingerprint ({shown}{more})")
+        lines.append(f"{table}: {_shards(n)} made under another fingerprint ({_joined(reasons)})")
     return lines
 
 
-__all__ = ["fingerprint_change", "superseded_lines"]
+def _why(
+    table: str, old_fp: str, previous: RunFile | None, parts: dict[str, dict[str, Any]], fingerprints: dict[str, str]
+) -> list[str]:
+    """What changed since shards of `table` were made under `old_fp`, as far as the previous run.json tells."""
+    if not old_fp:
+        return ["a missing or unreadable commit marker"]
+    if old_fp == fingerprints[table]:
+        return ["its commit markers are of an older format"]
+    if previous is not None and previous.fingerprints.get(table) == old_fp and table in previous.inputs:
+        return fingerprint_change(previous.inputs[table], parts[table]) or ["OVAL's code changed"]
+    if previous is not None and previous.fingerprints.get(table) == old_fp:
+        return [f"the run.json of OVAL {previous.oval_version} does not record what changed"]
+    if previous is None:
+        return ["no run.json says what they were made under"]
+    return ["made under an older config than the one run.json records"]  # e.g. changed again before it finished
+
+
+def _shards(n: int) -> str:
+    return f"{n:,} shard{'s' if n != 1 else ''}"
+
+
+def _joined(reasons: list[str]) -> str:
+    more = f"; and {len(reasons) - MAX_REASONS} more" if len(reasons) > MAX_REASONS else ""
+    return "; ".join(reasons[:MAX_REASONS]) + more
+
+
+def frames_lines(
+    commit: FrameCommit, previous: RunFile | None, parts: dict[str, dict[str, Any]], fingerprints: dict[str, str]
+) -> list[tuple[str, str]]:
+    """The frame shards a listing replaces or no longer fills, with the stage tables' shards that go with
+    them: (line, what a run does with them)."""
+    reasons: list[str] = []
+    if not (commit.replaced or commit.damaged or commit.unlisted):
+        return []
+    for old_fp, _ in commit.replaced.most_common():
+        if old_fp and old_fp == fingerprints["frames"]:  # the same config, another listing
+            if commit.gone or commit.added:
+                why = [f"{commit.gone:,} images no longer listed, {commit.added:,} new"]
+            else:
+                why = ["their images are listed in another order"]
+        else:
+            why = _why("frames", old_fp, previous, parts, fingerprints)
+        reasons += [r for r in why if r not in reasons]
+    if commit.damaged:
+        reasons.append(f"{commit.damaged:,} whose files no longer match their markers")
+    lines = []
+    replaced = sum(commit.replaced.values()) + commit.damaged
+    if replaced:
+        line = f"frames: {_shards(replaced)} replaced ({_joined(reasons)}){_with(commit.dropped)}"
+        lines.append((line, "deleted, computing again"))
+    if commit.unlisted:
+        line = f"frames: {_shards(commit.unlisted)} no longer used (this listing fills fewer shards)"
+        line += _with(commit.unlisted_dropped)
+        lines.append((line, "deleted"))
+    return lines
+
+
+def _with(dropped: int) -> str:
+    return f", with the {_shards(dropped)} computed from them" if dropped else ""
+
+
+__all__ = ["fingerprint_change", "frames_lines", "superseded_lines"]

@@ -17,16 +17,14 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
-import pyarrow as pa
 from rich.console import Console
 
 from oval.config import RunConfig, overlay_config
-from oval.datasets import DatasetError, image_root
+from oval.datasets import DatasetError
 from oval.datasets.listing import frame_table
-from oval.datasets.sizes import SizeReader
-from oval.ids import stable_hash
-from oval.pipeline.changes import superseded_lines
+from oval.pipeline.changes import frames_lines, superseded_lines
 from oval.pipeline.fingerprint import fingerprint_inputs, fingerprint_parts, fingerprints_of
+from oval.pipeline.frames import TABLES, FrameCommit, commit_frames, drop_table_shard
 from oval.pipeline.progress import MarkerProgress
 from oval.pipeline.quiet import native_stderr_to
 from oval.pipeline.state import ShardState, shard_state
@@ -42,16 +40,9 @@ from oval.rundir import (
     RunStore,
     ShardCorrupt,
     begin_epoch,
-    check_epoch,
     check_identity,
-    commit_shard,
-    data_file,
-    drop_shard,
-    errors_file,
-    failure_file,
     marker_file,
     migrate,
-    read_committed,
     read_failure,
     read_run_file,
     record_failure,
@@ -62,13 +53,8 @@ from oval.rundir import (
     unnamed_files,
 )
 from oval.rundir.compact import compact, current_compaction
-from oval.schemas import FrameRow, to_table
-from oval.sharding import assign_shards
-from oval.sharding.split import split_frames
 from oval.stages import STAGES
 
-TABLES = [s.output_table for s in STAGES]
-STAGE_OF = {s.output_table: s.name for s in STAGES}
 TABLE_FOLDERS = ["frames", *TABLES, *(f"errors/{s.name}" for s in STAGES)]  # folders that hold only shard files
 
 
@@ -90,125 +76,6 @@ class Plan:
     @property
     def shards_to_run(self) -> list[int]:
         return sorted({s for stage in self.states for s in self.pending(stage)})
-
-
-def drop_table_shard(store: RunStore, table: str, shard_id: int, markers: Markers | None = None) -> None:
-    """Drop a shard of a pipeline table, with the errors file its stage committed beside it. With a listed
-    `markers` snapshot, a shard of which the listings show nothing costs no request, and the snapshot
-    forgets what was dropped."""
-    also = [errors_file(STAGE_OF[table], shard_id)] if table in STAGE_OF else []
-    if markers is not None and markers.listing is not None:
-        owned = [marker_file(table, shard_id), failure_file(table, shard_id), data_file(table, shard_id), *also]
-        if not any(markers.listing.file(rel) for rel in owned):
-            return
-    drop_shard(store, table, shard_id, also)
-    if markers is not None:
-        markers.forget(table, shard_id)
-
-
-def _existing_frames(store: RunStore, markers: Markers, fingerprint: str) -> dict[int, list[str]]:
-    """image ids of every frame shard committed under `fingerprint`, by shard (each frame shard is read)."""
-    out: dict[int, list[str]] = {}
-    for shard_id in markers.shards("frames"):
-        marker = markers.current("frames", shard_id, fingerprint)
-        if marker is None:
-            continue
-        try:
-            table = read_committed(store, data_file("frames", shard_id), marker)
-        except ShardCorrupt:
-            continue
-        out[shard_id] = table.column("image_id").to_pylist()
-    return out
-
-
-def _ids_hash(ids: list[str], positions: list[int]) -> str:
-    return stable_hash(*(ids[i] for i in positions), length=32)
-
-
-def _same_assignment(markers: Markers, ids: list[str], fingerprint: str, shard_size: int) -> list[list[int]] | None:
-    """The shards of `ids` when the committed frame shards are exactly the fresh split of this listing (each
-    marker records the hash of its image ids), without reading a frame shard; None when they are not."""
-    fresh = split_frames(range(len(ids)), shard_size)
-    if markers.shards("frames") != list(range(len(fresh))):
-        return None
-    for shard_id, positions in enumerate(fresh):
-        marker = markers.current("frames", shard_id, fingerprint)
-        if marker is None or marker.stats.get("ids_hash") != _ids_hash(ids, positions):
-            return None
-    return fresh
-
-
-def commit_frames(
-    store: RunStore,
-    run: RunConfig,
-    frames: pa.Table,
-    fingerprint: str,
-    epoch: int | None = None,
-    markers: Markers | None = None,
-) -> list[int]:
-    """Commit each frame shard whose content changed, and invalidate everything computed from it.
-
-    Where the frame list is the one committed (a rerun), this costs the listings and no read of a frame
-    shard; the shards to commit are written from a thread pool (on object storage each is a few round trips)."""
-    markers = markers or Markers.listed(store)
-    ids = frames.column("image_id").to_pylist()
-    shards = _same_assignment(markers, ids, fingerprint, run.shard_size)
-    if shards is None:  # the listing changed (or an earlier OVAL made the shards): place frames stably
-        shards = assign_shards(ids, _existing_frames(store, markers, fingerprint), run.shard_size)
-    while shards and not shards[-1]:
-        shards.pop()
-    todo = []
-    for shard_id, positions in enumerate(shards):
-        if not positions:  # a hole no new frame filled: nothing may linger there, and nothing is committed
-            continue
-        ids_hash = _ids_hash(ids, positions)
-        marker = markers.current("frames", shard_id, fingerprint)
-        if marker and marker.stats.get("ids_hash") == ids_hash and not markers.files_problem(marker):
-            continue
-        todo.append((shard_id, positions, ids_hash))
-    # One contiguous table: `take` on a chunked table concatenates its chunks first, which for 40k shards
-    # of a 1.3M-frame listing would copy the whole listing 40k times.
-    frames = frames.combine_chunks() if todo else frames
-    # The driver commits its frame shards under its lock (flock or S3 lease): the epoch is checked once
-    # before and once after them rather than twice per shard (two GETs each on object storage).
-    check_epoch(store, epoch)
-    # One header reader for the whole plan; it reads only for shards being committed, so a rerun reads none.
-    with SizeReader(image_root(run.dataset, run.root), run.allow_outside_root) as sizes:
-
-        def commit(job: tuple[int, list[int], str]) -> None:
-            shard_id, positions, ids_hash = job
-            for table in TABLES:
-                drop_table_shard(store, table, shard_id, markers)
-            rows = frames.take(positions).to_pylist()  # only a shard being committed becomes dicts
-            sizes.fill(rows)
-            marker = commit_shard(
-                store,
-                "frames",
-                shard_id,
-                fingerprint,
-                {data_file("frames", shard_id): to_table(FrameRow, rows)},
-                {"rows": len(rows), "ids_hash": ids_hash},
-                epoch=epoch,
-                fence=False,
-                replaces=markers.listing is None or markers.listing.file(marker_file("frames", shard_id)) is not None,
-            )
-            markers.forget("frames", shard_id)
-            markers.committed(marker)  # the plan that follows need not read it back
-
-        with ThreadPoolExecutor(max_workers=8) as pool:
-            list(pool.map(commit, todo))
-    check_epoch(store, epoch)
-    if todo and markers.listing is not None:  # listed again when next asked: new markers and files
-        for folder in (f"{COMMITS}/frames", "frames"):
-            markers.listing.forget(folder)
-    # Shards past the end (the frame list shrank) and holes must not linger in any table.
-    live = [shard_id for shard_id, positions in enumerate(shards) if positions]
-    holes = [shard_id for shard_id, positions in enumerate(shards) if not positions]
-    for table in ["frames", *TABLES]:
-        # A hole is dropped whether or not it has a marker: a writer killed after its rename leaves a file.
-        for shard_id in sorted({*holes, *(s for s in markers.shards(table) if s >= len(shards))}):
-            drop_table_shard(store, table, shard_id, markers)
-    return live
 
 
 def plan(
@@ -319,18 +186,19 @@ def _frame_shards(
     epoch: int,
     markers: Markers,
     console: Console,
-) -> list[int]:
+    previous: RunFile | None,
+    apply: bool,
+) -> FrameCommit:
     if reuse:  # resume: the frame list is already committed, so the dataset need not be listed again
-        previous = read_run_file(store)
         ids = list(range(previous.shards if previous else 0))
         current = [markers.current("frames", s, fingerprints["frames"]) for s in ids]
         if ids and all(m is not None and not markers.files_problem(m) for m in current):
-            return ids
+            return FrameCommit(shards=ids, images=sum(m.rows for m in current if m is not None))
 
     def note(line: str) -> None:
         console.print(f"[yellow]{line}[/yellow]", soft_wrap=True, highlight=False)
 
-    return commit_frames(store, run, frame_table(run, note), fingerprints["frames"], epoch, markers)
+    return commit_frames(store, run, frame_table(run, note), fingerprints["frames"], epoch, markers, apply)
 
 
 def _tidy(store: RunStore, console: Console, markers: Markers) -> None:
@@ -438,10 +306,19 @@ def label(
             epoch = begin_epoch(store)
             parts = fingerprint_parts(run)
             fingerprints = fingerprints_of(parts)
-            shard_ids = _frame_shards(store, run, fingerprints, retry_failed, epoch, markers, console)
+            frames = _frame_shards(
+                store, run, fingerprints, retry_failed, epoch, markers, console, previous, apply=not plan_only
+            )
+            shard_ids = frames.shards
             # A plan changes nothing a run made: run.json keeps the config `oval resume` would use, unless
-            # this is a new run or the same config (its frame shards may have been committed just now).
-            if not plan_only or previous is None or previous.fingerprints == fingerprints:
+            # this is a new run, or the same config over the same frame shards (a grown listing's new ones
+            # may have been committed just now). A key outside the fingerprints (e.g. --limit) counts too.
+            same = (
+                previous is not None
+                and previous.fingerprints == fingerprints
+                and previous.config == fingerprint_inputs(run)["config"]
+            )
+            if not plan_only or previous is None or (same and not frames.kept and not frames.unlisted):
                 write_run_file(store, run, fingerprints, shard_ids, parts)
             candidates = (
                 [s for s in shard_ids if needs_work(store, run, s, fingerprints, markers)]
@@ -451,25 +328,35 @@ def label(
             work = plan(
                 store, run, candidates, fingerprints, retry_failed or failed_only, markers=markers, apply=not plan_only
             )
+            # A plan that kept frame shards a run replaces, or did not commit new ones beside them: a run
+            # commits each and computes all of its stages.
+            for shard_ids_, why in ((frames.kept, "frames replaced"), (frames.uncommitted, "not computed yet")):
+                for shard_id in shard_ids_:
+                    for states in work.states.values():
+                        states[shard_id] = ShardState("full", why)
             order = {s.output_table: i for i, s in enumerate(STAGES)}
             superseded = dict(sorted(work.superseded.items(), key=lambda item: order[item[0]]))
-            changes = superseded_lines(superseded, previous, parts, fingerprints)
+            changes = frames_lines(frames, previous, parts, fingerprints) + [
+                (line, "deleted, computing again")
+                for line in superseded_lines(superseded, previous, parts, fingerprints)
+            ]
             problems: list[str] = []
             if plan_only:
                 summary = summarize(store, run, shard_ids, fingerprints, time.perf_counter() - started, [], 0, markers)
+                summary.images = frames.images  # the listing's, also where a run replaces the committed shards
                 summary.planned = {
                     name: dict(Counter(st.reason for st in states.values() if st.action != "skip"))
                     for name, states in work.states.items()
                 }
-                summary.superseded = changes
+                summary.superseded = [line for line, _ in changes]
                 for problem in work.corrupt:  # its marker is kept: a plan removes nothing
                     console.print(f"[yellow]a run recomputes {problem}[/yellow]", soft_wrap=True, highlight=False)
                 _save_index(markers)
                 return summary
             for problem in work.corrupt:
                 console.print(f"[yellow]recomputing {problem}[/yellow]", soft_wrap=True, highlight=False)
-            for line in changes:
-                console.print(f"[yellow]{line}: deleted, computing again[/yellow]", soft_wrap=True, highlight=False)
+            for line, done in changes:
+                console.print(f"[yellow]{line}: {done}[/yellow]", soft_wrap=True, highlight=False)
             if work.stages_to_run:
                 tables = {s.output_table: s.name for s in STAGES if s.name in work.stages_to_run}
                 # Ray's native log goes beside the run when it is local; on object storage, to the temp dir.
@@ -513,7 +400,7 @@ def label(
                 len(work.corrupt),
                 markers,
             )
-            summary.superseded = changes
+            summary.superseded = [line for line, _ in changes]
             _save_index(markers)
             summary.faults = sorted({p.split(": ", 1)[1] for p in problems if p.startswith("fault: ")})
             _record_faults(store, summary.faults, fingerprints, epoch)

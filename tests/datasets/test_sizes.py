@@ -79,7 +79,7 @@ def test_committing_unchanged_frame_shards_reads_no_headers(tmp_path):
     from oval.config import RunConfig
     from oval.datasets.listing import frame_table
     from oval.pipeline.fingerprint import stage_fingerprints
-    from oval.pipeline.run import commit_frames
+    from oval.pipeline.frames import commit_frames
     from oval.rundir import RunStore
 
     root = tmp_path / "imgs"

@@ -9,7 +9,7 @@ from pathlib import Path
 from oval.config import RunConfig
 from oval.datasets.listing import frame_table
 from oval.pipeline.fingerprint import stage_fingerprints
-from oval.pipeline.run import commit_frames
+from oval.pipeline.frames import commit_frames
 from oval.pipeline.worker import ShardWorker
 from oval.rundir import RunStore
 from oval.stages import STAGES
@@ -27,7 +27,7 @@ def run_serial(
     """Every stage over every shard, in order; `watch(worker)` may hook each stage's worker first."""
     store = RunStore.open(run.run_dir)
     fps = stage_fingerprints(run)
-    shards = commit_frames(store, run, frame_table(run), fps["frames"])
+    shards = commit_frames(store, run, frame_table(run), fps["frames"]).shards
     outcomes = []
     for stage in STAGES:
         worker = ShardWorker(stage.name, run, fps, retry_failed)

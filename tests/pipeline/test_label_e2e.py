@@ -224,7 +224,7 @@ def test_a_plan_under_a_new_config_deletes_nothing_and_names_what_changed(sparse
     ]
     for line in lines:
         assert line + "\n" in planned.output, planned.output
-    assert "a run deletes those shards and computes them again; this plan deleted none of them" in planned.output
+    assert "a run deletes those shards; this plan deleted none of them" in planned.output
     assert "judge     3 of 3 shards to compute (3 config, code or model changed)" in planned.output
     after = _contents(run_dir)
     assert after == before
@@ -236,3 +236,31 @@ def test_a_plan_under_a_new_config_deletes_nothing_and_names_what_changed(sparse
     assert json.loads(ran.stdout)["superseded"] == lines
     again = _label(run_dir, demo_root, "--config", str(config), "--plan")
     assert "fingerprint" not in again.output and "judge     0 of 3 shards to compute" in again.output
+
+
+def test_a_run_under_a_new_shard_size_says_which_frame_shards_it_replaced_and_what_went_with_them(
+    sparse_run, demo_root, tmp_path
+):
+    """24 frames in shards of 8 made again in shards of 12: the plan deletes nothing; the run replaces two
+    frame shards, drops the third, and deletes the 18 shards of the stage tables computed from the three."""
+    import shutil
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(sparse_run[0], run_dir)
+    replaced = "frames: 2 shards replaced (shard_size: 8 -> 12), with the 12 shards computed from them"
+    unused = "frames: 1 shard no longer used (this listing fills fewer shards), with the 6 shards computed from them"
+    before = _contents(run_dir)
+    planned = _label(run_dir, demo_root, "--shard-size", "12", "--plan")
+    assert planned.exit_code == 0, planned.output
+    assert f"{replaced}\n{unused}\na run deletes those shards; this plan deleted none of them\n" in planned.output
+    assert "propose   2 of 2 shards to compute (2 frames replaced)" in planned.output
+    assert _contents(run_dir) == before
+    ran = _label(run_dir, demo_root, "--shard-size", "12", "--json")
+    assert ran.exit_code == 0, ran.output
+    assert f"{replaced}: deleted, computing again" in ran.stderr and f"{unused}: deleted" in ran.stderr, ran.stderr
+    summary = json.loads(ran.stdout)
+    assert summary["superseded"] == [replaced, unused] and (summary["images"], summary["shards"]) == (24, 2)
+    assert sorted(p.name for p in (run_dir / "_commits" / "annotations").iterdir()) == [
+        "shard-00000.json",
+        "shard-00001.json",
+    ]
