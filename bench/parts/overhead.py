@@ -86,6 +86,8 @@ def run() -> PartResults:
     ms = {p["stage"]: p["cpu_ms_per_unit"] for p in rows}
     per_image = ms["propose"]
     per_object = sum(v for stage, v in ms.items() if stage != "propose")
+    per_frame = len(loop_rows) / len(paths)
+    budget, floor = 2 * per_frame + 5, decode_ms + encoding_ms * per_frame  # ms per image
     results.record(
         "OVAL's own CPU per object and image (instant model fakes; per object: anchor .. annotate; per image: "
         "propose)",
@@ -98,7 +100,9 @@ def run() -> PartResults:
         f"(DAM's RGBA PNG at its 384-px views per object, the judge's JPEG per image: measured in the serial "
         f"loop), {redecode_ms:.2f} ms decoding each image again in describe and judge ({decode_ms:.1f} ms a "
         f"decode; propose's counts per image); the rest, {per_object - encoding_ms - redecode_ms:.2f} ms, is "
-        "OVAL's bookkeeping (Ray batches, Parquet, commits, progress, masks from RLE)",
+        "OVAL's bookkeeping (Ray batches, Parquet, commits, progress, masks from RLE). Per image, the targets "
+        f"allow {budget:.0f} ms (2 x {per_frame:.0f} objects + 5); decoding it once and building its requests, "
+        f"with nothing else, took {floor:.1f} ms in the serial loop",
     )
     ratio = oval / loop
     results.record(
