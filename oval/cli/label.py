@@ -91,7 +91,15 @@ def label_command(
         bool,
         typer.Option(
             "--plan",
-            help="List the dataset, commit the frame shards and print what a run would compute; starts no Ray.",
+            help="List the dataset and print what a run would compute and delete; starts no Ray, deletes nothing.",
+        ),
+    ] = False,
+    dataset_changed: Annotated[
+        bool,
+        typer.Option(
+            "--dataset-changed",
+            help="Go on when images this run labelled are no longer listed under the same config, deleting "
+            "what was computed from them (without it such a run stops before it deletes anything).",
         ),
     ] = False,
     quiet: Quiet = False,
@@ -117,7 +125,7 @@ def label_command(
             },
             config,
         )
-        summary = label(run, console, plan_only=plan_only)
+        summary = label(run, console, plan_only=plan_only, dataset_changed=dataset_changed)
     except KeyboardInterrupt:
         _interrupted(run.run_dir)
     except (DatasetError, RunConflict, ValueError) as exc:
@@ -140,7 +148,12 @@ def print_plan(summary: RunSummary) -> None:
         typer.echo(f"  {stage:<9} {todo} of {summary.shards} shards to compute" + (f" ({why})" if why else ""))
     for line in summary.superseded:
         typer.echo(line)
-    if summary.superseded:
+    if summary.stops:
+        typer.echo(
+            f"a run stops before deleting any of them ({summary.stops}), unless given --dataset-changed; "
+            "this plan deleted none of them"
+        )
+    elif summary.superseded:
         typer.echo("a run deletes those shards; this plan deleted none of them")
 
 

@@ -156,8 +156,21 @@ def frames_lines(
     return lines
 
 
+def lost_images(commit: FrameCommit) -> str | None:
+    """What a run under the config that listed these images before would lose, when images it labelled are
+    no longer listed and shards were computed from them (a run stops there, unless `oval label
+    --dataset-changed`); None when it loses nothing."""
+    lost, work = commit.gone + commit.unlisted_images, commit.dropped + commit.unlisted_dropped
+    if not lost or not work:
+        return None
+    return (
+        f"{lost:,} images of this run are no longer listed under the config that listed them, and "
+        f"{_shards(work)} were computed from them"
+    )
+
+
 def _with(dropped: int) -> str:
     return f", with the {_shards(dropped)} computed from them" if dropped else ""
 
 
-__all__ = ["fingerprint_change", "frames_lines", "superseded_lines"]
+__all__ = ["fingerprint_change", "frames_lines", "lost_images", "superseded_lines"]

@@ -11,6 +11,7 @@ run's.
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -42,6 +43,9 @@ from oval.stages import STAGES
 
 TABLES = [s.output_table for s in STAGES]
 STAGE_OF = {s.output_table: s.name for s in STAGES}
+# The config keys `oval.datasets.listing.frame_table` lists by: the same values, and images no longer listed
+# mean that the dataset changed under the run (or part of it cannot be reached now).
+LISTING_KEYS = ("dataset", "root", "exclude", "exclude_defaults", "frame_step", "min_travel", "limit")
 
 
 @dataclass
@@ -57,6 +61,7 @@ class FrameCommit:
     added: int = 0
     damaged: int = 0  # replaced because their files no longer match their markers (same images)
     unlisted: int = 0  # frame shards no frame is listed in any more (past the end, or a hole)
+    unlisted_images: int = 0  # the images those held
     dropped: int = 0  # shards of the stage tables computed from the replaced ones
     unlisted_dropped: int = 0  # shards of the stage tables computed from the unlisted ones
     kept: list[int] = field(default_factory=list)  # plan only: shards a run replaces, left as they are
@@ -148,9 +153,11 @@ def commit_frames(
     epoch: int | None = None,
     markers: Markers | None = None,
     apply: bool = True,
+    check: Callable[[FrameCommit], None] | None = None,
 ) -> FrameCommit:
     """Commit each frame shard whose content changed, and invalidate everything computed from it; without
-    `apply` (a plan), replace nothing (module docstring).
+    `apply` (a plan), replace nothing (module docstring). `check` is given what the listing replaces before
+    anything is written or deleted, and may refuse it by raising.
 
     Where the frame list is the one committed (a rerun), this costs the listings and no read of a frame
     shard; the shards to commit are written from a thread pool (on object storage each is a few round trips)."""
@@ -201,6 +208,9 @@ def commit_frames(
         if any(_marked(markers, table, shard_id) for table in ["frames", *TABLES]):  # not only a killed writer's file
             result.unlisted += 1
             result.unlisted_dropped += _downstream(markers, shard_id)
+            result.unlisted_images += len(existing.get(shard_id, [])) if existing is not None else 0
+    if check is not None:
+        check(result)
     if not apply and (result.kept or result.unlisted):
         # A plan commits new frame shards only where a run replaces nothing: never a new layout beside the old.
         result.uncommitted = [shard_id for shard_id, _, _ in todo]
@@ -249,4 +259,4 @@ def commit_frames(
     return result
 
 
-__all__ = ["STAGE_OF", "TABLES", "FrameCommit", "commit_frames", "drop_table_shard", "holds"]
+__all__ = ["LISTING_KEYS", "STAGE_OF", "TABLES", "FrameCommit", "commit_frames", "drop_table_shard", "holds"]

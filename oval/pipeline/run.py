@@ -22,9 +22,10 @@ from rich.console import Console
 from oval.config import RunConfig, overlay_config
 from oval.datasets import DatasetError
 from oval.datasets.listing import frame_table
-from oval.pipeline.changes import frames_lines, superseded_lines
+from oval.paths import display_path
+from oval.pipeline.changes import frames_lines, lost_images, superseded_lines
 from oval.pipeline.fingerprint import fingerprint_inputs, fingerprint_parts, fingerprints_of
-from oval.pipeline.frames import TABLES, FrameCommit, commit_frames, drop_table_shard
+from oval.pipeline.frames import LISTING_KEYS, TABLES, FrameCommit, commit_frames, drop_table_shard
 from oval.pipeline.progress import MarkerProgress
 from oval.pipeline.quiet import native_stderr_to
 from oval.pipeline.state import ShardState, shard_state
@@ -188,6 +189,7 @@ def _frame_shards(
     console: Console,
     previous: RunFile | None,
     apply: bool,
+    guard: bool,
 ) -> FrameCommit:
     if reuse:  # resume: the frame list is already committed, so the dataset need not be listed again
         ids = list(range(previous.shards if previous else 0))
@@ -198,7 +200,19 @@ def _frame_shards(
     def note(line: str) -> None:
         console.print(f"[yellow]{line}[/yellow]", soft_wrap=True, highlight=False)
 
-    return commit_frames(store, run, frame_table(run, note), fingerprints["frames"], epoch, markers, apply)
+    def check(commit: FrameCommit) -> None:
+        # Images gone under the listing's same config: the dataset changed under the run, or part of it is
+        # out of reach for now (an unmounted disk); a run does not delete what was computed from them unasked.
+        lost = lost_images(commit) if guard and apply else None
+        if lost:
+            raise RunConflict(
+                f"{display_path(run.run_dir)}: {lost}; this run stopped before deleting any. If part of the dataset "
+                "cannot be reached now (a disk not mounted, a folder being copied), fix that and run again; if those "
+                "images are gone for good, run again with --dataset-changed (--plan shows what it replaces)"
+            )
+
+    frames = frame_table(run, note)
+    return commit_frames(store, run, frames, fingerprints["frames"], epoch, markers, apply, check)
 
 
 def _tidy(store: RunStore, console: Console, markers: Markers) -> None:
@@ -280,11 +294,16 @@ def label(
     retry_failed: bool = False,
     failed_only: bool = False,
     plan_only: bool = False,
+    dataset_changed: bool = False,
 ) -> RunSummary:
     """Label a dataset into `run.run_dir`, computing whatever is not committed yet.
 
-    `plan_only` lists the dataset, commits the frame shards and plans, but starts no Ray and computes
-    nothing: the summary's `planned` says what a run would compute.
+    `plan_only` lists the dataset, commits new frame shards where it replaces none and plans, but starts no
+    Ray, deletes nothing and computes nothing: the summary's `planned` says what a run would compute.
+
+    A listing that no longer lists images this run labelled, under the config that listed them, stops the run
+    before it deletes anything computed from them (`RunConflict`), unless `dataset_changed` says the dataset
+    really changed.
 
     `retry_failed` also retries the records (and shards) that failed before; `failed_only` plans only the
     shards that have failures or are behind (see `needs_work`). A fault of the machine met by a worker
@@ -306,8 +325,11 @@ def label(
             epoch = begin_epoch(store)
             parts = fingerprint_parts(run)
             fingerprints = fingerprints_of(parts)
+            config = fingerprint_inputs(run)["config"]
+            same_listing = previous is not None and all(previous.config.get(k) == config.get(k) for k in LISTING_KEYS)
+            guard = same_listing and not dataset_changed
             frames = _frame_shards(
-                store, run, fingerprints, retry_failed, epoch, markers, console, previous, apply=not plan_only
+                store, run, fingerprints, retry_failed, epoch, markers, console, previous, not plan_only, guard
             )
             shard_ids = frames.shards
             # A plan changes nothing a run made: run.json keeps the config `oval resume` would use, unless
@@ -349,6 +371,7 @@ def label(
                     for name, states in work.states.items()
                 }
                 summary.superseded = [line for line, _ in changes]
+                summary.stops = (lost_images(frames) if guard else None) or ""
                 for problem in work.corrupt:  # its marker is kept: a plan removes nothing
                     console.print(f"[yellow]a run recomputes {problem}[/yellow]", soft_wrap=True, highlight=False)
                 _save_index(markers)

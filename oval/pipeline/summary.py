@@ -46,6 +46,7 @@ class RunSummary:
     fenced: int = 0  # commits refused because a newer driver took the run over
     planned: dict[str, dict[str, int]] | None = None  # `--plan`: stage -> why -> shards it would compute
     superseded: list[str] = field(default_factory=list)  # per table: shards made under another fingerprint, and why
+    stops: str = ""  # plan only: why a run would stop before it deletes anything (images no longer listed)
 
     @property
     def complete(self) -> bool:

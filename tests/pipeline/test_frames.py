@@ -6,6 +6,7 @@ import io
 from pathlib import Path
 
 import pyarrow.parquet as pq
+import pytest
 from rich.console import Console
 
 from oval.config import RunConfig
@@ -14,7 +15,7 @@ from oval.pipeline.fingerprint import fingerprint_parts, fingerprints_of, stage_
 from oval.pipeline.frames import commit_frames
 from oval.pipeline.run import label, write_run_file
 from oval.pipeline.summary import RunSummary
-from oval.rundir import RunStore, data_file, marker_file
+from oval.rundir import RunConflict, RunStore, data_file, marker_file
 
 from .serial import digests, make_run, run_serial
 
@@ -137,3 +138,45 @@ def test_a_run_under_a_new_shard_size_replaces_the_frame_shards_and_drops_what_w
     ]  # the four new frame shards, and no shard of another table
     again = commit_frames(store, smaller, frame_table(smaller), fps["frames"])
     assert not again.replaced and not again.unlisted and again.dropped == 0
+
+
+def test_a_run_whose_images_are_no_longer_listed_under_the_same_config_stops_before_deleting_anything(
+    demo_root, tmp_path
+):
+    """A scene folder gone from the dataset (a disk not mounted, a folder being copied) under the same config:
+    before, the run replaced both frame shards and deleted the 12 shards computed from them. Now it stops
+    with one error naming what it would lose and the way on; the plan says so; --dataset-changed goes on."""
+    import shutil
+
+    root = tmp_path / "demo"
+    shutil.copytree(demo_root, root)
+    run = _done(tmp_path / "run", str(root))
+    before = _files(tmp_path / "run")
+    shutil.move(root / "images" / "scene000", tmp_path / "scene000")
+    with pytest.raises(RunConflict) as refused:
+        label(run, Console(file=io.StringIO()))
+    lost = (
+        "10 images of this run are no longer listed under the config that listed them, and 12 shards were computed "
+        "from them"
+    )
+    assert str(refused.value) == (
+        f"{run.run_dir}: {lost}; this run stopped before deleting any. If part of the dataset cannot be reached now "
+        "(a disk not mounted, a folder being copied), fix that and run again; if those images are gone for good, "
+        "run again with --dataset-changed (--plan shows what it replaces)"
+    )
+    assert _files(tmp_path / "run") == before
+    assert label(run, Console(file=io.StringIO()), plan_only=True).stops == lost
+    assert label(run, Console(file=io.StringIO()), plan_only=True, dataset_changed=True).stops == ""
+    shutil.move(tmp_path / "scene000", root / "images" / "scene000")  # the disk is back: nothing to do
+    summary = label(run, Console(file=io.StringIO()))
+    assert summary.complete and summary.shards_run == 0 and not summary.superseded
+    assert _files(tmp_path / "run").keys() >= before.keys()
+
+
+def test_a_changed_listing_config_deletes_what_it_no_longer_lists_without_asking(demo_root, tmp_path):
+    """A shorter --limit or a new exclusion is the user's own change: the plan names what a run deletes and
+    says nothing of stopping."""
+    _done(tmp_path / "run", demo_root)
+    assert _plan(tmp_path / "run", demo_root, limit=8).stops == ""
+    (tmp_path / "exclude.txt").write_text("scene000\n")
+    assert _plan(tmp_path / "run", demo_root, exclude=[str(tmp_path / "exclude.txt")]).stops == ""
