@@ -18,12 +18,20 @@ from oval.pipeline.summary import RunSummary
 from oval.pipeline.worker import MACHINE_ERRNOS, machine_fault, parse_fault
 from oval.rundir import RunConflict, shard_name
 
-# The output options `label` and `resume` share.
+# The options `label` and `resume` share.
 Quiet = Annotated[
     bool, typer.Option("--quiet", "-q", help="No progress and no summary table; errors are still printed.")
 ]
 AsJson = Annotated[
     bool, typer.Option("--json", help="Print the summary as one JSON object (also in RUN/summary.json).")
+]
+DatasetChanged = Annotated[
+    bool,
+    typer.Option(
+        "--dataset-changed",
+        help="Go on when images this run labelled are no longer listed under the same config, deleting what was "
+        "computed from them (without it such a run stops before it deletes anything).",
+    ),
 ]
 
 
@@ -94,14 +102,7 @@ def label_command(
             help="List the dataset and print what a run would compute and delete; starts no Ray, deletes nothing.",
         ),
     ] = False,
-    dataset_changed: Annotated[
-        bool,
-        typer.Option(
-            "--dataset-changed",
-            help="Go on when images this run labelled are no longer listed under the same config, deleting "
-            "what was computed from them (without it such a run stops before it deletes anything).",
-        ),
-    ] = False,
+    dataset_changed: DatasetChanged = False,
     quiet: Quiet = False,
     as_json: AsJson = False,
 ) -> None:
@@ -260,6 +261,7 @@ def resume_command(
         str | None,
         typer.Option(metavar="FILE", help="YAML or JSON file whose values override the run's stored config."),
     ] = None,
+    dataset_changed: DatasetChanged = False,
     quiet: Quiet = False,
     as_json: AsJson = False,
 ) -> None:
@@ -271,7 +273,7 @@ def resume_command(
     console = Console(stderr=True, quiet=quiet)
     try:
         run = load_run(run_dir, config)
-        summary = label(run, console, retry_failed=True, failed_only=failed_only)
+        summary = label(run, console, retry_failed=True, failed_only=failed_only, dataset_changed=dataset_changed)
     except KeyboardInterrupt:
         _interrupted(run.run_dir)
     except (DatasetError, RunConflict, ValueError) as exc:
