@@ -27,6 +27,7 @@ from oval.mixtures.build import BUILD_VERSION
 from oval.mixtures.paths import common_root, prefix_under
 from oval.mixtures.shard import EXAMPLES, conversations_file, mix_units
 from oval.mixtures.weighting import dataset_factors
+from oval.pipeline.changes import config_changes
 from oval.pipeline.progress import MarkerProgress
 from oval.pipeline.quiet import native_stderr_to
 from oval.reports.db import report_connection
@@ -146,6 +147,21 @@ def _mix_task(
     return mix_units(json.loads(units_json), MixConfig.model_validate_json(cfg_json), factors, out, fingerprint, epoch)
 
 
+def _replaced(store: RunStore, out: str, shards: int, cfg: MixConfig, inputs: dict[str, Any]) -> str:
+    """The line saying that the mixture in `out` is being built again, and as far as its manifest tells why."""
+    try:
+        before = store.read_json(MANIFEST)
+    except ValueError:
+        before = None
+    reasons = []
+    if isinstance(before, dict):
+        reasons = [f"recipe {line}" for line in config_changes(before.get("recipe", {}), cfg.model_dump(mode="json"))]
+        if before.get("inputs") != inputs:
+            reasons.append("its input runs changed")
+    why = f" ({'; '.join(reasons[:3])}{'; ...' if len(reasons) > 3 else ''})" if reasons else ""
+    return f"{out}: {shards} mixture shard{'s' if shards != 1 else ''} of another recipe or input deleted{why}"
+
+
 def build_mixture(
     run_dirs: list[str],
     out: str,
@@ -187,10 +203,17 @@ def build_mixture(
         epoch = begin_epoch(store)
         migrate(store)
         markers = Markers(store)
-        for shard in marked_shards(store, EXAMPLES):  # a different recipe or input: its shards must not mix with these
-            if not markers.current(EXAMPLES, shard, fingerprint) or shard >= len(units):
-                drop_shard(store, EXAMPLES, shard, also=[conversations_file(shard)])
-                markers.forget(EXAMPLES, shard)
+        # A different recipe or input: its shards must not mix with these.
+        old = [
+            s
+            for s in marked_shards(store, EXAMPLES)
+            if not markers.current(EXAMPLES, s, fingerprint) or s >= len(units)
+        ]
+        if old:
+            console.print(f"[yellow]{_replaced(store, out, len(old), cfg, inputs)}[/yellow]", soft_wrap=True)
+        for shard in old:
+            drop_shard(store, EXAMPLES, shard, also=[conversations_file(shard)])
+            markers.forget(EXAMPLES, shard)
         pending = [u for u in units if not markers.current(EXAMPLES, u["index"], fingerprint)]
         if pending:
             interactive, width = console.is_terminal, console.width  # before fd 2 points at the log file

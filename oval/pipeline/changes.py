@@ -55,6 +55,11 @@ def _leaf(line: str) -> str:
     return f"{key.rsplit('.', 1)[-1]}: {change}"
 
 
+def config_changes(old: Any, new: Any) -> list[str]:
+    """Each dotted key whose value differs between two configs as JSON, as `key: old -> new`."""
+    return _diffs(old, new, "")
+
+
 def fingerprint_change(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     """What differs between two tables' fingerprint parts (`oval.pipeline.fingerprint.fingerprint_parts`)."""
     if "stage" not in new:  # frames: the dataset, its root, the shard size
@@ -173,4 +178,4 @@ def _with(dropped: int) -> str:
     return f", with the {_shards(dropped)} computed from them" if dropped else ""
 
 
-__all__ = ["fingerprint_change", "frames_lines", "lost_images", "superseded_lines"]
+__all__ = ["config_changes", "fingerprint_change", "frames_lines", "lost_images", "superseded_lines"]

@@ -90,11 +90,14 @@ def test_image_paths_are_relative_to_the_image_root_in_the_manifest(mixture, dem
 def test_rerun_is_a_no_op_and_a_new_seed_rebuilds(mixture, demo_run):
     before = {e["example_id"] for e in _examples(mixture)}
     result = runner.invoke(app, ["mix", str(demo_run), "--out", str(mixture)])
-    assert result.exit_code == 0 and "(0 computed" in result.output
+    assert result.exit_code == 0 and "(0 computed" in result.output and "deleted" not in result.output
     result = runner.invoke(app, ["mix", str(demo_run), "--out", str(mixture), "--seed", "1"])
     assert result.exit_code == 0 and "(1 computed" in result.output  # the 3 run shards are one mixture shard
+    # The rebuild says what it deleted and why, from the manifest of the build before.
+    assert f"{mixture}: 1 mixture shard of another recipe or input deleted (recipe seed: 0 -> 1)\n" in result.output
     assert {e["example_id"] for e in _examples(mixture)}.isdisjoint(before)
-    runner.invoke(app, ["mix", str(demo_run), "--out", str(mixture)])  # back to seed 0 for the other tests
+    result = runner.invoke(app, ["mix", str(demo_run), "--out", str(mixture)])  # back to seed 0 for the other tests
+    assert "(recipe seed: 1 -> 0)" in result.output
 
 
 def test_mix_stats_shows_the_recipe_beside_the_realised_values(mixture):
