@@ -3,9 +3,10 @@ listing replaces.
 
 A frame shard is the input of every stage of its shard, so replacing one (its images changed, the shard size
 changed, the listing shrank past it) deletes every table's shard computed from it. A run does so and says
-how many; `oval label --plan` (`apply=False`) replaces nothing a run made: it commits only frame shards where
-the run directory holds nothing yet, and its markers snapshot forgets the rest, so the plan it prints is the
-run's.
+how many, after a `check` the driver gives (`oval label` refuses to lose images listed under the same listing
+config, `LISTING_KEYS`). `oval label --plan` (`apply=False`) replaces nothing a run made: it commits new frame
+shards only where the run directory holds nothing and nothing else is replaced, and its markers snapshot
+forgets the rest, so the plan it prints is the run's.
 """
 
 from __future__ import annotations
