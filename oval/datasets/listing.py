@@ -26,13 +26,11 @@ def frame_table(run: RunConfig, note: Callable[[str], None] | None = None) -> pa
     The listing streams through the filters into Arrow batches, so the driver holds the frames in columnar
     form (a few hundred bytes each, against 1-2 KB as Python dicts): about 0.5 GB for 1.3 M ScanNet frames
     with poses and intrinsics."""
-    patterns = [
-        p for ps in exclusion_patterns(run.dataset, run.root, run.exclude, run.exclude_defaults).values() for p in ps
-    ]
+    excluded = exclusion_test(run)
     reader = get_reader(run.dataset)
     frames = iter(reader.frames(run.root))
-    if patterns:
-        frames = (f for f in frames if not is_excluded(f.get("scene"), patterns))
+    if excluded is not None:
+        frames = (f for f in frames if not excluded(f.get("scene")))
     frames = subsample(frames, run.frame_step, run.min_travel)
     if run.limit is not None:
         frames = itertools.islice(frames, run.limit)
@@ -59,6 +57,17 @@ def frame_table(run: RunConfig, note: Callable[[str], None] | None = None) -> pa
         for line in getattr(reader, "notes", []):  # what a reader left out of the listing (e.g. FolderReader)
             note(line)
     return table
+
+
+def exclusion_test(run: RunConfig) -> Callable[[str | None], bool] | None:
+    """Whether a scene is excluded under `run`'s exclusions (shipped lists, lists in the dataset root, the
+    user's files); None when nothing is excluded."""
+    patterns = [
+        p for ps in exclusion_patterns(run.dataset, run.root, run.exclude, run.exclude_defaults).values() for p in ps
+    ]
+    if not patterns:
+        return None
+    return lambda scene: is_excluded(scene, patterns)
 
 
 def repeated_images(table: pa.Table) -> list[str]:

@@ -12,12 +12,14 @@ from __future__ import annotations
 
 import json
 from collections import Counter
+from collections.abc import Callable
 from typing import Any
 
 from oval.pipeline.frames import FrameCommit
 from oval.rundir import RunFile
 
 MAX_REASONS = 3  # per table; the rest are counted
+Excluded = Callable[[str | None], bool] | None  # whether the run's exclusions name a scene (None: none do)
 MAX_VALUE_CHARS = 40
 _UNSET = object()
 
@@ -131,17 +133,23 @@ def _joined(reasons: list[str]) -> str:
 
 
 def frames_lines(
-    commit: FrameCommit, previous: RunFile | None, parts: dict[str, dict[str, Any]], fingerprints: dict[str, str]
+    commit: FrameCommit,
+    previous: RunFile | None,
+    parts: dict[str, dict[str, Any]],
+    fingerprints: dict[str, str],
+    excluded: Excluded = None,
 ) -> list[tuple[str, str]]:
     """The frame shards a listing replaces or no longer fills, with the stage tables' shards that go with
-    them: (line, what a run does with them)."""
+    them: (line, what a run does with them). `excluded` tells the scenes the run's exclusions name now."""
     reasons: list[str] = []
     if not (commit.replaced or commit.damaged or commit.unlisted):
         return []
     for old_fp, _ in commit.replaced.most_common():
         if old_fp and old_fp == fingerprints["frames"]:  # the same config, another listing
             if commit.gone or commit.added:
-                why = [f"{commit.gone:,} images no longer listed, {commit.added:,} new"]
+                now = _now_excluded(commit.gone_scenes, excluded)
+                of_them = f", {now:,} of them now excluded, and" if now else ","
+                why = [f"{commit.gone:,} images no longer listed{of_them} {commit.added:,} new"]
             else:
                 why = ["their images are listed in another order"]
         else:
@@ -161,12 +169,18 @@ def frames_lines(
     return lines
 
 
-def lost_images(commit: FrameCommit) -> str | None:
+def _now_excluded(scenes: Counter[str | None], excluded: Excluded) -> int:
+    """How many of the images of `scenes` (scene -> images) are of scenes the run's exclusions now name."""
+    return sum(n for scene, n in scenes.items() if excluded is not None and excluded(scene))
+
+
+def lost_images(commit: FrameCommit, excluded: Excluded = None) -> str | None:
     """What a run under the config that listed these images before would lose, when images it labelled are
-    no longer listed and shards were computed from them (a run stops there, unless `oval label
-    --dataset-changed`); None when it loses nothing."""
-    lost, work = commit.gone + commit.unlisted_images, commit.dropped + commit.unlisted_dropped
-    if not lost or not work:
+    no longer listed, nor excluded now (an exclusion list that grew is meant), and shards were computed from
+    them (a run stops there, unless `oval label --dataset-changed`); None when it loses nothing."""
+    lost = commit.gone + commit.unlisted_images - _now_excluded(commit.gone_scenes + commit.unlisted_scenes, excluded)
+    work = commit.dropped + commit.unlisted_dropped
+    if lost <= 0 or not work:
         return None
     return (
         f"{lost:,} images of this run are no longer listed under the config that listed them, and "

@@ -63,6 +63,8 @@ class FrameCommit:
     damaged: int = 0  # replaced because their files no longer match their markers (same images)
     unlisted: int = 0  # frame shards no frame is listed in any more (past the end, or a hole)
     unlisted_images: int = 0  # the images those held
+    gone_scenes: Counter[str | None] = field(default_factory=Counter)  # scenes of the `gone` images
+    unlisted_scenes: Counter[str | None] = field(default_factory=Counter)  # and of the `unlisted_images`
     dropped: int = 0  # shards of the stage tables computed from the replaced ones
     unlisted_dropped: int = 0  # shards of the stage tables computed from the unlisted ones
     kept: list[int] = field(default_factory=list)  # plan only: shards a run replaces, left as they are
@@ -100,9 +102,13 @@ def drop_table_shard(store: RunStore, table: str, shard_id: int, markers: Marker
         markers.forget(table, shard_id)
 
 
-def _existing_frames(store: RunStore, markers: Markers, fingerprint: str) -> dict[int, list[str]]:
-    """image ids of every frame shard committed under `fingerprint`, by shard (each frame shard is read)."""
-    out: dict[int, list[str]] = {}
+def _existing_frames(
+    store: RunStore, markers: Markers, fingerprint: str
+) -> tuple[dict[int, list[str]], dict[int, list[str | None]]]:
+    """The image ids and scenes of every frame shard committed under `fingerprint`, by shard (each frame shard
+    is read)."""
+    ids: dict[int, list[str]] = {}
+    scenes: dict[int, list[str | None]] = {}
     for shard_id in markers.shards("frames"):
         marker = markers.current("frames", shard_id, fingerprint)
         if marker is None:
@@ -111,8 +117,9 @@ def _existing_frames(store: RunStore, markers: Markers, fingerprint: str) -> dic
             table = read_committed(store, data_file("frames", shard_id), marker)
         except ShardCorrupt:
             continue
-        out[shard_id] = table.column("image_id").to_pylist()
-    return out
+        ids[shard_id] = table.column("image_id").to_pylist()
+        scenes[shard_id] = table.column("scene").to_pylist()
+    return ids, scenes
 
 
 def _ids_hash(ids: list[str], positions: list[int]) -> str:
@@ -165,9 +172,10 @@ def commit_frames(
     markers = markers or Markers.listed(store)
     ids = frames.column("image_id").to_pylist()
     existing: dict[int, list[str]] | None = None
+    scenes: dict[int, list[str | None]] = {}
     shards = _same_assignment(markers, ids, fingerprint, run.shard_size)
     if shards is None:  # the listing changed (or an earlier OVAL made the shards): place frames stably
-        existing = _existing_frames(store, markers, fingerprint)
+        existing, scenes = _existing_frames(store, markers, fingerprint)
         shards = assign_shards(ids, existing, run.shard_size)
     while shards and not shards[-1]:
         shards.pop()
@@ -191,6 +199,9 @@ def commit_frames(
                 before, now = set(existing[shard_id]), {ids[i] for i in positions}
                 result.gone += len(before - now)
                 result.added += len(now - before)
+                result.gone_scenes.update(
+                    sc for iid, sc in zip(existing[shard_id], scenes[shard_id], strict=True) if iid not in now
+                )
             if not apply:  # a run replaces it; this plan leaves it and plans as if it were gone
                 result.kept.append(shard_id)
                 for table in ["frames", *TABLES]:
@@ -210,6 +221,7 @@ def commit_frames(
             result.unlisted += 1
             result.unlisted_dropped += _downstream(markers, shard_id)
             result.unlisted_images += len(existing.get(shard_id, [])) if existing is not None else 0
+            result.unlisted_scenes.update(scenes.get(shard_id, []))
     if check is not None:
         check(result)
     if not apply and (result.kept or result.unlisted):

@@ -13,6 +13,7 @@ import sys
 import tempfile
 import time
 from collections import Counter
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
@@ -21,7 +22,7 @@ from rich.console import Console
 
 from oval.config import RunConfig, overlay_config
 from oval.datasets import DatasetError
-from oval.datasets.listing import frame_table
+from oval.datasets.listing import exclusion_test, frame_table
 from oval.paths import display_path
 from oval.pipeline.changes import frames_lines, lost_images, superseded_lines
 from oval.pipeline.fingerprint import fingerprint_inputs, fingerprint_parts, fingerprints_of
@@ -179,6 +180,11 @@ def load_run(run_dir: str, config_file: str | None = None) -> RunConfig:
     return overlay_config({**record.config, "run_dir": where}, config_file)
 
 
+def _exclusions(run: RunConfig, commit: FrameCommit) -> Callable[[str | None], bool] | None:
+    """Whether the run's exclusions name a scene, read only where images are no longer listed."""
+    return exclusion_test(run) if commit.gone_scenes or commit.unlisted_scenes else None
+
+
 def _frame_shards(
     store: RunStore,
     run: RunConfig,
@@ -203,7 +209,7 @@ def _frame_shards(
     def check(commit: FrameCommit) -> None:
         # Images gone under the listing's same config: the dataset changed under the run, or part of it is
         # out of reach for now (an unmounted disk); a run does not delete what was computed from them unasked.
-        lost = lost_images(commit) if guard and apply else None
+        lost = lost_images(commit, _exclusions(run, commit)) if guard and apply else None
         if lost:
             raise RunConflict(
                 f"{display_path(run.run_dir)}: {lost}; this run stopped before deleting any. If part of the dataset "
@@ -358,7 +364,8 @@ def label(
                         states[shard_id] = ShardState("full", why)
             order = {s.output_table: i for i, s in enumerate(STAGES)}
             superseded = dict(sorted(work.superseded.items(), key=lambda item: order[item[0]]))
-            changes = frames_lines(frames, previous, parts, fingerprints) + [
+            excluded = _exclusions(run, frames)
+            changes = frames_lines(frames, previous, parts, fingerprints, excluded) + [
                 (line, "deleted, computing again")
                 for line in superseded_lines(superseded, previous, parts, fingerprints)
             ]
@@ -371,7 +378,7 @@ def label(
                     for name, states in work.states.items()
                 }
                 summary.superseded = [line for line, _ in changes]
-                summary.stops = (lost_images(frames) if guard else None) or ""
+                summary.stops = (lost_images(frames, excluded) if guard else None) or ""
                 for problem in work.corrupt:  # its marker is kept: a plan removes nothing
                     console.print(f"[yellow]a run recomputes {problem}[/yellow]", soft_wrap=True, highlight=False)
                 _save_index(markers)

@@ -116,7 +116,10 @@ def test_a_plan_with_a_scene_excluded_names_the_images_gone_and_new(demo_root, t
     summary = _plan(tmp_path / "run", demo_root, exclude=[str(tmp_path / "exclude.txt")])
     # Shard 0 loses its 8 frames and takes the 8 new ones (scene001's last 4, scene002's 4); shard 1 keeps
     # scene001's first 6 and loses scene000's last 2.
-    line = "frames: 2 shards replaced (10 images no longer listed, 8 new), with the 12 shards computed from them"
+    line = (
+        "frames: 2 shards replaced (10 images no longer listed, 10 of them now excluded, and 8 new), with the 12 "
+        "shards computed from them"
+    )
     assert summary.superseded == [line]
     assert (summary.images, summary.shards) == (14, 2)
     assert all(reasons == {"frames replaced": 2} for reasons in summary.planned.values())
@@ -180,3 +183,19 @@ def test_a_changed_listing_config_deletes_what_it_no_longer_lists_without_asking
     assert _plan(tmp_path / "run", demo_root, limit=8).stops == ""
     (tmp_path / "exclude.txt").write_text("scene000\n")
     assert _plan(tmp_path / "run", demo_root, exclude=[str(tmp_path / "exclude.txt")]).stops == ""
+
+
+def test_an_exclusion_list_that_grew_under_the_same_config_is_no_reason_to_stop(demo_root, tmp_path):
+    """The user's exclusion file (or the list OVAL ships, or one in the dataset root) names a scene more: its
+    images are to go, so a run deletes what was computed from them without asking, as it does for images
+    whose exclusion is new to the config."""
+    exclude = tmp_path / "exclude.txt"
+    exclude.write_text("scene999\n")
+    _done(tmp_path / "run", demo_root, exclude=[str(exclude)])
+    exclude.write_text("scene999\nscene000\n")
+    summary = _plan(tmp_path / "run", demo_root, exclude=[str(exclude)])
+    assert summary.stops == ""
+    assert summary.superseded == [
+        "frames: 2 shards replaced (10 images no longer listed, 10 of them now excluded, and 8 new), with the 12 "
+        "shards computed from them"
+    ]
