@@ -15,6 +15,7 @@ from collections import Counter
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import Any
 
 import pyarrow as pa
 
@@ -26,6 +27,7 @@ from oval.rundir import (
     COMMITS,
     BadMarker,
     Markers,
+    RunFile,
     RunStore,
     ShardCorrupt,
     check_epoch,
@@ -47,6 +49,11 @@ STAGE_OF = {s.output_table: s.name for s in STAGES}
 # The config keys `oval.datasets.listing.frame_table` lists by: the same values, and images no longer listed
 # mean that the dataset changed under the run (or part of it cannot be reached now).
 LISTING_KEYS = ("dataset", "root", "exclude", "exclude_defaults", "frame_step", "min_travel", "limit")
+
+
+def same_listing(previous: RunFile | None, config: dict[str, Any]) -> bool:
+    """Whether `config` (a run's, as JSON) lists the dataset as the run.json `previous` records it did."""
+    return previous is not None and all(previous.config.get(k) == config.get(k) for k in LISTING_KEYS)
 
 
 @dataclass
@@ -272,4 +279,13 @@ def commit_frames(
     return result
 
 
-__all__ = ["LISTING_KEYS", "STAGE_OF", "TABLES", "FrameCommit", "commit_frames", "drop_table_shard", "holds"]
+__all__ = [
+    "LISTING_KEYS",
+    "STAGE_OF",
+    "TABLES",
+    "FrameCommit",
+    "commit_frames",
+    "drop_table_shard",
+    "holds",
+    "same_listing",
+]

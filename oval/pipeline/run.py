@@ -26,7 +26,7 @@ from oval.datasets.listing import exclusion_test, frame_table
 from oval.paths import display_path
 from oval.pipeline.changes import frames_lines, lost_images, superseded_lines
 from oval.pipeline.fingerprint import fingerprint_inputs, fingerprint_parts, fingerprints_of
-from oval.pipeline.frames import LISTING_KEYS, TABLES, FrameCommit, commit_frames, drop_table_shard
+from oval.pipeline.frames import TABLES, FrameCommit, commit_frames, drop_table_shard, same_listing
 from oval.pipeline.progress import MarkerProgress
 from oval.pipeline.quiet import native_stderr_to
 from oval.pipeline.state import ShardState, shard_state
@@ -332,8 +332,7 @@ def label(
             parts = fingerprint_parts(run)
             fingerprints = fingerprints_of(parts)
             config = fingerprint_inputs(run)["config"]
-            same_listing = previous is not None and all(previous.config.get(k) == config.get(k) for k in LISTING_KEYS)
-            guard = same_listing and not dataset_changed
+            guard = same_listing(previous, config) and not dataset_changed
             frames = _frame_shards(
                 store, run, fingerprints, retry_failed, epoch, markers, console, previous, not plan_only, guard
             )
@@ -341,11 +340,7 @@ def label(
             # A plan changes nothing a run made: run.json keeps the config `oval resume` would use, unless
             # this is a new run, or the same config over the same frame shards (a grown listing's new ones
             # may have been committed just now). A key outside the fingerprints (e.g. --limit) counts too.
-            same = (
-                previous is not None
-                and previous.fingerprints == fingerprints
-                and previous.config == fingerprint_inputs(run)["config"]
-            )
+            same = previous is not None and previous.fingerprints == fingerprints and previous.config == config
             if not plan_only or previous is None or (same and not frames.kept and not frames.unlisted):
                 write_run_file(store, run, fingerprints, shard_ids, parts)
             candidates = (
@@ -358,8 +353,8 @@ def label(
             )
             # A plan that kept frame shards a run replaces, or did not commit new ones beside them: a run
             # commits each and computes all of its stages.
-            for shard_ids_, why in ((frames.kept, "frames replaced"), (frames.uncommitted, "not computed yet")):
-                for shard_id in shard_ids_:
+            for ids, why in ((frames.kept, "frames replaced"), (frames.uncommitted, "not computed yet")):
+                for shard_id in ids:
                     for states in work.states.values():
                         states[shard_id] = ShardState("full", why)
             order = {s.output_table: i for i, s in enumerate(STAGES)}
