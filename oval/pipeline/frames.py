@@ -64,24 +64,39 @@ class FrameCommit:
     images: int = 0  # frames in the listing
     # Committed frame shards replaced, counted by the fingerprint they were made under.
     replaced: Counter[str] = field(default_factory=Counter)
-    # Images of the replaced shards of this fingerprint no longer listed, and new ones placed there.
-    gone: int = 0
+    # Images of the replaced shards of this fingerprint no longer listed (by scene), and new ones placed there.
+    gone_scenes: Counter[str | None] = field(default_factory=Counter)
     added: int = 0
     damaged: int = 0  # replaced because their files no longer match their markers (same images)
     unlisted: int = 0  # frame shards no frame is listed in any more (past the end, or a hole)
-    unlisted_images: int = 0  # the images those held
-    gone_scenes: Counter[str | None] = field(default_factory=Counter)  # scenes of the `gone` images
-    unlisted_scenes: Counter[str | None] = field(default_factory=Counter)  # and of the `unlisted_images`
+    unlisted_scenes: Counter[str | None] = field(default_factory=Counter)  # the images those held, by scene
     dropped: int = 0  # shards of the stage tables computed from the replaced ones
     unlisted_dropped: int = 0  # shards of the stage tables computed from the unlisted ones
     kept: list[int] = field(default_factory=list)  # plan only: shards a run replaces, left as they are
     uncommitted: list[int] = field(default_factory=list)  # plan only: new shards it did not commit beside those
 
+    @property
+    def gone(self) -> int:
+        return self.gone_scenes.total()
+
+    @property
+    def unlisted_images(self) -> int:
+        return self.unlisted_scenes.total()
+
+
+def _errors(table: str, shard_id: int) -> list[str]:
+    """The errors file a stage commits beside its shard of `table` (none for frames)."""
+    return [errors_file(STAGE_OF[table], shard_id)] if table in STAGE_OF else []
+
 
 def _owned(table: str, shard_id: int) -> list[str]:
     """The files of a (table, shard): marker, failure record, data file and its stage's errors file."""
-    also = [errors_file(STAGE_OF[table], shard_id)] if table in STAGE_OF else []
-    return [marker_file(table, shard_id), failure_file(table, shard_id), data_file(table, shard_id), *also]
+    return [
+        marker_file(table, shard_id),
+        failure_file(table, shard_id),
+        data_file(table, shard_id),
+        *_errors(table, shard_id),
+    ]
 
 
 def holds(markers: Markers, table: str, shard_id: int) -> bool:
@@ -103,8 +118,7 @@ def drop_table_shard(store: RunStore, table: str, shard_id: int, markers: Marker
     forgets what was dropped."""
     if markers is not None and not holds(markers, table, shard_id):
         return
-    also = [errors_file(STAGE_OF[table], shard_id)] if table in STAGE_OF else []
-    drop_shard(store, table, shard_id, also)
+    drop_shard(store, table, shard_id, _errors(table, shard_id))
     if markers is not None:
         markers.forget(table, shard_id)
 
@@ -204,7 +218,6 @@ def commit_frames(
                 result.replaced[_old_fingerprint(markers, shard_id)] += 1
             if not same and existing is not None and shard_id in existing:
                 before, now = set(existing[shard_id]), {ids[i] for i in positions}
-                result.gone += len(before - now)
                 result.added += len(now - before)
                 result.gone_scenes.update(
                     sc for iid, sc in zip(existing[shard_id], scenes[shard_id], strict=True) if iid not in now
@@ -227,7 +240,6 @@ def commit_frames(
         if any(_marked(markers, table, shard_id) for table in ["frames", *TABLES]):  # not only a killed writer's file
             result.unlisted += 1
             result.unlisted_dropped += _downstream(markers, shard_id)
-            result.unlisted_images += len(existing.get(shard_id, [])) if existing is not None else 0
             result.unlisted_scenes.update(scenes.get(shard_id, []))
     if check is not None:
         check(result)
