@@ -147,7 +147,7 @@ def print_plan(summary: RunSummary) -> None:
         todo = sum(reasons.values())
         why = ", ".join(f"{n} {reason}" for reason, n in sorted(reasons.items()))
         typer.echo(f"  {stage:<9} {todo} of {summary.shards} shards to compute" + (f" ({why})" if why else ""))
-    for line in summary.superseded:
+    for line in [*summary.repaired, *summary.superseded]:
         typer.echo(line)
     if summary.stops:
         typer.echo(

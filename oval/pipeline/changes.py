@@ -188,8 +188,22 @@ def lost_images(commit: FrameCommit, excluded: Excluded = None) -> str | None:
     )
 
 
+def repaired_line(problem: str, kept: int, plan: bool) -> str:
+    """A damaged frame shard the listing gives back byte for byte (`FrameCommit.repaired`), with the stage
+    shards computed from it, which stay."""
+    done = "a run writes it again from the listing" if plan else "written again from the listing"
+    return f"{problem}: {done}, byte for byte what its marker records, so the {_shards(kept)} computed from it stay"
+
+
 def _with(dropped: int) -> str:
     return f", with the {_shards(dropped)} computed from them" if dropped else ""
 
 
-__all__ = ["config_changes", "fingerprint_change", "frames_lines", "lost_images", "superseded_lines"]
+__all__ = [
+    "config_changes",
+    "fingerprint_change",
+    "frames_lines",
+    "lost_images",
+    "repaired_line",
+    "superseded_lines",
+]

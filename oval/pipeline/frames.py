@@ -11,6 +11,7 @@ forgets the rest, so the plan it prints is the run's.
 
 from __future__ import annotations
 
+import hashlib
 from collections import Counter
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -26,6 +27,7 @@ from oval.ids import stable_hash
 from oval.rundir import (
     COMMITS,
     BadMarker,
+    Marker,
     Markers,
     RunFile,
     RunStore,
@@ -34,6 +36,7 @@ from oval.rundir import (
     commit_shard,
     data_file,
     drop_shard,
+    encode_parquet,
     errors_file,
     failure_file,
     marker_file,
@@ -68,6 +71,10 @@ class FrameCommit:
     gone_scenes: Counter[str | None] = field(default_factory=Counter)
     added: int = 0
     damaged: int = 0  # replaced because their files no longer match their markers (same images)
+    # Shards whose files no longer match their markers, which the listing rebuilds to the very bytes their
+    # markers record: written again, and what was computed from them stays (the problem, and how many
+    # stage shards were kept).
+    repaired: list[tuple[str, int]] = field(default_factory=list)
     unlisted: int = 0  # frame shards no frame is listed in any more (past the end, or a hole)
     unlisted_scenes: Counter[str | None] = field(default_factory=Counter)  # the images those held, by scene
     dropped: int = 0  # shards of the stage tables computed from the replaced ones
@@ -147,6 +154,20 @@ def _ids_hash(ids: list[str], positions: list[int]) -> str:
     return stable_hash(*(ids[i] for i in positions), length=32)
 
 
+def _frame_table(frames: pa.Table, positions: list[int], sizes: SizeReader) -> pa.Table:
+    """A frame shard's table: the listing's rows at `positions`, with the image sizes read from the headers."""
+    rows = frames.take(positions).to_pylist()  # only a shard being committed becomes dicts
+    sizes.fill(rows)
+    return to_table(FrameRow, rows)
+
+
+def _rebuilds(frames: pa.Table, positions: list[int], sizes: SizeReader, marker: Marker) -> bool:
+    """Whether the listing gives a damaged frame shard back byte for byte: the stage shards recorded those
+    bytes' sha256 as their input, so they were computed from exactly this frame shard."""
+    data = encode_parquet(_frame_table(frames, positions, sizes))
+    return hashlib.sha256(data).hexdigest() == marker.data_sha
+
+
 def _same_assignment(markers: Markers, ids: list[str], fingerprint: str, shard_size: int) -> list[list[int]] | None:
     """The shards of `ids` when the committed frame shards are exactly the fresh split of this listing (each
     marker records the hash of its image ids), without reading a frame shard; None when they are not."""
@@ -189,8 +210,29 @@ def commit_frames(
     anything is written or deleted, and may refuse it by raising.
 
     Where the frame list is the one committed (a rerun), this costs the listings and no read of a frame
-    shard; the shards to commit are written from a thread pool (on object storage each is a few round trips)."""
-    markers = markers or Markers.listed(store)
+    shard; the shards to commit are written from a thread pool (on object storage each is a few round trips).
+
+    A shard whose files no longer match its marker is rebuilt from the listing; when that gives the very bytes
+    its marker records, it is written again and the shards computed from it stay (`FrameCommit.repaired`)."""
+    # One header reader for the whole call; it reads only for shards being committed or checked, so a rerun
+    # reads none.
+    with SizeReader(image_root(run.dataset, run.root), run.allow_outside_root) as sizes:
+        return _commit_frames(
+            store, run, frames, fingerprint, epoch, markers or Markers.listed(store), apply, check, sizes
+        )
+
+
+def _commit_frames(
+    store: RunStore,
+    run: RunConfig,
+    frames: pa.Table,
+    fingerprint: str,
+    epoch: int | None,
+    markers: Markers,
+    apply: bool,
+    check: Callable[[FrameCommit], None] | None,
+    sizes: SizeReader,
+) -> FrameCommit:
     ids = frames.column("image_id").to_pylist()
     existing: dict[int, list[str]] | None = None
     scenes: dict[int, list[str | None]] = {}
@@ -201,14 +243,21 @@ def commit_frames(
     while shards and not shards[-1]:
         shards.pop()
     result = FrameCommit(shards=[s for s, positions in enumerate(shards) if positions], images=len(ids))
-    todo = []
+    todo = []  # (shard id, positions, ids hash, whether the stage shards computed from it go)
     for shard_id, positions in enumerate(shards):
         if not positions:  # a hole no new frame filled: nothing may linger there, and nothing is committed
             continue
         ids_hash = _ids_hash(ids, positions)
         marker = markers.current("frames", shard_id, fingerprint)
         same = marker is not None and marker.stats.get("ids_hash") == ids_hash
-        if same and not markers.files_problem(marker):
+        problem = markers.files_problem(marker) if same else None
+        if same and not problem:
+            continue
+        downstream = _downstream(markers, shard_id)
+        if same and downstream and _rebuilds(frames, positions, sizes, marker):
+            result.repaired.append((problem, downstream))
+            if apply:
+                todo.append((shard_id, positions, ids_hash, False))
             continue
         if _marked(markers, "frames", shard_id) or _downstream(markers, shard_id):
             result.dropped += _downstream(markers, shard_id)
@@ -227,7 +276,7 @@ def commit_frames(
                 for table in ["frames", *TABLES]:
                     markers.forget(table, shard_id)
                 continue
-        todo.append((shard_id, positions, ids_hash))
+        todo.append((shard_id, positions, ids_hash, True))
     # Shards past the end (the frame list shrank) and holes must not linger in any table.
     holes = [shard_id for shard_id, positions in enumerate(shards) if not positions]
     beyond = {s for table in ["frames", *TABLES] for s in markers.shards(table) if s >= len(shards)}
@@ -245,7 +294,7 @@ def commit_frames(
         check(result)
     if not apply and (result.kept or result.unlisted):
         # A plan commits new frame shards only where a run replaces nothing: never a new layout beside the old.
-        result.uncommitted = [shard_id for shard_id, _, _ in todo]
+        result.uncommitted = [shard_id for shard_id, _, _, _ in todo]
         todo = []
     # One contiguous table: `take` on a chunked table concatenates its chunks first, which for 40k shards
     # of a 1.3M-frame listing would copy the whole listing 40k times.
@@ -253,31 +302,29 @@ def commit_frames(
     # The driver commits its frame shards under its lock (flock or S3 lease): the epoch is checked once
     # before and once after them rather than twice per shard (two GETs each on object storage).
     check_epoch(store, epoch)
-    # One header reader for the whole plan; it reads only for shards being committed, so a rerun reads none.
-    with SizeReader(image_root(run.dataset, run.root), run.allow_outside_root) as sizes:
 
-        def commit(job: tuple[int, list[int], str]) -> None:
-            shard_id, positions, ids_hash = job
+    def commit(job: tuple[int, list[int], str, bool]) -> None:
+        shard_id, positions, ids_hash, drop = job
+        if drop:
             for table in TABLES:
                 drop_table_shard(store, table, shard_id, markers)
-            rows = frames.take(positions).to_pylist()  # only a shard being committed becomes dicts
-            sizes.fill(rows)
-            marker = commit_shard(
-                store,
-                "frames",
-                shard_id,
-                fingerprint,
-                {data_file("frames", shard_id): to_table(FrameRow, rows)},
-                {"rows": len(rows), "ids_hash": ids_hash},
-                epoch=epoch,
-                fence=False,
-                replaces=markers.listing is None or markers.listing.file(marker_file("frames", shard_id)) is not None,
-            )
-            markers.forget("frames", shard_id)
-            markers.committed(marker)  # the plan that follows need not read it back
+        table = _frame_table(frames, positions, sizes)
+        marker = commit_shard(
+            store,
+            "frames",
+            shard_id,
+            fingerprint,
+            {data_file("frames", shard_id): table},
+            {"rows": table.num_rows, "ids_hash": ids_hash},
+            epoch=epoch,
+            fence=False,
+            replaces=markers.listing is None or markers.listing.file(marker_file("frames", shard_id)) is not None,
+        )
+        markers.forget("frames", shard_id)
+        markers.committed(marker)  # the plan that follows need not read it back
 
-        with ThreadPoolExecutor(max_workers=8) as pool:
-            list(pool.map(commit, todo))
+    with ThreadPoolExecutor(max_workers=8) as pool:
+        list(pool.map(commit, todo))
     check_epoch(store, epoch)
     if todo and markers.listing is not None:  # listed again when next asked: new markers and files
         for folder in (f"{COMMITS}/frames", "frames"):

@@ -24,7 +24,7 @@ from oval.config import RunConfig, overlay_config
 from oval.datasets import DatasetError
 from oval.datasets.listing import exclusion_test, frame_table
 from oval.paths import display_path
-from oval.pipeline.changes import frames_lines, lost_images, superseded_lines
+from oval.pipeline.changes import frames_lines, lost_images, repaired_line, superseded_lines
 from oval.pipeline.fingerprint import fingerprint_inputs, fingerprint_parts, fingerprints_of
 from oval.pipeline.frames import TABLES, FrameCommit, commit_frames, drop_table_shard, same_listing
 from oval.pipeline.progress import MarkerProgress
@@ -376,10 +376,14 @@ def label(
                 summary.stops = (lost_images(frames, excluded) if guard else None) or ""
                 for problem in work.corrupt:  # its marker is kept: a plan removes nothing
                     console.print(f"[yellow]a run recomputes {problem}[/yellow]", soft_wrap=True, highlight=False)
+                summary.repaired = [repaired_line(problem, kept, plan=True) for problem, kept in frames.repaired]
                 _save_index(markers)
                 return summary
             for problem in work.corrupt:
                 console.print(f"[yellow]recomputing {problem}[/yellow]", soft_wrap=True, highlight=False)
+            repaired = [repaired_line(problem, kept, plan=False) for problem, kept in frames.repaired]
+            for line in repaired:
+                console.print(f"[yellow]{line}[/yellow]", soft_wrap=True, highlight=False)
             for line, done in changes:
                 console.print(f"[yellow]{line}: {done}[/yellow]", soft_wrap=True, highlight=False)
             if work.stages_to_run:
@@ -426,6 +430,7 @@ def label(
                 markers,
             )
             summary.superseded = [line for line, _ in changes]
+            summary.repaired = repaired
             _save_index(markers)
             summary.faults = sorted({p.split(": ", 1)[1] for p in problems if p.startswith("fault: ")})
             _record_faults(store, summary.faults, fingerprints, epoch)

@@ -46,6 +46,9 @@ class RunSummary:
     fenced: int = 0  # commits refused because a newer driver took the run over
     planned: dict[str, dict[str, int]] | None = None  # `--plan`: stage -> why -> shards it would compute
     superseded: list[str] = field(default_factory=list)  # per table: shards made under another fingerprint, and why
+    # Frame shards whose files no longer matched their markers, written again from the listing to the same
+    # bytes: nothing computed from them was deleted ("file: problem: what was done" each).
+    repaired: list[str] = field(default_factory=list)
     stops: str = ""  # plan only: why a run would stop before it deletes anything (images no longer listed)
 
     @property

@@ -12,7 +12,7 @@ from rich.console import Console
 from oval.config import RunConfig
 from oval.datasets.listing import frame_table
 from oval.pipeline.fingerprint import fingerprint_parts, fingerprints_of, stage_fingerprints
-from oval.pipeline.frames import commit_frames
+from oval.pipeline.frames import TABLES, commit_frames
 from oval.pipeline.run import label, write_run_file
 from oval.pipeline.summary import RunSummary
 from oval.rundir import RunConflict, RunStore, data_file, marker_file
@@ -199,3 +199,57 @@ def test_an_exclusion_list_that_grew_under_the_same_config_is_no_reason_to_stop(
         "frames: 2 shards replaced (10 images no longer listed, 10 of them now excluded, and 8 new), with the 12 "
         "shards computed from them"
     ]
+
+
+def test_a_damaged_frame_shard_the_listing_rebuilds_byte_for_byte_is_written_again_and_keeps_its_work(
+    demo_root, tmp_path
+):
+    """Before, a frame shard whose file was truncated or lost (a bad copy, a disk error) was replaced, and the
+    six shards computed from it deleted and computed again, though the listing gives the same frames. Now
+    the plan says so and deletes nothing; the run writes the file again and keeps the six."""
+    run = _done(tmp_path / "run", demo_root)
+    before = _files(tmp_path / "run")
+    shard = tmp_path / "run" / data_file("frames", 1)
+    shard.write_bytes(before[data_file("frames", 1)][:100])  # truncated
+    damaged = _files(tmp_path / "run")
+    problem = f"{data_file('frames', 1)} has 100 bytes, its marker says {len(before[data_file('frames', 1)])} "
+    problem += "(truncated or rewritten)"
+    summary = label(run, Console(file=io.StringIO()), plan_only=True)
+    kept = "byte for byte what its marker records, so the 6 shards computed from it stay"
+    assert summary.repaired == [f"{problem}: a run writes it again from the listing, {kept}"]
+    assert summary.superseded == [] and all(reasons == {} for reasons in summary.planned.values())
+    assert _files(tmp_path / "run") == damaged  # a plan writes nothing
+
+    summary = label(run, Console(file=io.StringIO()))
+    assert summary.repaired == [f"{problem}: written again from the listing, {kept}"]  # printed and in --json
+    assert summary.complete and summary.shards_run == 0 and summary.superseded == []
+    after = _files(tmp_path / "run")
+    assert after[data_file("frames", 1)] == before[data_file("frames", 1)]
+    # Every file of the six stage tables (data, errors, markers) is as it was: not one was computed again.
+    stage_files = [k for k in before if {*k.split("/")[:2]} & {*TABLES, "errors"}]
+    assert len(stage_files) == 6 * 2 * 3
+    assert {k: after[k] for k in stage_files} == {k: before[k] for k in stage_files}
+
+
+def test_a_damaged_frame_shard_whose_images_changed_size_is_replaced_with_what_was_computed_from_it(
+    demo_root, tmp_path
+):
+    """The listing's frame rows carry each image's size: when the rebuilt shard is not the bytes the stage
+    shards were computed from, it is replaced as before, and they go."""
+    import shutil
+
+    import cv2
+
+    root = tmp_path / "demo"
+    shutil.copytree(demo_root, root)
+    _done(tmp_path / "run", str(root))
+    frame = pq.read_table(tmp_path / "run" / data_file("frames", 1)).to_pylist()[0]
+    image = root / frame["image_path"]
+    cv2.imwrite(str(image), cv2.resize(cv2.imread(str(image)), (frame["width"] // 2, frame["height"] // 2)))
+    (tmp_path / "run" / data_file("frames", 1)).unlink()
+    summary = _plan(tmp_path / "run", str(root))
+    assert summary.repaired == []
+    line = (
+        "frames: 1 shard replaced (1 whose files no longer match their markers), with the 6 shards computed from them"
+    )
+    assert summary.superseded == [line]
