@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import os
 from collections import Counter
-from typing import Annotated
+from collections.abc import Callable
+from typing import Annotated, TypeVar
 
 import typer
 from rich.console import Console
@@ -22,8 +23,17 @@ from oval.reports.agreement import (
     write_report,
 )
 from oval.reports.metrics import METRICS
-from oval.reports.runs import PartialRun, ReportError, one_snapshot, require_complete
+from oval.reports.runs import (
+    PartialRun,
+    ReportError,
+    checks_beside,
+    confirmed,
+    forget,
+    one_snapshot,
+    require_complete,
+)
 
+T = TypeVar("T")
 golden_app = typer.Typer(help="Golden sets: human verdicts to measure the judge against.", no_args_is_help=True)
 report_app = typer.Typer(help="Reports over runs and golden sets, computed with DuckDB.", no_args_is_help=True)
 
@@ -64,6 +74,24 @@ def check_complete(runs: list[str], allow_partial: bool) -> str | None:
     banner = f"PARTIAL: covers only the complete shards; {'; '.join(x for x in lines if not x.startswith(' '))}"
     typer.echo(banner, err=True)
     return banner
+
+
+def checked(make: Callable[[], T]) -> T:
+    """`make()` (a report's completeness check and its computation) with each compacted run's state check on a
+    thread beside it (`runs.checks_beside`), so that the stat of every marker and shard file and the report's
+    query take the time of the longer one instead of both. What `make()` gave or raised stands only when
+    every check confirms its run is as it was compacted; otherwise `make()` runs again over what changed."""
+    with checks_beside():
+        try:
+            made = make()
+        except BaseException:
+            if confirmed():
+                raise
+        else:
+            if confirmed():
+                return made
+    forget()
+    return make()
 
 
 def with_banner(markdown: str, banner: str | None) -> str:
@@ -157,9 +185,8 @@ def report_golden(
     allow_partial: Annotated[bool, ALLOW_PARTIAL] = False,
 ) -> None:
     """Agreement, kappa, MCC, balanced accuracy, recalls and precision of the judge against human labels."""
-    banner = check_complete(runs, allow_partial)
     try:
-        report = golden_report(runs, golden)
+        banner, report = checked(lambda: (check_complete(runs, allow_partial), golden_report(runs, golden)))
     except (ReportError, ValueError) as exc:
         fail(exc)
     print_metrics(report, Console(width=200))
@@ -270,9 +297,8 @@ def report_stats(
     rejection reasons."""
     from oval.reports.stats import COLUMNS, stats_markdown, stats_report
 
-    banner = check_complete(runs, allow_partial)
     try:
-        report = stats_report(runs, dataset)
+        banner, report = checked(lambda: (check_complete(runs, allow_partial), stats_report(runs, dataset)))
     except (ReportError, ValueError) as exc:
         fail(exc)
     table = Table(title="Objects per dataset and proposer")

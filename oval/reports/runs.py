@@ -15,6 +15,7 @@ import contextlib
 import glob
 import os
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import pyarrow.parquet as pq
@@ -34,6 +35,11 @@ class PartialRun(ReportError):
 
 _CACHES: dict[str, VerifyCache] = {}  # one verification cache per run in this process
 _SNAPSHOT: dict[str, RunDir] | None = None  # set inside `one_snapshot()`
+_BESIDE: tuple[ThreadPoolExecutor, list[RunDir]] | None = None  # set inside `checks_beside()`
+
+
+class StaleCompaction(Exception):
+    """A run changed since its compaction, found by the state check that ran beside a report (`checks_beside`)."""
 
 
 @contextlib.contextmanager
@@ -48,6 +54,35 @@ def one_snapshot() -> Iterator[None]:
         _SNAPSHOT = outer
 
 
+@contextlib.contextmanager
+def checks_beside() -> Iterator[None]:
+    """Inside, a compacted run's state check (`RunDir.compaction`: a stat of every marker and report shard file,
+    seconds at paper scale) runs on a thread while the report reads the compacted tables; `confirmed()` waits
+    for the checks and says whether what was read stands. Leaving waits for them too."""
+    global _BESIDE
+    outer = _BESIDE
+    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="oval-run-state") as pool:
+        _BESIDE = (pool, [])
+        try:
+            yield
+        finally:
+            _BESIDE = outer
+
+
+def confirmed() -> bool:
+    """Whether every run opened inside `checks_beside()` is still in the state it was compacted in (waits for the
+    checks); False means a report made meanwhile must be made again (`forget()` first)."""
+    return _BESIDE is None or all(rd.compaction_confirmed() for rd in _BESIDE[1])
+
+
+def forget() -> None:
+    """Open every run anew: the snapshot's runs, with what they found, are dropped (verification caches stay)."""
+    if _SNAPSHOT is not None:
+        _SNAPSHOT.clear()
+    if _BESIDE is not None:
+        _BESIDE[1].clear()
+
+
 def open_run(run_dir: str) -> RunDir:
     if "://" not in run_dir and not os.path.isdir(run_dir):
         raise ReportError(f"{run_dir}: no such run directory")
@@ -58,6 +93,9 @@ def open_run(run_dir: str) -> RunDir:
         rd = RunDir.open(run_dir)
     except RunConflict as exc:
         raise ReportError(str(exc)) from exc
+    if _BESIDE is not None:
+        rd.state_checks = _BESIDE[0]
+        _BESIDE[1].append(rd)
     if _SNAPSHOT is not None:
         _SNAPSHOT[key] = rd
     return rd
@@ -156,6 +194,8 @@ def incomplete(run_dirs: list[str], verify: tuple[str, ...] = ("frames", "annota
         if short:
             lines.append(f"{run_dir}: " + "; ".join(c.describe() for c in short))
             lines += [f"  corrupt {line}" for c in short for line in c.corrupt[:5]]
+    if lines and not confirmed():  # a run taken as complete beside these changed: say it all, from a new look
+        raise StaleCompaction(", ".join(run_dirs))
     return lines
 
 
@@ -174,8 +214,12 @@ def anchor_method(run_dir: str) -> str | None:
 __all__ = [
     "PartialRun",
     "ReportError",
+    "StaleCompaction",
     "anchor_method",
+    "checks_beside",
+    "confirmed",
     "failed_images",
+    "forget",
     "incomplete",
     "one_snapshot",
     "open_run",

@@ -87,6 +87,8 @@ _LEGACY = re.compile(r"_shard-(\d{5,})\.(done|failed)\.json$")
 
 def legacy_marker(name: str) -> tuple[int, str] | None:
     """(shard id, 'done' or 'failed') of an old-layout marker's base name."""
+    if not name.startswith("_"):  # every name of a run's folders is asked: 284k at paper scale, few match
+        return None
     match = _LEGACY.fullmatch(name)
     return (int(match[1]), match[2]) if match else None
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import threading
+from concurrent.futures import Executor, Future
 from dataclasses import dataclass, field
 
 from pydantic import ValidationError
@@ -22,7 +23,7 @@ from oval.rundir.commit import (
     read_marker,
     validate_marker,
 )
-from oval.rundir.compact import Compaction, current_compaction
+from oval.rundir.compact import Compaction, current_compaction, read_compaction, run_state
 from oval.rundir.fence import RunConflict
 from oval.rundir.index import Entries, read_index, write_index
 from oval.rundir.layout import COMMITS, RUN_FILE, failure_file, marker_file, marker_shard, shard_name
@@ -247,6 +248,10 @@ class RunDir:
         self.markers = Markers.listed(store)
         self._coverage: dict[tuple[str, bool], TableCoverage] = {}
         self._compaction: list[Compaction | None] = []  # [] until asked; then [the verified record or None]
+        # Where `compaction` runs the state check when a report reads beside it (`reports.runs.checks_beside`):
+        # the check's future and the state the record was made in, until `compaction_confirmed` asks.
+        self.state_checks: Executor | None = None
+        self._state_check: tuple[str, Future[str]] | None = None
 
     @classmethod
     def open(cls, uri: str) -> RunDir:
@@ -313,15 +318,32 @@ class RunDir:
 
     def compaction(self, cache: VerifyCache) -> Compaction | None:
         """The run's compacted report tables (`compact.py`) when the run is still in the state they were made
-        from and every compacted file verifies; None when the shards must be read."""
+        from and every compacted file verifies; None when the shards must be read.
+
+        With `state_checks`, whether the run is still in that state is checked on it while the caller goes
+        on with the record, and `compaction_confirmed` says (at paper scale the check is a stat of each of
+        ~365k marker and shard files, seconds that a report's query can run beside)."""
         if not self._compaction:
             record = None
             if self.run_file is not None and self.markers.listing is not None:
-                record = current_compaction(self.store, self.tables, self.markers.listing)
+                if self.state_checks is None:
+                    record = current_compaction(self.store, self.tables, self.markers.listing)
+                elif (record := read_compaction(self.store)) is not None:
+                    check = self.state_checks.submit(run_state, self.store, self.tables, self.markers.listing)
+                    self._state_check = (record.state, check)
                 if record is not None and cache.check_files(record.files, self.markers.listing):
                     record = None  # a corrupt compacted file: the shards still hold the verified rows
+                    self._state_check = None  # and the state no longer matters
             self._compaction.append(record)
         return self._compaction[0]
+
+    def compaction_confirmed(self) -> bool:
+        """False when the state check `compaction` left running found the run changed since its compaction (what
+        was read from the record must then be read again); True when there was none to wait for."""
+        if self._state_check is None:
+            return True
+        recorded, check = self._state_check
+        return check.result() == recorded
 
     def files(
         self, table: str, cache: VerifyCache, folder: str | None = None, with_table: str | None = None

@@ -10,12 +10,13 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from oval.cli.reports import checked
 from oval.pipeline.fingerprint import stage_fingerprints
 from oval.pipeline.run import write_run_file
 from oval.reports import runs
 from oval.reports.runs import incomplete, one_snapshot, table_files
 from oval.reports.stats import stats_report
-from oval.rundir import RunDir, RunStore, data_file, failure_file, record_failure
+from oval.rundir import RunDir, RunStore, data_file, failure_file, marker_file, record_failure
 from oval.rundir.compact import compact, read_compaction
 from oval.rundir.layout import COMPACTED_FILE, compacted_file
 
@@ -249,3 +250,54 @@ def test_a_finished_run_whose_compaction_predates_a_key_is_compacted_again(key, 
     assert record.error_rows == errors and set(errors) == set(rd.tables) and errors["proposals"] == 0
     again = CliRunner().invoke(app, args)
     assert again.exit_code == 0 and "compacted" not in again.output  # current now: not made a third time
+
+
+def _beside(run_dirs: list[Path], ask) -> tuple[object, list[object]]:
+    """`ask()` made as `oval report` makes a report (`cli.reports.checked`): what it gave, and each attempt's."""
+    attempts = []
+
+    def make():
+        attempts.append(ask())
+        return attempts[-1]
+
+    runs._CACHES.clear()
+    with one_snapshot():
+        return checked(make), attempts
+
+
+def test_a_report_is_read_from_the_compaction_while_its_state_check_runs_beside_it(run_dir):
+    def files():
+        return [os.path.relpath(f, run_dir) for f in table_files(str(run_dir), "annotations")]
+
+    compacted = read_compaction(RunStore.open(str(run_dir))).tables["annotations"]
+    assert _beside([run_dir], files) == (compacted, [compacted])  # the check confirmed it: one attempt
+
+    # Changed since the compaction: the first attempt read the compacted files before the check said so, and
+    # what it gave was dropped; the second read the shards, as a report made without the check beside does.
+    record_failure(RunStore.open(str(run_dir)), "pools", 3, "f" * 16, "boom")
+    shards = [data_file("annotations", s) for s in range(6)]
+    assert _beside([run_dir], files) == (shards, [compacted, shards])
+
+
+def test_a_run_found_changed_beside_the_completeness_check_is_named_as_incomplete(run_dir, tmp_path):
+    """The completeness check itself is made again: a stale compaction taken as complete on the first attempt
+    must not hide the shards its run has lost since; and a line about another run waits for the checks."""
+    import shutil
+
+    partial = tmp_path / "partial"
+    shutil.copytree(run_dir, partial)
+    (partial / COMPACTED_FILE).unlink()
+    os.remove(partial / marker_file("annotations", 5))
+    flip = {"accept": "reject", "reject": "accept"}
+    recommit(run_dir, "judgments", 2, lambda rows: [{**rows[0], "verdict": flip[rows[0]["verdict"]]}, *rows[1:]])
+
+    stale = "5/6 (1 stale (inputs changed))"
+    lines, attempts = _beside([run_dir, partial], lambda: incomplete([str(run_dir), str(partial)]))
+    assert lines == [
+        f"{run_dir}: pools {stale}; annotations {stale}",
+        f"{partial}: annotations 5/6 (1 not committed)",
+    ]
+    assert len(attempts) == 1  # the first attempt raised StaleCompaction (runs.incomplete) before it gave lines
+    runs._CACHES.clear()
+    with one_snapshot(), runs.checks_beside(), pytest.raises(runs.StaleCompaction):
+        incomplete([str(run_dir), str(partial)])
