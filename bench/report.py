@@ -112,7 +112,12 @@ def results_md(results: dict[str, Any]) -> str:
 def summary_line(results: dict[str, Any]) -> str:
     """One sentence for the README: how many targets were met, and which were not."""
     targets = [r for r in results["results"] if not r["goal"].startswith("cost")]
-    missed = [re.split(r" \(| on the |, ", r["target"])[0] for r in targets if not r["met"]]
+    # The name up to its details; a name in backticks (a command) is cut at its closing backtick.
+    missed = [
+        re.split(r"` | \(| on the |, ", r["target"])[0].rstrip("`") + "`" * r["target"].startswith("`")
+        for r in targets
+        if not r["met"]
+    ]
     met = len(targets) - len(missed)
     cores = results["machine"].split(", ")[1]  # "x86_64, 2 cores, Linux ...": the number that matters
     line = f"`make bench` ({results['date']}, {cores}): {met} of {len(targets)} targets met"

@@ -82,17 +82,38 @@ class UnsafePath(ValueError):
     """A relative path from a table or index that is absolute or escapes its root."""
 
 
+class InsideRoot:
+    """`resolve_inside` for many paths under one root: the root and each folder the paths name are resolved
+    once (a golden set's 4,000 images in one folder, a shard's frames in one scene), where a `realpath` of
+    each path costs a `lstat` per component of it. Keep one for a batch of paths, not for hours: a folder
+    replaced by a link meanwhile is not seen."""
+
+    def __init__(self, root: str) -> None:
+        self.root = root
+        self.base = os.path.realpath(root)
+        self._folders: dict[str, str] = {"": self.base}
+
+    def resolve(self, rel: str, what: str = "path") -> str:
+        """`root/rel` as a real path, or UnsafePath if `rel` is absolute, has '..', or a symlink leads outside."""
+        if not rel or os.path.isabs(rel) or rel.startswith(("/", "\\")) or "\\" in rel:
+            raise UnsafePath(f"{what} {rel!r} must be a relative POSIX path inside {self.root}")
+        if ".." in rel.split("/"):
+            raise UnsafePath(f"{what} {rel!r} must not contain '..'")
+        folder, _, name = rel.rpartition("/")
+        real = self._folders.get(folder)
+        if real is None:
+            real = self._folders[folder] = os.path.realpath(os.path.join(self.base, folder))
+        full = os.path.join(real, name)
+        if not name or os.path.islink(full):  # the file itself is a link (or `rel` names a folder): follow it
+            full = os.path.realpath(full)
+        if os.path.commonpath([self.base, full]) != self.base:
+            raise UnsafePath(f"{what} {rel!r} resolves outside {self.root} (through a symlink)")
+        return full
+
+
 def resolve_inside(root: str, rel: str, what: str = "path") -> str:
     """`root/rel` as a real path, or UnsafePath if `rel` is absolute, has '..', or a symlink leads outside."""
-    if not rel or os.path.isabs(rel) or rel.startswith(("/", "\\")) or "\\" in rel:
-        raise UnsafePath(f"{what} {rel!r} must be a relative POSIX path inside {root}")
-    if ".." in rel.split("/"):
-        raise UnsafePath(f"{what} {rel!r} must not contain '..'")
-    base = os.path.realpath(root)
-    full = os.path.realpath(os.path.join(base, rel))
-    if os.path.commonpath([base, full]) != base:
-        raise UnsafePath(f"{what} {rel!r} resolves outside {root} (through a symlink)")
-    return full
+    return InsideRoot(root).resolve(rel, what)
 
 
-__all__ = ["UnsafePath", "display_path", "filesystem_for", "resolve_inside", "s3_client"]
+__all__ = ["InsideRoot", "UnsafePath", "display_path", "filesystem_for", "resolve_inside", "s3_client"]

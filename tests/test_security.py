@@ -119,3 +119,25 @@ def test_ray_binds_locally_without_a_dashboard_and_warns_about_unauthenticated_c
     assert execute.cluster_warning("10.0.0.5:6379", {"RAY_AUTH_MODE": "token"}) is None
     source = inspect.getsource(execute.init_ray)
     assert "include_dashboard=False" in source and '_node_ip_address="127.0.0.1"' in source
+
+
+def test_a_root_resolves_many_paths_as_realpath_does_each_link_included(tmp_path):
+    """`InsideRoot` resolves each folder once; each path still gets what `realpath` gives it, and a link out of
+    the root, as the file itself or as a folder on the way, is refused."""
+    from oval.paths import InsideRoot, UnsafePath
+
+    root, outside = tmp_path / "data", tmp_path / "secret"
+    (root / "scene0").mkdir(parents=True)
+    outside.mkdir()
+    (root / "scene0" / "a.png").write_bytes(b"a")
+    (outside / "b.png").write_bytes(b"b")
+    os.symlink(root / "scene0" / "a.png", root / "scene0" / "same.png")  # a link inside: allowed
+    os.symlink(outside / "b.png", root / "scene0" / "out.png")  # the file is a link out
+    os.symlink(outside, root / "elsewhere")  # a folder on the way is a link out
+    os.symlink(root / "scene0", root / "alias")  # a folder link that stays inside
+    inside = InsideRoot(str(root))
+    for rel in ("scene0/a.png", "scene0/same.png", "alias/a.png", "scene0/missing.png", "top.png"):
+        assert inside.resolve(rel) == os.path.realpath(root / rel)
+    for rel in ("scene0/out.png", "elsewhere/b.png", "../secret/b.png", "/etc/passwd", "scene0\\a.png"):
+        with pytest.raises(UnsafePath):
+            inside.resolve(rel)

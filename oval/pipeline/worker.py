@@ -25,7 +25,7 @@ from oval.adapters.base import ReportsRuntime
 from oval.config import RunConfig
 from oval.datasets import image_root
 from oval.imaging import ImageDecodeError, read_image
-from oval.paths import UnsafePath, resolve_inside
+from oval.paths import InsideRoot, UnsafePath
 from oval.pipeline.state import MAX_LINEAGE, ShardState, shard_state
 from oval.rundir import (
     Fenced,
@@ -171,6 +171,7 @@ class ShardWorker:
         added to it. Decoded frames are read-only arrays, so no stage can change another's pixels."""
         images: Images = {}
         decoded = 0
+        inside = InsideRoot(self.image_root) if self.check_paths else None
         for frame in frames:
             if wanted is not None and frame["image_id"] not in wanted:
                 continue
@@ -179,9 +180,9 @@ class ShardWorker:
                 continue
             decoded += 1
             try:
-                if self.check_paths:  # a symlink in the dataset must not lead the run to files outside it
+                if inside is not None:  # a symlink in the dataset must not lead the run to files outside it
                     try:
-                        resolve_inside(self.image_root, frame["image_path"], "image_path")
+                        inside.resolve(frame["image_path"], "image_path")
                     except UnsafePath as exc:
                         raise ImageDecodeError("unsafe_path", f"{frame['image_path']}: {exc}") from exc
                 images[frame["image_id"]] = read_image(

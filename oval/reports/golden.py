@@ -20,7 +20,7 @@ from pydantic import ValidationError
 
 from oval.ids import stable_hash
 from oval.imaging import ImageDecodeError, read_image
-from oval.paths import UnsafePath, resolve_inside
+from oval.paths import InsideRoot, UnsafePath
 from oval.reports.db import report_connection
 from oval.reports.runs import ReportError, anchor_method, run_meta, table_files
 from oval.schemas import GoldenRow
@@ -44,7 +44,8 @@ def pixel_of(coord: int, size: int) -> int:
 def _read_rows(folder: str) -> tuple[str, list[dict[str, Any]]]:
     parquet, text = os.path.join(folder, GOLDEN_PARQUET), os.path.join(folder, GOLDEN_CSV)
     if os.path.exists(parquet):
-        return parquet, pq.read_table(parquet).to_pylist()
+        with pq.ParquetFile(parquet) as f:  # not read_table: its dataset reader imports pandas (0.5 s)
+            return parquet, f.read().to_pylist()
     if os.path.exists(text):
         with open(text, newline="", encoding="utf-8") as f:
             rows = [{k: (None if v == "" and k in _OPTIONAL else v) for k, v in r.items()} for r in csv.DictReader(f)]
@@ -58,12 +59,13 @@ def load_golden(folder: str) -> list[GoldenRow]:
     rows: list[GoldenRow] = []
     problems: list[str] = []
     seen: set[tuple[str, str | None]] = set()
+    inside = InsideRoot(folder)
     for line, values in enumerate(raw, start=2 if path.endswith(".csv") else 1):  # CSV line 1 is the header
         where = f"row {line}" + (f" ({values.get('object_id')})" if values.get("object_id") else "")
         unknown = [k for k in values if k not in GoldenRow.model_fields and k is not None]
         try:
             row = GoldenRow.model_validate({k: v for k, v in values.items() if k in GoldenRow.model_fields})
-            resolve_inside(folder, row.image_path, "image_path")
+            inside.resolve(row.image_path, "image_path")
         except ValidationError as exc:
             problems += [f"{where}: {'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors()]
             continue

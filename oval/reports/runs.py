@@ -57,8 +57,8 @@ def one_snapshot() -> Iterator[None]:
 @contextlib.contextmanager
 def checks_beside() -> Iterator[None]:
     """Inside, a compacted run's state check (`RunDir.compaction`: a stat of every marker and report shard file,
-    seconds at paper scale) runs on a thread while the report reads the compacted tables; `confirmed()` waits
-    for the checks and says whether what was read stands. Leaving waits for them too."""
+    seconds at paper scale) and each run's old-layout check run on threads while the report reads the compacted
+    tables; `confirmed()` waits for the checks and says whether what was read stands. Leaving waits too."""
     global _BESIDE
     outer = _BESIDE
     with ThreadPoolExecutor(max_workers=2, thread_name_prefix="oval-run-state") as pool:
@@ -90,11 +90,10 @@ def open_run(run_dir: str) -> RunDir:
     if _SNAPSHOT is not None and key in _SNAPSHOT:
         return _SNAPSHOT[key]
     try:
-        rd = RunDir.open(run_dir)
+        rd = RunDir.open(run_dir, _BESIDE[0] if _BESIDE is not None else None)
     except RunConflict as exc:
         raise ReportError(str(exc)) from exc
     if _BESIDE is not None:
-        rd.state_checks = _BESIDE[0]
         _BESIDE[1].append(rd)
     if _SNAPSHOT is not None:
         _SNAPSHOT[key] = rd

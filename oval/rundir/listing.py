@@ -14,10 +14,13 @@ from __future__ import annotations
 import os
 import stat
 import threading
+from collections.abc import Iterator
 from typing import NamedTuple
 
 from oval.paths import s3_client
 from oval.rundir.store import RunStore
+
+REGULAR_MASK, REGULAR = stat.S_IFMT(0o177777), stat.S_IFREG
 
 
 class Listed(NamedTuple):  # a tuple: a paper-scale run's folders hold ~365k of them
@@ -52,12 +55,12 @@ class Listing:
 
     def lines(self, rel: str) -> str:
         """`"\n{rel}/{name} {size} {stamp}"` for every file in `rel`, by name: the folder's state as one string.
-        A local folder not yet in the snapshot is read with one listing (`_scan`), without a snapshot entry per file
+        A local folder not yet in the snapshot is read with one listing (`_files`), without a snapshot entry per file
         (what the run state of a compacted run needs, ~160k files at paper scale, and nothing else)."""
         with self._lock:
             cached = self._folders.get(rel)
-        if cached is None and self.store.is_local:
-            return "".join([f"\n{rel}/{name} {st.st_size} {st.st_mtime_ns}" for name, st in self._scan(rel)])
+        if cached is None and self.store.is_local:  # one pass: at paper scale ~365k files, 1 µs each counts
+            return "".join([f"\n{rel}/{name} {st.st_size} {st.st_mtime_ns}" for name, st in self._files(rel)])
         return "".join([f"\n{rel}/{name} {size} {stamp}" for name, (size, stamp) in sorted(self.folder(rel).items())])
 
     def listed(self, rel: str) -> bool:
@@ -89,10 +92,10 @@ class Listing:
         return out
 
     def _list_local(self, rel: str) -> dict[str, Listed]:
-        return {name: Listed(st.st_size, str(st.st_mtime_ns)) for name, st in self._scan(rel)}
+        return {name: Listed(st.st_size, str(st.st_mtime_ns)) for name, st in self._files(rel)}
 
-    def _scan(self, rel: str) -> list[tuple[str, os.stat_result]]:
-        """(name, stat) of the files in a local folder, by name; [] when it does not exist. The same names,
+    def _files(self, rel: str) -> Iterator[tuple[str, os.stat_result]]:
+        """(name, stat) of the files in a local folder, by name; none when it does not exist. The same names,
         sizes and mtimes as pyarrow's listing: the names from one `listdir`, each file's stat relative to the
         folder's descriptor (no path lookup per file), half the time of `scandir`'s stats at 40k shards, where
         listing a run's folders was most of a report's cost."""
@@ -101,17 +104,16 @@ class Listing:
             names = sorted(os.listdir(path))
             folder = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
         except (FileNotFoundError, NotADirectoryError):
-            return []
+            return
         try:
-            files = []
+            lookup = os.stat
             for name in names:
                 try:
-                    st = os.stat(name, dir_fd=folder)  # follows a link, as a listing's file sizes do
+                    st = lookup(name, dir_fd=folder)  # follows a link, as a listing's file sizes do
                 except FileNotFoundError:  # removed since the listing, or a link to nothing: not a file now
                     continue
-                if stat.S_ISREG(st.st_mode):
-                    files.append((name, st))
-            return files
+                if st.st_mode & REGULAR_MASK == REGULAR:  # stat.S_ISREG, without a call per file
+                    yield name, st
         finally:
             os.close(folder)
 

@@ -252,18 +252,25 @@ class RunDir:
         # the check's future and the state the record was made in, until `compaction_confirmed` asks.
         self.state_checks: Executor | None = None
         self._state_check: tuple[str, Future[str]] | None = None
+        self._legacy_check: Future[None] | None = None  # `open` with state_checks: the old-layout check
 
     @classmethod
-    def open(cls, uri: str) -> RunDir:
+    def open(cls, uri: str, state_checks: Executor | None = None) -> RunDir:
+        """The run directory at `uri`; `RunConflict` for one of OVAL's old layout. With `state_checks`, that
+        check (a listing of every table folder's names) runs there, and `compaction_confirmed` waits for it."""
         from oval.rundir.migrate import refuse_legacy
 
         store = RunStore.open(uri, create=False)
         if store.info("").type.name != "Directory":
             raise RunConflict(f"{uri}: no such run directory")
         run_file = read_run_file(store)
-        if run_file is not None:
+        rd = cls(uri, run_file, store)
+        rd.state_checks = state_checks
+        if run_file is not None and state_checks is None:
             refuse_legacy(store)
-        return cls(uri, run_file, store)
+        elif run_file is not None:
+            rd._legacy_check = state_checks.submit(refuse_legacy, store)
+        return rd
 
     @property
     def shard_ids(self) -> list[int]:
@@ -339,7 +346,10 @@ class RunDir:
 
     def compaction_confirmed(self) -> bool:
         """False when the state check `compaction` left running found the run changed since its compaction (what
-        was read from the record must then be read again); True when there was none to wait for."""
+        was read from the record must then be read again), or the old-layout check `open` left running found
+        old markers; True when there was nothing to wait for."""
+        if self._legacy_check is not None and self._legacy_check.exception() is not None:
+            return False  # made again without the checks beside, the old layout is refused as it should be
         if self._state_check is None:
             return True
         recorded, check = self._state_check
