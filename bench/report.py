@@ -109,15 +109,17 @@ def results_md(results: dict[str, Any]) -> str:
     return "\n".join([head, "", *tables(results)]) + "\n"
 
 
+def _short(target: str) -> str:
+    """A target's name without its details; one that starts with a command in backticks is that command."""
+    if target.startswith("`"):
+        return target[: target.index("`", 1) + 1]
+    return re.split(r" \(| on the |, ", target)[0]
+
+
 def summary_line(results: dict[str, Any]) -> str:
     """One sentence for the README: how many targets were met, and which were not."""
     targets = [r for r in results["results"] if not r["goal"].startswith("cost")]
-    # The name up to its details; a name in backticks (a command) is cut at its closing backtick.
-    missed = [
-        re.split(r"` | \(| on the |, ", r["target"])[0].rstrip("`") + "`" * r["target"].startswith("`")
-        for r in targets
-        if not r["met"]
-    ]
+    missed = [_short(r["target"]) for r in targets if not r["met"]]
     met = len(targets) - len(missed)
     cores = results["machine"].split(", ")[1]  # "x86_64, 2 cores, Linux ...": the number that matters
     line = f"`make bench` ({results['date']}, {cores}): {met} of {len(targets)} targets met"

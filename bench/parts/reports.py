@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -30,7 +31,9 @@ def _paper_scale_run(run_dir: Path, shards: int, rows: int, frames: int) -> floa
     proposers. Returns the seconds it took."""
     import pyarrow.compute as pc
 
-    from oval.rundir import RunStore, commit_shard, data_file
+    from oval.rundir import RunStore, commit_shard, data_file, errors_file
+    from oval.schemas import ErrorRow, to_table
+    from oval.stages import STAGES
     from oval.text import reason_key
 
     shutil.rmtree(run_dir, ignore_errors=True)
@@ -40,6 +43,7 @@ def _paper_scale_run(run_dir: Path, shards: int, rows: int, frames: int) -> floa
     words = np.array([f"{a}{b}{c}" for a in onsets for b in rimes for c in ("", "er", "ing", "y", "ish", "ly")])
     vocab = np.array([f"{a} {b}" for a in words[:100] for b in words[100:150]])  # 5,000 labels of 336 words
     datasets = ["scannet", "hm3d", "coco", "nuscenes", "nuimages", "navila", "sunrgbd", "matterport3d"]
+    no_errors = to_table(ErrorRow, [])
     started = time.perf_counter()
 
     def sentence(*parts: Any) -> pa.Array:
@@ -81,20 +85,35 @@ def _paper_scale_run(run_dir: Path, shards: int, rows: int, frames: int) -> floa
             }
         )
         fr = pa.table({"image_id": images, "dataset": [dataset] * frames, "image_path": [f"{i}.jpg" for i in images]})
-        commit_shard(store, "frames", s, "fp-frames", {data_file("frames", s): fr}, {"rows": frames})
-        commit_shard(store, "annotations", s, "fp-ann", {data_file("annotations", s): ann}, {"rows": rows})
+        shas = {
+            "frames": commit_shard(store, "frames", s, "fp-frames", {data_file("frames", s): fr}, {"rows": frames})
+        }
+        # The stage tables between them, as a run leaves them: a marker, a data file and an errors file each,
+        # recording its inputs. Reports never read their rows, but list their marker folders (the run's state)
+        # and every folder of the run (the old-layout check): a run of two tables would be the easier layout.
+        for stage in STAGES:
+            table = stage.output_table
+            rows_of = ann if table == "annotations" else ann.select(["object_id"]) if table != "proposals" else fr
+            files = {data_file(table, s): rows_of, errors_file(stage.name, s): no_errors}
+            inputs = {t: shas[t].data_sha for t in ("frames", *stage.reads)}
+            shas[table] = commit_shard(store, table, s, f"fp-{table}", files, {"rows": rows_of.num_rows}, inputs)
     write_run_record(
-        store, {"dataset": "mixed", "proposer": "sparse"}, {"frames": "fp-frames", "annotations": "fp-ann"}, shards
+        store,
+        {"dataset": "mixed", "proposer": "sparse"},
+        {"frames": "fp-frames", **{stage.output_table: f"fp-{stage.output_table}" for stage in STAGES}},
+        shards,
     )
     return time.perf_counter() - started
 
 
 def run(shards: int = 40_625, rows: int = 263, frames: int = 32) -> PartResults:
     """`report stats` and `report golden` as the CLI runs them (completeness check and verified reads) on
-    the paper's sparse pool: 40,625 shards x 263 objects = 10.7 M objects in 81,250 files, with realistic
-    text (`_paper_scale_run`), and a golden set of 4,000 of its objects. Cold: the first report after the
-    run (every file hashed); warm: the next ones (the verification cache in the run directory)."""
+    the paper's sparse pool: 40,625 shards x 263 objects = 10.7 M objects in 81,250 frames and annotations
+    files, with realistic text, in a run of all seven tables (`_paper_scale_run`: 20 files a shard), and a
+    golden set of 4,000 of its objects. Cold: the first report after the run (every file hashed); warm: the
+    next ones (the verification cache in the run directory)."""
     results = PartResults("reports")
+    from oval.cli.reports import checked
     from oval.reports import runs
     from oval.reports.agreement import golden_report
     from oval.reports.stats import stats_report
@@ -103,12 +122,12 @@ def run(shards: int = 40_625, rows: int = 263, frames: int = 32) -> PartResults:
     from oval.rundir.layout import COMPACTED_FILE, VERIFIED_FILE
 
     run_dir = TMP / "paper-run"
-    # Making the run takes ~17 minutes here: a later `make bench` reuses it when it was made the same way.
+    # Making the run takes ~20 minutes here: a later `make bench` reuses it when it was made the same way.
     from oval.rundir.commit import ZSTD_FROM_BYTES
 
     # The writer's codec rule is part of how a run was made: shards written otherwise read at another speed.
     made_as = json.dumps(
-        {"generator": 2, "shards": shards, "rows": rows, "frames": frames, "zstd_from_bytes": ZSTD_FROM_BYTES}
+        {"generator": 3, "shards": shards, "rows": rows, "frames": frames, "zstd_from_bytes": ZSTD_FROM_BYTES}
     )
     stamp = run_dir / "bench-made-as.json"
     if stamp.exists() and stamp.read_text() == made_as:
@@ -126,13 +145,14 @@ def run(shards: int = 40_625, rows: int = 263, frames: int = 32) -> PartResults:
         FROM read_parquet('{run_dir}/annotations/*.parquet') USING SAMPLE 4000 ROWS (reservoir, 7))
         TO '{golden}/golden.parquet' (FORMAT parquet)""")
     size = sum(p.stat().st_size for t in ("frames", "annotations") for p in (run_dir / t).glob("*.parquet")) / 2**30
+    files = sum(len(names) for _, _, names in os.walk(run_dir))
 
     def timed(report: Callable[[], Any]) -> tuple[float, float]:
         runs._CACHES.clear()  # a new process: only the cache file in the run directory is kept
         started, cpu = time.perf_counter(), time.process_time()
-        with runs.one_snapshot():  # as the CLI runs a report
-            assert not runs.incomplete([str(run_dir)])
-            report()
+        with runs.one_snapshot():  # as the CLI runs a report: the completeness check, then the report, both
+            lines, _ = checked(lambda: (runs.incomplete([str(run_dir)]), report()))  # beside the state check
+            assert not lines
         return time.perf_counter() - started, time.process_time() - cpu
 
     def both() -> dict[str, tuple[float, float]]:
@@ -172,8 +192,9 @@ def run(shards: int = 40_625, rows: int = 263, frames: int = 32) -> PartResults:
         "report golden (4,000 golden objects)": cli("golden", str(run_dir), "--golden", str(golden)),
     }
     detail = (
-        f"{shards:,} shards x {rows} objects ({shards * rows / 1e6:.1f} M objects, {2 * shards:,} shard files, "
-        f"{size:.1f} GiB of Parquet; ~126-character reasons, distinct per rejection), run made in {made:.0f} s"
+        f"{shards:,} shards x {rows} objects ({shards * rows / 1e6:.1f} M objects; frames and annotations in "
+        f"{2 * shards:,} shard files, {size:.1f} GiB of Parquet, in a run of seven tables: {files:,} files in all; "
+        f"~126-character reasons, distinct per rejection), run made in {made:.0f} s"
     )
     for name, (wall, cpu) in compacted.items():
         before_wall, before_cpu = shard_files[name]

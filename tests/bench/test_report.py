@@ -23,11 +23,12 @@ def test_the_readme_line_counts_targets_not_costs_and_names_each_missed_one():
             {**row, "target": "server saturation at 1x (achieved / max)", "goal": ">= 0.9", "met": True},
             {**row, "target": "describe request, 640x480: OpenCV / PIL", "goal": "cost, no target", "met": True},
             {**row, "target": "mixtures: `oval mix` end to end, per CPU-second", "goal": ">= 10000", "met": False},
+            {**row, "target": "`oval report golden (4,000 objects)` on the paper's", "goal": "< 5", "met": False},
         ],
     }
     assert summary_line(results) == (
-        "`make bench` (2026-12-17, 2 cores): 1 of 3 targets met; "
-        "not met: report stats; mixtures: `oval mix` end to end."
+        "`make bench` (2026-12-17, 2 cores): 1 of 4 targets met; "
+        "not met: report stats; mixtures: `oval mix` end to end; `oval report golden (4,000 objects)`."
     )
     block = "a\n<!-- generated: bench/results.json -->\nold\n<!-- /generated -->\nb\n"
     assert readme_text(results, block) == block.replace("old\n", summary_line(results) + "\n")
