@@ -84,7 +84,7 @@ def checked(make: Callable[[], T]) -> T:
     with checks_beside():
         try:
             made = make()
-        except BaseException:
+        except Exception:  # an error found in what a stale compaction gave is not the report's to raise
             if confirmed():
                 raise
         else:

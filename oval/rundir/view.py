@@ -353,6 +353,8 @@ class RunDir:
         if self._state_check is None:
             return True
         recorded, check = self._state_check
+        if check.exception() is not None:
+            return False  # made again with the check in line, whatever failed says so where it always has
         return check.result() == recorded
 
     def files(
