@@ -244,6 +244,15 @@ def _commit_frames(
         shards.pop()
     result = FrameCommit(shards=[s for s, positions in enumerate(shards) if positions], images=len(ids))
     todo = []  # (shard id, positions, ids hash, whether the stage shards computed from it go)
+    combined: list[pa.Table] = []
+
+    def contiguous() -> pa.Table:
+        # One contiguous table, made once: `take` on a chunked table concatenates its chunks first, which for
+        # 40k shards of a 1.3M-frame listing would copy the whole listing 40k times.
+        if not combined:
+            combined.append(frames.combine_chunks())
+        return combined[0]
+
     for shard_id, positions in enumerate(shards):
         if not positions:  # a hole no new frame filled: nothing may linger there, and nothing is committed
             continue
@@ -254,7 +263,7 @@ def _commit_frames(
         if same and not problem:
             continue
         downstream = _downstream(markers, shard_id)
-        if same and downstream and _rebuilds(frames, positions, sizes, marker):
+        if same and downstream and _rebuilds(contiguous(), positions, sizes, marker):
             result.repaired.append((problem, downstream))
             if apply:
                 todo.append((shard_id, positions, ids_hash, False))
@@ -296,9 +305,7 @@ def _commit_frames(
         # A plan commits new frame shards only where a run replaces nothing: never a new layout beside the old.
         result.uncommitted = [shard_id for shard_id, _, _, _ in todo]
         todo = []
-    # One contiguous table: `take` on a chunked table concatenates its chunks first, which for 40k shards
-    # of a 1.3M-frame listing would copy the whole listing 40k times.
-    frames = frames.combine_chunks() if todo else frames
+    frames = contiguous() if todo else frames
     # The driver commits its frame shards under its lock (flock or S3 lease): the epoch is checked once
     # before and once after them rather than twice per shard (two GETs each on object storage).
     check_epoch(store, epoch)
