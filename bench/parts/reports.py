@@ -91,9 +91,10 @@ def _paper_scale_run(run_dir: Path, shards: int, rows: int, frames: int) -> floa
         # The stage tables between them, as a run leaves them: a marker, a data file and an errors file each,
         # recording its inputs. Reports never read their rows, but list their marker folders (the run's state)
         # and every folder of the run (the old-layout check): a run of two tables would be the easier layout.
+        object_ids = ann.select(["object_id"])
         for stage in STAGES:
             table = stage.output_table
-            rows_of = ann if table == "annotations" else ann.select(["object_id"]) if table != "proposals" else fr
+            rows_of = {"annotations": ann, "proposals": fr}.get(table, object_ids)
             files = {data_file(table, s): rows_of, errors_file(stage.name, s): no_errors}
             inputs = {t: shas[t].data_sha for t in ("frames", *stage.reads)}
             shas[table] = commit_shard(store, table, s, f"fp-{table}", files, {"rows": rows_of.num_rows}, inputs)

@@ -161,11 +161,11 @@ def _frame_table(frames: pa.Table, positions: list[int], sizes: SizeReader) -> p
     return to_table(FrameRow, rows)
 
 
-def _rebuilds(frames: pa.Table, positions: list[int], sizes: SizeReader, marker: Marker) -> bool:
-    """Whether the listing gives a damaged frame shard back byte for byte: the stage shards recorded those
-    bytes' sha256 as their input, so they were computed from exactly this frame shard."""
-    data = encode_parquet(_frame_table(frames, positions, sizes))
-    return hashlib.sha256(data).hexdigest() == marker.data_sha
+def _rebuilt(frames: pa.Table, positions: list[int], sizes: SizeReader, marker: Marker) -> pa.Table | None:
+    """A damaged frame shard's table from the listing when it gives the shard back byte for byte (the stage
+    shards recorded those bytes' sha256 as their input, so they were computed from exactly it); else None."""
+    table = _frame_table(frames, positions, sizes)
+    return table if hashlib.sha256(encode_parquet(table)).hexdigest() == marker.data_sha else None
 
 
 def _same_assignment(markers: Markers, ids: list[str], fingerprint: str, shard_size: int) -> list[list[int]] | None:
@@ -243,7 +243,8 @@ def _commit_frames(
     while shards and not shards[-1]:
         shards.pop()
     result = FrameCommit(shards=[s for s, positions in enumerate(shards) if positions], images=len(ids))
-    todo = []  # (shard id, positions, ids hash, whether the stage shards computed from it go)
+    # (shard id, positions, ids hash, the rebuilt table of a repaired shard: None where the stage shards go)
+    todo: list[tuple[int, list[int], str, pa.Table | None]] = []
     combined: list[pa.Table] = []
 
     def contiguous() -> pa.Table:
@@ -263,13 +264,14 @@ def _commit_frames(
         if same and not problem:
             continue
         downstream = _downstream(markers, shard_id)
-        if same and downstream and _rebuilds(contiguous(), positions, sizes, marker):
+        rebuilt = _rebuilt(contiguous(), positions, sizes, marker) if same and downstream else None
+        if rebuilt is not None:
             result.repaired.append((problem, downstream))
             if apply:
-                todo.append((shard_id, positions, ids_hash, False))
+                todo.append((shard_id, positions, ids_hash, rebuilt))
             continue
-        if _marked(markers, "frames", shard_id) or _downstream(markers, shard_id):
-            result.dropped += _downstream(markers, shard_id)
+        if _marked(markers, "frames", shard_id) or downstream:
+            result.dropped += downstream
             if same:
                 result.damaged += 1
             else:
@@ -285,7 +287,7 @@ def _commit_frames(
                 for table in ["frames", *TABLES]:
                     markers.forget(table, shard_id)
                 continue
-        todo.append((shard_id, positions, ids_hash, True))
+        todo.append((shard_id, positions, ids_hash, None))
     # Shards past the end (the frame list shrank) and holes must not linger in any table.
     holes = [shard_id for shard_id, positions in enumerate(shards) if not positions]
     beyond = {s for table in ["frames", *TABLES] for s in markers.shards(table) if s >= len(shards)}
@@ -310,12 +312,12 @@ def _commit_frames(
     # before and once after them rather than twice per shard (two GETs each on object storage).
     check_epoch(store, epoch)
 
-    def commit(job: tuple[int, list[int], str, bool]) -> None:
-        shard_id, positions, ids_hash, drop = job
-        if drop:
-            for table in TABLES:
-                drop_table_shard(store, table, shard_id, markers)
-        table = _frame_table(frames, positions, sizes)
+    def commit(job: tuple[int, list[int], str, pa.Table | None]) -> None:
+        shard_id, positions, ids_hash, table = job
+        if table is None:  # a replaced shard: what was computed from it goes, and the listing gives its rows
+            for name in TABLES:
+                drop_table_shard(store, name, shard_id, markers)
+            table = _frame_table(frames, positions, sizes)
         marker = commit_shard(
             store,
             "frames",

@@ -76,11 +76,10 @@ def confirmed() -> bool:
 
 
 def forget() -> None:
-    """Open every run anew: the snapshot's runs, with what they found, are dropped (verification caches stay)."""
+    """Open every run anew after `checks_beside()`: the snapshot's runs, with what they found, are dropped
+    (verification caches stay)."""
     if _SNAPSHOT is not None:
         _SNAPSHOT.clear()
-    if _BESIDE is not None:
-        _BESIDE[1].clear()
 
 
 def open_run(run_dir: str) -> RunDir:

@@ -266,10 +266,10 @@ class RunDir:
         run_file = read_run_file(store)
         rd = cls(uri, run_file, store)
         rd.state_checks = state_checks
-        if run_file is not None and state_checks is None:
-            refuse_legacy(store)
-        elif run_file is not None:
+        if run_file is not None and state_checks is not None:
             rd._legacy_check = state_checks.submit(refuse_legacy, store)
+        elif run_file is not None:
+            refuse_legacy(store)
         return rd
 
     @property

@@ -252,7 +252,7 @@ def test_a_finished_run_whose_compaction_predates_a_key_is_compacted_again(key, 
     assert again.exit_code == 0 and "compacted" not in again.output  # current now: not made a third time
 
 
-def _beside(run_dirs: list[Path], ask) -> tuple[object, list[object]]:
+def _beside(ask) -> tuple[object, list[object]]:
     """`ask()` made as `oval report` makes a report (`cli.reports.checked`): what it gave, and each attempt's."""
     attempts = []
 
@@ -270,13 +270,13 @@ def test_a_report_is_read_from_the_compaction_while_its_state_check_runs_beside_
         return [os.path.relpath(f, run_dir) for f in table_files(str(run_dir), "annotations")]
 
     compacted = read_compaction(RunStore.open(str(run_dir))).tables["annotations"]
-    assert _beside([run_dir], files) == (compacted, [compacted])  # the check confirmed it: one attempt
+    assert _beside(files) == (compacted, [compacted])  # the check confirmed it: one attempt
 
     # Changed since the compaction: the first attempt read the compacted files before the check said so, and
     # what it gave was dropped; the second read the shards, as a report made without the check beside does.
     record_failure(RunStore.open(str(run_dir)), "pools", 3, "f" * 16, "boom")
     shards = [data_file("annotations", s) for s in range(6)]
-    assert _beside([run_dir], files) == (shards, [compacted, shards])
+    assert _beside(files) == (shards, [compacted, shards])
 
 
 def test_a_run_found_changed_beside_the_completeness_check_is_named_as_incomplete(run_dir, tmp_path):
@@ -292,7 +292,7 @@ def test_a_run_found_changed_beside_the_completeness_check_is_named_as_incomplet
     recommit(run_dir, "judgments", 2, lambda rows: [{**rows[0], "verdict": flip[rows[0]["verdict"]]}, *rows[1:]])
 
     stale = "5/6 (1 stale (inputs changed))"
-    lines, attempts = _beside([run_dir, partial], lambda: incomplete([str(run_dir), str(partial)]))
+    lines, attempts = _beside(lambda: incomplete([str(run_dir), str(partial)]))
     assert lines == [
         f"{run_dir}: pools {stale}; annotations {stale}",
         f"{partial}: annotations 5/6 (1 not committed)",
