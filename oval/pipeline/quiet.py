@@ -12,10 +12,21 @@ says: in `oval label --json` that line came before the JSON, so the output was n
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import sys
 from collections.abc import Iterator
 from typing import TextIO
+
+
+class _LogStream(io.TextIOWrapper):
+    """The log file as `sys.stdout` while Ray runs. Whatever captures `sys.stdout` meanwhile keeps it after it is
+    closed: `ray.init` runs colorama's `init`, whose exit hook asks the stream it found (rich's live-display
+    proxy of this one) whether it is a terminal, and a closed file's `isatty` raises. In a terminal that printed
+    a traceback after every run's summary. A closed log is no terminal."""
+
+    def isatty(self) -> bool:
+        return False if self.closed else super().isatty()
 
 
 @contextlib.contextmanager
@@ -27,7 +38,7 @@ def native_stderr_to(path: str) -> Iterator[TextIO]:
     saved = os.dup(2)
     log_fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
     terminal = os.fdopen(os.dup(saved), "w", buffering=1)
-    log = os.fdopen(os.dup(log_fd), "w", buffering=1)
+    log = _LogStream(open(os.dup(log_fd), "wb"), encoding="utf-8", errors="backslashreplace", line_buffering=True)
     os.dup2(log_fd, 2)
     try:
         with contextlib.redirect_stdout(log):

@@ -63,6 +63,8 @@ def test_progress_is_drawn_live_on_a_terminal_and_advances(tmp_path):
     assert re.search(r"funnel\s+48 images → [\d,]+ objects → [\d,]+ accepted, [\d,]+ rejected · 0 failed", text)
     assert ended - summary_at < 5
     assert "eta" in text
+    # Nothing after the summary: Ray's colorama hook, at exit, once found the closed log behind rich's proxy.
+    assert "Traceback" not in text and "Exception ignored" not in text, text[-3000:]
 
 
 def test_progress_is_plain_lines_when_stderr_is_not_a_terminal(demo_root, tmp_path):
