@@ -14,6 +14,7 @@ from typer.core import TyperGroup
 
 from oval.cli.errors import fail
 from oval.cli.help import described
+from oval.cli.tables import table_console
 from oval.config import MixConfig, RunConfig, load_config_file, validate_config
 from oval.reports.agreement import fmt
 from oval.reports.runs import ReportError
@@ -112,7 +113,7 @@ def mix_stats_command(
         stats = mixture_stats(mixture, manifest)
     except RunConflict as exc:
         fail(exc)
-    print_stats(stats, Console(width=160))
+    print_stats(stats, table_console(160))
 
 
 @mix_app.command("build")
@@ -177,7 +178,7 @@ def mix_command(
             err=True,
         )
         raise typer.Exit(1)
-    print_stats(stats, Console(width=160))
+    print_stats(stats, table_console(160))
     rate = stats["examples"] / manifest["seconds"] if manifest["seconds"] else 0.0
     typer.echo(
         f"{stats['examples']} examples in {manifest['shards']} shards ({manifest['shards_computed']} computed, "
@@ -242,7 +243,7 @@ def score_command(
         table.add_row("edit_remove", metric, fmt(value))
     for problem, n in result["problems"].items():
         table.add_row("answers", problem, str(n))
-    Console(width=120).print(table)
+    table_console(120).print(table)
     folder = out or os.path.join(mixture, "reports")
     os.makedirs(folder, exist_ok=True)
     path = os.path.join(folder, "score.json")

@@ -5,13 +5,15 @@ from __future__ import annotations
 import os
 from collections import Counter
 from collections.abc import Callable
-from typing import Annotated, TypeVar
+from typing import Annotated, Any, TypeVar
 
 import typer
+from rich import box
 from rich.console import Console
 from rich.table import Table
 
 from oval.cli.errors import fail
+from oval.cli.tables import print_blocks, table_console
 from oval.home import default_path, missing_default
 from oval.reports.agreement import (
     INTERVALS_NOTE,
@@ -99,13 +101,8 @@ def with_banner(markdown: str, banner: str | None) -> str:
 
 
 def print_metrics(report: AgreementReport, console: Console, first: str = "slice") -> None:
-    table = Table(title=report.title)
-    table.add_column(first)
-    for m in METRICS:
-        table.add_column(m, justify="right")
-    for name, row in report.rows():
-        table.add_row(name, *(cell(row, m, "\n") for m in METRICS))
-    console.print(table)
+    rows = [[name, *(cell(row, m, "\n") for m in METRICS)] for name, row in report.rows()]
+    print_blocks(console, report.title, [(first, "left")], [(m, "right") for m in METRICS], rows)
     console.print(INTERVALS_NOTE)
 
 
@@ -189,7 +186,7 @@ def report_golden(
         banner, report = checked(lambda: (check_complete(runs, allow_partial), golden_report(runs, golden)))
     except (ReportError, ValueError) as exc:
         fail(exc)
-    print_metrics(report, Console(width=200))
+    print_metrics(report, table_console(200))
     data = {**report.to_dict(), "partial": banner}
     md, js = write_report(
         out or os.path.join(runs[0], "reports"), "golden", with_banner(report.markdown(), banner), data
@@ -262,19 +259,17 @@ def report_judge_ablation(
         typer.echo(banner, err=True)
         for name, errors in result.failed.items():
             typer.echo(f"  {name}: {errors[0]['error_kind']}: {errors[0]['message'][:200]}", err=True)
-    table = Table(title=f"Judge ablation on {golden} ({report['golden_objects']} judged objects, {adapters} judge)")
-    table.add_column("variant")
-    table.add_column("change")
-    for c in ABLATION_COLUMNS:
-        table.add_column(c, justify="right")
-    table.add_column(f"{LEAD_METRIC} vs base", justify="right")
-    table.add_column("significant")
-    for row in report["variants"]:
-        mark = " (incomplete)" if row["variant"] in result.failed else ""
-        cells = (fmt(row[c]) for c in ABLATION_COLUMNS)
-        table.add_row(row["variant"] + mark, row["change"], *cells, *versus_base(row))
-    console = Console(width=220)
-    console.print(table)
+    rows = [
+        [row["variant"] + (" (incomplete)" if row["variant"] in result.failed else ""), row["change"]]
+        + [fmt(row[c]) for c in ABLATION_COLUMNS]
+        + list(versus_base(row))
+        for row in report["variants"]
+    ]
+    columns = [("change", "left"), *((c, "right") for c in ABLATION_COLUMNS)]
+    columns += [(f"{LEAD_METRIC} vs base", "right"), ("significant", "left")]
+    console = table_console(220)
+    title = f"Judge ablation on {golden} ({report['golden_objects']} judged objects, {adapters} judge)"
+    print_blocks(console, title, [("variant", "left")], columns, rows)
     console.print(f"vs base: {report['significance']['test']} ({report['significance']['resamples']} resamples)")
     folder = out or os.path.join(golden, "reports")
     md, js = write_report(folder, "judge-ablation", with_banner(ablation_markdown(report), banner), report)
@@ -282,6 +277,41 @@ def report_judge_ablation(
     typer.echo(f"{len(result.computed)} variant(s) computed, {cached} from cache; wrote {md} and {js}")
     if result.failed:
         raise typer.Exit(1)
+
+
+def print_stats_tables(
+    report: dict[str, Any], columns: tuple[str, ...], console: Console, dataset: str | None = None
+) -> None:
+    """The counts, a column per dataset and proposer and a line per count, then each one's top rejection
+    reasons. As one row per dataset and proposer with the reasons beside them, an 80-column terminal left the
+    ten counts a few characters each, and a paper-scale count came out as `10,70…`."""
+    rows = report["rows"]
+    if not rows:
+        console.print("no frames to count" + (f" in dataset {dataset!r}" if dataset else ""), highlight=False)
+        return
+    console.print("[italic]Objects per dataset and proposer[/italic]")  # a table title wraps to its width
+    table = Table(box=box.SIMPLE_HEAD)
+    table.add_column("")
+    for row in rows:  # a count is folded onto a second line before it is ever cut short
+        table.add_column(f"{row['dataset']}\n{row['proposer']}", justify="right", overflow="fold")
+    for c in columns:
+        if c not in ("dataset", "proposer"):
+            table.add_row(c.replace("_", " "), *(fmt(row[c]) for row in rows))
+    console.print(table)
+    for row in rows:
+        if not row["top_rejection_reasons"]:
+            continue
+        reasons = Table(
+            title=f"top rejection reasons, {row['dataset']} {row['proposer']}",
+            title_justify="left",
+            box=None,
+            show_header=False,
+        )
+        reasons.add_column(justify="right")
+        reasons.add_column(overflow="fold")
+        for r in row["top_rejection_reasons"]:
+            reasons.add_row(str(r["n"]), r["reason"])
+        console.print(reasons)
 
 
 @report_app.command("stats")
@@ -301,14 +331,7 @@ def report_stats(
         banner, report = checked(lambda: (check_complete(runs, allow_partial), stats_report(runs, dataset)))
     except (ReportError, ValueError) as exc:
         fail(exc)
-    table = Table(title="Objects per dataset and proposer")
-    for c in COLUMNS:
-        table.add_column(c, justify="left" if c in ("dataset", "proposer") else "right")
-    table.add_column("top rejection reasons")
-    for row in report["rows"]:
-        reasons = "\n".join(f"{r['n']:>5}  {r['reason']}" for r in row["top_rejection_reasons"])
-        table.add_row(*(fmt(row[c]) for c in COLUMNS), reasons)
-    Console(width=200).print(table)
+    print_stats_tables(report, COLUMNS, table_console(200), dataset)
     report["partial"] = banner
     folder = out or os.path.join(runs[0], "reports")
     md, js = write_report(folder, "stats", with_banner(stats_markdown(report), banner), report)

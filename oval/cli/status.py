@@ -9,6 +9,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from oval.cli.tables import table_console
 from oval.pipeline.status import RunStatus, run_status
 from oval.rundir import RunConflict
 
@@ -55,6 +56,6 @@ def status_command(
     if as_json:
         typer.echo(json.dumps(status.to_dict(), indent=1))
     else:
-        print_status(status, Console(width=160))
+        print_status(status, table_console(160))
     if not status.complete or status.unnamed:
         raise typer.Exit(1)

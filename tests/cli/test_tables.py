@@ -1,0 +1,100 @@
+"""What a person sees of a report's tables: as wide as their terminal, every number whole."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import pty
+import re
+import subprocess
+import sys
+
+from rich.console import Console
+
+from oval.cli.tables import print_blocks
+
+ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
+METRICS = [f"metric_{k}" for k in range(10)]
+
+
+def _printed(width: int) -> str:
+    out = io.StringIO()
+    rows = [
+        [f"slice {s}", *(f"0.{s}{k}{k}\n[0.{s}{k}0, 0.{s}{k}9]" for k in range(9)), "10,700,000"] for s in range(3)
+    ]
+    print_blocks(Console(file=out, width=width), "Judge vs. human golden labels", [("slice", "left")],
+                 [(m, "right") for m in METRICS], rows)  # fmt: skip
+    return out.getvalue()
+
+
+def test_a_table_wider_than_the_console_is_split_into_blocks_that_fit_with_every_number_whole():
+    text = _printed(80)
+    lines = text.splitlines()
+    assert max(len(line) for line in lines) <= 80
+    assert "…" not in text
+    # Each block repeats the key column; the metrics come in their order, each once.
+    headers = [line for line in lines if line.startswith("┃")]
+    assert len(headers) > 1 and all(h.split("┃")[1].strip() == "slice" for h in headers)
+    assert re.findall(r"metric_\d", "".join(headers)) == METRICS
+    for s in range(3):
+        for k in range(9):
+            assert f"0.{s}{k}{k}" in text and f"[0.{s}{k}0, 0.{s}{k}9]" in text
+        assert text.count(f"slice {s}") == len(headers)
+    assert text.count("10,700,000") == 3
+    assert lines[0] == "Judge vs. human golden labels"
+
+
+def test_a_table_that_fits_is_one_table_under_its_title():
+    text = _printed(400)
+    assert len([line for line in text.splitlines() if line.startswith("┃")]) == 1
+    assert text.splitlines()[0].strip() == "Judge vs. human golden labels"
+
+
+def _in_terminal(args: list[str], columns: int) -> str:
+    """`oval ARGS` under a pseudo-terminal `columns` wide: what the person at it reads."""
+    controller, terminal = pty.openpty()
+    env = {**os.environ, "COLUMNS": str(columns), "LINES": "50", "TERM": "xterm-256color"}
+    proc = subprocess.Popen([sys.executable, "-m", "oval.cli.main", *args], stdin=terminal, stdout=terminal,
+                            stderr=terminal, env=env)  # fmt: skip
+    os.close(terminal)
+    chunks = []
+    while True:
+        try:
+            data = os.read(controller, 65536)
+        except OSError:  # the child closed the terminal
+            break
+        if not data:
+            break
+        chunks.append(data)
+    proc.wait(timeout=120)
+    os.close(controller)
+    text = ANSI.sub("", b"".join(chunks).decode("utf-8", "replace")).replace("\r", "")
+    assert proc.returncode == 0, text[-3000:]
+    return text
+
+
+def test_reports_fit_an_80_column_terminal_with_every_count_and_metric_whole(demo_run, golden, tmp_path):
+    """Both commands printed on a console 200 columns wide whatever the terminal: in an 80-column one every
+    line was broken in two by the terminal, box drawing and all."""
+    stats = _in_terminal(["report", "stats", str(demo_run), "--out", str(tmp_path)], 80)
+    report = json.loads((tmp_path / "stats.json").read_text())
+    (row,) = report["rows"]
+    lines = [line for line in stats.splitlines() if not line.startswith("wrote ")]  # a path: the terminal wraps it
+    assert max(len(line) for line in lines) <= 80, stats
+    assert "…" not in stats
+    for count in ("frames", "accepted", "rejected", "total"):
+        (line,) = [line for line in lines if line.strip().startswith(count.replace("_", " ") + " ")]
+        assert line.split()[-1] == f"{row[count]}", line
+    assert "top rejection reasons, demo sparse" in stats
+    for reason in row["top_rejection_reasons"]:  # whole sentences, folded to the width at most
+        assert reason["reason"].split()[-1] in stats
+
+    text = _in_terminal(["report", "golden", str(demo_run), "--golden", str(golden), "--out", str(tmp_path)], 80)
+    golden_json = json.loads((tmp_path / "golden.json").read_text())
+    assert max(len(line) for line in text.splitlines() if not line.startswith("wrote ")) <= 80, text
+    assert "…" not in text
+    overall = golden_json["overall"]
+    for metric in ("agreement", "kappa", "balanced_accuracy", "coverage"):  # the overall row's values, whole
+        low, high = overall["ci"][metric]
+        assert f"{overall[metric]:.3f}" in text and f"[{low:.3f}, {high:.3f}]" in text, metric
