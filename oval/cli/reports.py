@@ -298,9 +298,9 @@ def print_stats_tables(
         if c not in ("dataset", "proposer"):
             table.add_row(c.replace("_", " "), *(fmt(row[c]) for row in rows))
     console.print(table)
-    for row in rows:
-        if not row["top_rejection_reasons"]:
-            continue
+    for k, row in enumerate(r for r in rows if r["top_rejection_reasons"]):
+        if k:
+            console.print()
         reasons = Table(
             title=f"top rejection reasons, {row['dataset']} {row['proposer']}",
             title_justify="left",
