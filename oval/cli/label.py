@@ -13,6 +13,7 @@ from oval.cli.help import described
 from oval.config import RunConfig, build_config, load_models_config
 from oval.datasets import DatasetError, resolve_root
 from oval.home import default_path
+from oval.paths import display_path
 from oval.pipeline.run import label, load_run
 from oval.pipeline.summary import RunSummary
 from oval.pipeline.worker import MACHINE_ERRNOS, machine_fault, parse_fault
@@ -171,8 +172,9 @@ def fault_lines(faults: list[str], run_dir: str) -> list[str]:
         fix = "free space" if "space" in what or "quota" in what else "make it writable"
         # The file is named only when it lies outside the run directory (e.g. a temp dir on another disk).
         outside = f" ({where})" if where and not where.startswith(run_dir) else ""
+        shown = display_path(run_dir)
         lines.append(
-            f"error: {what} writing {first}{more} under {run_dir}{outside}; {fix} and run `oval resume {run_dir}`"
+            f"error: {what} writing {first}{more} under {shown}{outside}; {fix} and run `oval resume {shown}`"
         )
     return lines
 
@@ -182,12 +184,12 @@ def _machine_fault(exc: OSError, run_dir: str) -> None:
     fault = machine_fault(exc)
     if fault is None:  # storage the run cannot reach at all (no such bucket, endpoint down): one line too
         log = _log_traceback(exc, run_dir) if "://" not in run_dir else None
-        typer.echo(f"error: {run_dir}: {exc}" + (f" (traceback in {log})" if log else ""), err=True)
+        typer.echo(f"error: {display_path(run_dir)}: {exc}" + (f" (traceback in {log})" if log else ""), err=True)
         raise typer.Exit(2) from exc
     what = MACHINE_ERRNOS[fault.errno]
     log = _log_traceback(exc, run_dir)
     typer.echo(
-        f"error: {what} writing {fault.filename or run_dir}; fix it and run `oval resume {run_dir}`"
+        f"error: {what} writing {fault.filename or run_dir}; fix it and run `oval resume {display_path(run_dir)}`"
         + (f" (traceback in {log})" if log else ""),
         err=True,
     )
@@ -214,7 +216,8 @@ def _log_traceback(exc: BaseException, run_dir: str) -> str | None:
 
 def _interrupted(run_dir: str) -> None:
     typer.echo(
-        f"interrupted: every committed shard is kept; `oval resume {run_dir}` (or the same command) finishes the rest",
+        f"interrupted: every committed shard is kept; `oval resume {display_path(run_dir)}` (or the same command) "
+        "finishes the rest",
         err=True,
     )
     raise typer.Exit(130)

@@ -1,15 +1,20 @@
-"""Interruptions a real run meets: a killed `--failed-only`, a killed driver whose workers live on, a full
-disk, a read-only folder, broken markers. Each ends identical (every file's sha256) to an uninterrupted run."""
+"""Interruptions a real run meets: a killed `--failed-only`, a killed driver whose workers live on, ^C in a
+terminal, a full disk, a read-only folder, broken markers. Each ends identical (every file's sha256) to an
+uninterrupted run."""
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import json
 import os
+import pty
+import select
 import shutil
 import signal
 import subprocess
 import sys
+import termios
 import time
 from pathlib import Path
 
@@ -133,6 +138,53 @@ def test_workers_of_a_killed_driver_cannot_commit_once_a_new_driver_runs(referen
             late.append(path.name)
     assert not late, f"markers committed by the killed driver's workers after the new driver began: {late}"
     assert digests(run_dir) == digests(reference)
+
+
+def _controlling_terminal() -> None:
+    """In the child: a session of its own whose controlling terminal is its stdin, so ^C typed there is a
+    SIGINT, as in a shell."""
+    os.setsid()
+    fcntl.ioctl(0, termios.TIOCSCTTY, 0)
+
+
+def test_ctrl_c_in_a_terminal_stops_the_run_with_one_line_and_resume_finishes_it(reference, demo_root, tmp_path):
+    """^C typed while shards are in flight: exit 130, one line naming the run as the user typed it, no
+    traceback; `oval resume` then ends identical to an uninterrupted run."""
+    controller, terminal = pty.openpty()
+    env = {**os.environ, "COLUMNS": "100", "TERM": "xterm-256color"}
+    cmd = [sys.executable, "-m", "oval.cli.main", "label", "demo", "--root", demo_root, "--run-dir", "run", *ARGS]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, stdin=terminal, stdout=terminal, stderr=terminal, env=env,
+                            preexec_fn=_controlling_terminal)  # fmt: skip
+    os.close(terminal)
+    output, typed = b"", False
+    deadline = time.time() + 180
+    while time.time() < deadline:
+        ready, _, _ = select.select([controller], [], [], 0.05)
+        if ready:
+            try:
+                data = os.read(controller, 65536)
+            except OSError:  # the child closed the terminal
+                break
+            if not data:
+                break
+            output += data
+        if not typed and _markers_since(tmp_path / "run", 0) >= 6:  # frames and a few stage shards committed
+            os.write(controller, b"\x03")
+            typed = True
+        if proc.poll() is not None and not ready:
+            break
+    proc.wait(timeout=60)
+    os.close(controller)
+    text = output.decode("utf-8", "replace")
+    assert typed and proc.returncode == 130, text[-3000:]
+    assert (
+        "interrupted: every committed shard is kept; `oval resume run` (or the same command) finishes the rest" in text
+    )
+    assert "Traceback" not in text and "Exception ignored" not in text, text[-3000:]
+    assert not _complete(tmp_path / "run"), "the run finished before ^C reached it"
+    result = runner.invoke(app, ["resume", str(tmp_path / "run")])
+    assert result.exit_code == 0, result.output
+    assert digests(tmp_path / "run") == digests(reference)
 
 
 @contextlib.contextmanager
