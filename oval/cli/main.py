@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import os
+import shutil
+import sys
+import textwrap
 
 import typer
 
@@ -52,10 +55,18 @@ def datasets_command() -> None:
     from oval.datasets.exclusions import shipped
     from oval.home import default_path
 
+    # In a terminal, lines wrap under their text, not under the reader's name; piped, one line each.
+    width = shutil.get_terminal_size().columns if sys.stdout.isatty() else None
     for name, reader in sorted(READERS.items()):
         default = default_path(DEFAULT_ROOTS[name]) if name in DEFAULT_ROOTS else "(none)"
         excluded = f"; {len(shipped(name))} evaluation scene patterns excluded" if shipped(name) else ""
-        typer.echo(f"{name:<13}{reader.layout}\n{'':13}root: --root, ${reader.root_env}, default {default}{excluded}")
+        root = f"root: --root, ${reader.root_env}, default {default}{excluded}"
+        for first, text in ((f"{name:<13}", reader.layout), (" " * 13, root)):
+            if width is None:
+                typer.echo(first + text)
+            else:
+                wrap = {"initial_indent": first, "subsequent_indent": " " * 13, "break_long_words": False}
+                typer.echo(textwrap.fill(text, max(width, 40), break_on_hyphens=False, **wrap))
 
 
 @app.command("check-models")

@@ -27,9 +27,10 @@ def print_blocks(
 ) -> None:
     """A table whose rows are cells of `keys`, then of `columns`: as one table where it fits the console, else as
     several, one under the other, each with the key columns and as many of the rest as fit, in order (as pandas
-    prints a wide frame). Keys and numbers (right-justified columns) are never wrapped or cut short, so a
-    report's numbers stay whole at any width; a text column too wide for the console wraps in a block of its
-    own."""
+    prints a wide frame). Keys and numbers (right-justified columns) are never wrapped, so a report's numbers
+    stay whole wherever the keys and the widest column fit side by side (every OVAL report at 80 columns;
+    narrower, rich shortens them with a visible `…`). A text column too wide for the console wraps in a block
+    of its own."""
 
     def table(chosen: list[int], with_title: bool) -> Table:
         out = Table(title=title if with_title else None)

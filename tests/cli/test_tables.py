@@ -1,4 +1,4 @@
-"""What a person sees of a report's tables: as wide as their terminal, every number whole."""
+"""What a person sees of a command's tables and lists: as wide as their terminal, every number whole."""
 
 from __future__ import annotations
 
@@ -98,3 +98,16 @@ def test_reports_fit_an_80_column_terminal_with_every_count_and_metric_whole(dem
     for metric in ("agreement", "kappa", "balanced_accuracy", "coverage"):  # the overall row's values, whole
         low, high = overall["ci"][metric]
         assert f"{overall[metric]:.3f}" in text and f"[{low:.3f}, {high:.3f}]" in text, metric
+
+
+def test_the_dataset_list_wraps_under_its_text_in_a_terminal_and_is_one_line_each_piped():
+    from oval.datasets import READERS
+
+    text = _in_terminal(["datasets"], 80)
+    lines = text.splitlines()
+    # Longer only where one path has no space to break at (nuScenes' list of JSON tables).
+    assert all(len(line) <= 80 or len(line[13:].split()) == 1 for line in lines), text
+    assert [line.split()[0] for line in lines if not line.startswith(" ")] == sorted(READERS)
+    piped = subprocess.run([sys.executable, "-m", "oval.cli.main", "datasets"], capture_output=True, text=True)
+    assert piped.returncode == 0 and len(piped.stdout.splitlines()) == 2 * len(READERS)
+    assert " ".join(text.split()) == " ".join(piped.stdout.split())  # the same words, only wrapped
