@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import numpy as np
 
 from oval.config import ModelsConfig, RetryConfig
+from oval.paths import display_path
 
 SAM_DECODER_INPUTS = {
     "image_embeddings",
@@ -18,15 +20,26 @@ SAM_DECODER_INPUTS = {
 }
 
 
-def _onnx(path: str, providers: list[str]) -> tuple[Any, str]:
+EXPORTS = {
+    "detector": "yoloe --checkpoint yoloe-11l-seg.pt",
+    "segmentor": "sam --checkpoint sam_vit_h_4b8939.pth --model-type vit_h",
+}
+
+
+def _onnx(path: str, providers: list[str], role: str) -> tuple[Any, str]:
     from oval.adapters.real.vision import open_session
 
+    if "://" not in path and not os.path.isfile(path):  # ONNX Runtime's own error repeats the path in a stack
+        raise FileNotFoundError(
+            f"{display_path(path)}: no such file; `oval models export {EXPORTS[role]} --out DIR` writes it and "
+            "the models.yaml entry naming it"
+        )
     session = open_session(path, providers)
     return session, ", ".join(session.get_providers())
 
 
 def check_detector(cfg: Any) -> str:
-    session, providers = _onnx(cfg.path, cfg.providers)
+    session, providers = _onnx(cfg.path, cfg.providers, "detector")
     inputs, outputs = session.get_inputs(), session.get_outputs()
     if len(inputs) != 1 or len(inputs[0].shape) != 4 or inputs[0].shape[1] != 3:
         raise ValueError(f"expected one input [1,3,S,S], got {[(i.name, i.shape) for i in inputs]}")
@@ -41,11 +54,11 @@ def check_detector(cfg: Any) -> str:
 
 
 def check_segmentor(cfg: Any) -> str:
-    encoder, providers = _onnx(cfg.encoder, cfg.providers)
+    encoder, providers = _onnx(cfg.encoder, cfg.providers, "segmentor")
     shape = encoder.get_inputs()[0].shape
     if list(shape)[1:] != [3, 1024, 1024]:
         raise ValueError(f"{cfg.encoder}: encoder input {shape}, expected [1,3,1024,1024]")
-    decoder, _ = _onnx(cfg.decoder, cfg.providers)
+    decoder, _ = _onnx(cfg.decoder, cfg.providers, "segmentor")
     names = {i.name for i in decoder.get_inputs()}
     if names != SAM_DECODER_INPUTS:
         raise ValueError(f"{cfg.decoder}: decoder inputs {sorted(names)}, expected {sorted(SAM_DECODER_INPUTS)}")
