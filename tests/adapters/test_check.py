@@ -1,4 +1,4 @@
-"""`oval check-models` on models that are not there yet: one line each, saying what to run."""
+"""Models that are not there yet: `oval check-models` and `oval label` say so in one line, and what to run."""
 
 from __future__ import annotations
 
@@ -25,3 +25,19 @@ def test_a_missing_onnx_file_is_named_with_the_export_that_writes_it(tmp_path, m
         "--checkpoint sam_vit_h_4b8939.pth --model-type vit_h --out DIR` writes it and the models.yaml entry "
         "naming it",
     ]
+
+
+def test_a_label_run_naming_a_missing_model_file_stops_with_one_line_and_leaves_no_run(tmp_path, demo_root):
+    """The file was met as a fault of the machine: exit 2 with a traceback written into a new run directory
+    that then stayed behind."""
+    config = {"detector": {"path": str(tmp_path / "models" / "yoloe-11l-seg.onnx")}}
+    (tmp_path / "models.yaml").write_text(yaml.safe_dump(config))
+    args = ["label", "demo", "--root", demo_root, "--run-dir", str(tmp_path / "run"), "--limit", "4"]
+    result = CliRunner().invoke(app, [*args, "--adapters", "real", "--models-config", str(tmp_path / "models.yaml")])
+    assert result.exit_code == 2, result.output
+    assert result.output.splitlines() == [
+        f"error: {tmp_path}/models/yoloe-11l-seg.onnx: model file not found (No such file or directory); "
+        "`oval models export yoloe|sam` writes the ONNX files and the models.yaml that names them "
+        "(docs/real-models.md)"
+    ]
+    assert not (tmp_path / "run").exists()

@@ -22,6 +22,7 @@ from PIL import Image
 from oval.adapters.base import Detection, Mask, ModelError
 from oval.config import DetectorModelConfig, SegmentorModelConfig
 from oval.masks import BoxMask
+from oval.paths import display_path
 
 log = logging.getLogger(__name__)
 PIXEL_MEAN = np.array([123.675, 116.28, 103.53], np.float32)
@@ -35,11 +36,19 @@ def file_sha256(path: str, size: int, mtime: float) -> str:
         return hashlib.file_digest(f, "sha256").hexdigest()[:16]
 
 
+class ModelFileMissing(ValueError):
+    """A model file the models config names is not there: the config's mistake (exit 2, nothing left behind),
+    not a fault of the machine."""
+
+
 def model_identity(path: str) -> str:
     try:
         st = os.stat(path)
     except OSError as exc:
-        raise FileNotFoundError(f"{path}: model file not found ({exc.strerror})") from exc
+        raise ModelFileMissing(
+            f"{display_path(path)}: model file not found ({exc.strerror}); `oval models export yoloe|sam` writes "
+            "the ONNX files and the models.yaml that names them (docs/real-models.md)"
+        ) from exc
     return file_sha256(path, st.st_size, st.st_mtime)
 
 
@@ -336,6 +345,7 @@ __all__ = [
     "YoloeDetector",
     "nms",
     "letterbox",
+    "ModelFileMissing",
     "model_identity",
     "open_session",
     "stability_score",
