@@ -22,7 +22,8 @@ import pyarrow.compute as pc
 
 from oval.adapters import build_adapters
 from oval.adapters.base import ReportsRuntime
-from oval.config import RunConfig
+from oval.adapters.retry import UNANSWERED, EndpointDown
+from oval.config import EndpointConfig, RunConfig
 from oval.datasets import image_root
 from oval.imaging import ImageDecodeError, read_image
 from oval.paths import InsideRoot, UnsafePath
@@ -244,6 +245,26 @@ class ShardWorker:
         fault = fault_line(what, table, shard_id, str(where))
         return {"shard_id": shard_id, "stage": self.stage.name, "action": "fault", "reason": what, "fault": fault}
 
+    def _unanswered_shard(self, errors: list[dict[str, Any]]) -> str:
+        """Why a shard none of whose records got an answer fails as a whole. Fewer requests than
+        `retry.down_after` (a small shard, a trial run with --limit) can all go unanswered without the endpoint
+        being taken as down, and a server that was never started then turned every record of the run into a
+        recorded failure of a run that ended complete, with exit 0. No answer for a whole shard is an outage,
+        not data: the next run computes the shard again."""
+        servers = sorted(
+            {
+                a.endpoint.base_url
+                for a in self.adapters.values()
+                if isinstance(getattr(a, "endpoint", None), EndpointConfig)
+            }
+        )
+        where = f" from {', '.join(servers)}" if servers else ""
+        return (
+            f"none of the {len(errors)} records of this shard got an answer{where} (the first: "
+            f"{errors[0]['message'][:200]}); this shard is left for the next run (`oval resume RUN` once the "
+            "server answers)"
+        )
+
     def _restrict(self, batch: ShardBatch, todo: set[str]) -> tuple[ShardBatch, set[str]]:
         """The part of `batch` needed to recompute `todo`, and the records whose old output it replaces."""
         stage = self.stage
@@ -305,6 +326,8 @@ class ShardWorker:
         if stage.needs_pixels:
             result.count("images_decoded", decoded)
         errors = [{**e, "stage": stage.name, "shard_id": shard_id} for e in result.errors]
+        if errors and not result.rows and all(e["error_kind"] in UNANSWERED for e in errors):
+            raise EndpointDown(self._unanswered_shard(errors))
         if state.action == "delta":
             tried = Counter()
             for e in old_errors:

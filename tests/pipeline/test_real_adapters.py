@@ -135,9 +135,10 @@ def test_two_shards_in_flight_keep_the_captioner_busy_and_change_no_output(ray_s
     assert tables[2] == tables[1] and len(tables[1]) == 6
 
 
-def _label_with_an_outage(demo_root: str, tmp_path, dam_url: str, llm_url: str):
+def _label_with_an_outage(demo_root: str, tmp_path, dam_url: str, llm_url: str, down_after: int = 2):
     """`oval label` of 4 demo images in 2 shards with the real adapters, DAM at `dam_url`, retries cut short
-    and the captioner taken as down after 2 unanswered requests; returns the CLI result and the run folder."""
+    and the captioner taken as down after `down_after` unanswered requests; returns the CLI result and the run
+    folder."""
     (tmp_path / "yoloe.onnx").write_bytes(yoloe_nms_layout())
     models = {
         "detector": {"path": str(tmp_path / "yoloe.onnx"), "providers": ["CPUExecutionProvider"]},
@@ -146,7 +147,7 @@ def _label_with_an_outage(demo_root: str, tmp_path, dam_url: str, llm_url: str):
         "judge": {"base_url": llm_url + "/v1", "model": "qwen3-vl"},
     }
     (tmp_path / "models.yaml").write_text(yaml.safe_dump(models))
-    retry = {"max_attempts": 2, "initial_backoff_s": 0.01, "down_after": 2, "down_probe_s": 0.2}
+    retry = {"max_attempts": 2, "initial_backoff_s": 0.01, "down_after": down_after, "down_probe_s": 0.2}
     (tmp_path / "run.yaml").write_text(yaml.safe_dump({"retry": retry, "shard_size": 2}))
     run_dir = tmp_path / "run"
     args = ["label", "demo", "--root", demo_root, "--run-dir", str(run_dir), "--limit", "4", "--adapters", "real"]
@@ -179,6 +180,35 @@ def test_a_captioner_that_is_down_fails_its_shards_whole_and_resume_labels_them(
     assert rows == [("red chair", "accept")] * 4
     errors = duckdb.sql(f"select count(*) from '{run_dir}/errors/describe/*.parquet'").fetchall()[0][0]
     assert errors == 0  # no object was recorded as failed along the way
+
+
+def test_a_shard_with_fewer_requests_than_down_after_all_unanswered_fails_whole(ray_session, demo_root, tmp_path):
+    """A trial run (--limit 4) with the DAM server not started: each shard's 2 requests are fewer than the 32
+    in a row that take an endpoint as down. The run had ended complete with exit 0 and every object a recorded
+    failure; a shard none of whose records got an answer now fails as a whole, naming the servers, and
+    `oval resume` labels it once the server is up."""
+    from tests.s3_server import free_port
+
+    dam_port = free_port()
+    with Loopback(_answer) as server:
+        dam = f"http://127.0.0.1:{dam_port}"
+        result, run_dir = _label_with_an_outage(demo_root, tmp_path, dam, server.url, down_after=32)
+        assert result.exit_code == 1, result.output
+        servers = ", ".join(sorted([dam, server.url + "/v1"]))  # describe's: the captioner and the condenser
+        failed = json.loads((run_dir / "summary.json").read_text())["failed_shards"]
+        why = (
+            rf"EndpointDown: none of the 2 records of this shard got an answer from {re.escape(servers)} "
+            r"\(the first: gave up after 2 attempts: Connection error\.\); this shard "
+            r"is left for the next run \(`oval resume RUN` once the server answers\)"
+        )
+        assert len(failed) == 2 and all(re.fullmatch(f"describe shard-0000{s}: {why}", failed[s]) for s in (0, 1))
+        assert not list((run_dir / "_commits" / "descriptions").glob("shard-*[0-9].json"))
+        with Loopback(_answer, port=dam_port):
+            resumed = runner.invoke(app, ["resume", str(run_dir)])
+        assert resumed.exit_code == 0, resumed.output
+    rows = duckdb.sql(f"select label, verdict from '{run_dir}/annotations/*.parquet'").fetchall()
+    assert rows == [("red chair", "accept")] * 4
+    assert duckdb.sql(f"select count(*) from '{run_dir}/errors/describe/*.parquet'").fetchall()[0][0] == 0
 
 
 def test_a_captioner_restarted_mid_run_costs_the_shard_in_flight_only(ray_session, demo_root, tmp_path):
