@@ -46,6 +46,10 @@ class EndpointDown(Exception):
 
 
 UNANSWERED = frozenset({"unavailable", "timeout"})  # the kinds of a request that got no answer at all
+# Statuses an endpoint gives every request while it is set up wrong (a base_url without /v1, a model name it
+# does not serve, a missing API key): kind "endpoint", which says nothing of the record.
+MISCONFIGURED_HTTP_STATUS = frozenset({401, 403, 404})
+NOT_SERVED = UNANSWERED | {"endpoint"}  # kinds of a request its endpoint did not serve
 
 
 def is_transient(exc: BaseException) -> bool:
@@ -81,7 +85,8 @@ def settle(exc: Exception, attempt: int, policy: RetryConfig) -> ModelError | No
     if not is_transient(exc):
         status = http_status(exc)
         if status is not None:
-            return ModelError("model", f"HTTP {status}: {str(exc)[:300]}", attempt)
+            kind = "endpoint" if status in MISCONFIGURED_HTTP_STATUS else "model"
+            return ModelError(kind, f"HTTP {status}: {str(exc)[:300]}", attempt)
         raise exc
     if attempt < policy.max_attempts:
         return None
@@ -126,6 +131,8 @@ async def call_with_retries_async(
 
 
 __all__ = [
+    "MISCONFIGURED_HTTP_STATUS",
+    "NOT_SERVED",
     "UNANSWERED",
     "EndpointDown",
     "PermanentModelError",

@@ -22,7 +22,7 @@ import pyarrow.compute as pc
 
 from oval.adapters import build_adapters
 from oval.adapters.base import ReportsRuntime
-from oval.adapters.retry import UNANSWERED, EndpointDown
+from oval.adapters.retry import NOT_SERVED, UNANSWERED, EndpointDown
 from oval.config import EndpointConfig, RunConfig
 from oval.datasets import image_root
 from oval.imaging import ImageDecodeError, read_image
@@ -245,12 +245,12 @@ class ShardWorker:
         fault = fault_line(what, table, shard_id, str(where))
         return {"shard_id": shard_id, "stage": self.stage.name, "action": "fault", "reason": what, "fault": fault}
 
-    def _unanswered_shard(self, errors: list[dict[str, Any]]) -> str:
-        """Why a shard none of whose records got an answer fails as a whole. Fewer requests than
+    def _unserved_shard(self, errors: list[dict[str, Any]]) -> str:
+        """Why a shard none of whose records its model servers served fails as a whole. Fewer requests than
         `retry.down_after` (a small shard, a trial run with --limit) can all go unanswered without the endpoint
-        being taken as down, and a server that was never started then turned every record of the run into a
-        recorded failure of a run that ended complete, with exit 0. No answer for a whole shard is an outage,
-        not data: the next run computes the shard again."""
+        being taken as down, and an endpoint set up wrong (HTTP 401, 403, 404) answers every request: either way
+        every record of the run became a recorded failure of a run that ended complete, with exit 0. That is an
+        outage or a config mistake, not data: the next run computes the shard again."""
         servers = sorted(
             {
                 a.endpoint.base_url
@@ -259,10 +259,15 @@ class ShardWorker:
             }
         )
         where = f" from {', '.join(servers)}" if servers else ""
+        first = errors[0]["message"][:200]
+        if all(e["error_kind"] in UNANSWERED for e in errors):
+            return (
+                f"none of the {len(errors)} records of this shard got an answer{where} (the first: {first}); this "
+                "shard is left for the next run (`oval resume RUN` once the server answers)"
+            )
         return (
-            f"none of the {len(errors)} records of this shard got an answer{where} (the first: "
-            f"{errors[0]['message'][:200]}); this shard is left for the next run (`oval resume RUN` once the "
-            "server answers)"
+            f"every one of the {len(errors)} records of this shard was refused{where} (the first: {first}): a wrong "
+            "base_url, model name or API key in the models config? This shard is left for the next run"
         )
 
     def _restrict(self, batch: ShardBatch, todo: set[str]) -> tuple[ShardBatch, set[str]]:
@@ -326,8 +331,8 @@ class ShardWorker:
         if stage.needs_pixels:
             result.count("images_decoded", decoded)
         errors = [{**e, "stage": stage.name, "shard_id": shard_id} for e in result.errors]
-        if errors and not result.rows and all(e["error_kind"] in UNANSWERED for e in errors):
-            raise EndpointDown(self._unanswered_shard(errors))
+        if errors and not result.rows and all(e["error_kind"] in NOT_SERVED for e in errors):
+            raise EndpointDown(self._unserved_shard(errors))
         if state.action == "delta":
             tried = Counter()
             for e in old_errors:

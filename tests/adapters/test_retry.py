@@ -101,6 +101,7 @@ def test_the_sync_and_async_loops_apply_one_rule():
     for statuses, expected in [
         ((503, 429), "ok on attempt 3"),
         ((400,), ModelError("model", "HTTP 400: server answered 400", 1)),
+        ((404,), ModelError("endpoint", "HTTP 404: server answered 404", 1)),  # the same for every request
         ((503, 503, 503), ModelError("unavailable", "gave up after 3 attempts: server answered 503", 3)),
     ]:
         sync = call_with_retries(script(*statuses), policy, sleep=lambda s: None)

@@ -211,6 +211,35 @@ def test_a_shard_with_fewer_requests_than_down_after_all_unanswered_fails_whole(
     assert duckdb.sql(f"select count(*) from '{run_dir}/errors/describe/*.parquet'").fetchall()[0][0] == 0
 
 
+def test_an_endpoint_that_refuses_every_request_fails_its_shards_whole(ray_session, demo_root, tmp_path):
+    """The condenser's models config names a model the server does not serve: vLLM answers HTTP 404 to every
+    request. Each object was recorded as failed and the run ended complete, with exit 0; each shard now fails
+    as a whole, saying what is likely wrong, and the next run computes it once the config is right."""
+    from tests.s3_server import free_port
+
+    def unknown_model(path, req, headers):
+        if path == "/chat/completions":
+            return _answer(path, req, headers)
+        return 404, {"error": {"message": f"The model `{req['model']}` does not exist.", "code": 404}}
+
+    port = free_port()
+    with Loopback(unknown_model, port=port) as server:
+        result, run_dir = _label_with_an_outage(demo_root, tmp_path, server.url, server.url, down_after=32)
+    assert result.exit_code == 1, result.output
+    failed = json.loads((run_dir / "summary.json").read_text())["failed_shards"]
+    why = (
+        rf"EndpointDown: every one of the 2 records of this shard was refused from {re.escape(server.url)}, "
+        rf"{re.escape(server.url)}/v1 \(the first: HTTP 404: .*does not exist.*\): a wrong base_url, model name or "
+        r"API key in the models config\? This shard is left for the next run"
+    )
+    assert len(failed) == 2 and all(re.fullmatch(f"describe shard-0000{s}: {why}", failed[s]) for s in (0, 1))
+    with Loopback(_answer, port=port):
+        resumed = runner.invoke(app, ["resume", str(run_dir)])
+    assert resumed.exit_code == 0, resumed.output
+    rows = duckdb.sql(f"select label, verdict from '{run_dir}/annotations/*.parquet'").fetchall()
+    assert rows == [("red chair", "accept")] * 4
+
+
 def test_a_captioner_restarted_mid_run_costs_the_shard_in_flight_only(ray_session, demo_root, tmp_path):
     """The DAM server answers 503 to everything for a while (restarting), then serves: the shard that met the
     outage fails as a whole, the next one waits `down_probe_s`, is answered, and commits in the same run."""
