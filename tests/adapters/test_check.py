@@ -19,11 +19,12 @@ def test_a_missing_onnx_file_is_named_with_the_export_that_writes_it(tmp_path, m
     assert result.exit_code == 1, result.output
     lines = [line for line in result.output.splitlines() if " FAIL " in line]
     assert lines == [
-        "detector   FAIL FileNotFoundError: models/yoloe-11l-seg.onnx: no such file; `oval models export yoloe "
-        "--checkpoint yoloe-11l-seg.pt --out DIR` writes it and the models.yaml entry naming it",
-        "segmentor  FAIL FileNotFoundError: models/sam_vit_h_encoder.onnx: no such file; `oval models export sam "
-        "--checkpoint sam_vit_h_4b8939.pth --model-type vit_h --out DIR` writes it and the models.yaml entry "
-        "naming it",
+        "detector   FAIL ModelFileMissing: models/yoloe-11l-seg.onnx: model file not found (No such file or "
+        "directory); `oval models export yoloe --checkpoint yoloe-11l-seg.pt --out DIR` writes it and the models.yaml "
+        "entry naming it",
+        "segmentor  FAIL ModelFileMissing: models/sam_vit_h_encoder.onnx: model file not found (No such file or "
+        "directory); `oval models export sam --checkpoint sam_vit_h_4b8939.pth --model-type vit_h --out DIR` writes "
+        "it and the models.yaml entry naming it",
     ]
 
 
@@ -37,7 +38,7 @@ def test_a_label_run_naming_a_missing_model_file_stops_with_one_line_and_leaves_
     assert result.exit_code == 2, result.output
     assert result.output.splitlines() == [
         f"error: {tmp_path}/models/yoloe-11l-seg.onnx: model file not found (No such file or directory); "
-        "`oval models export yoloe|sam` writes the ONNX files and the models.yaml that names them "
-        "(docs/real-models.md)"
+        "`oval models export yoloe --checkpoint yoloe-11l-seg.pt --out DIR` writes it and the models.yaml entry "
+        "naming it"
     ]
     assert not (tmp_path / "run").exists()

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import os
 from typing import Any
 
 import numpy as np
 
 from oval.config import ModelsConfig, RetryConfig
-from oval.paths import display_path
 
 SAM_DECODER_INPUTS = {
     "image_embeddings",
@@ -20,20 +18,11 @@ SAM_DECODER_INPUTS = {
 }
 
 
-EXPORTS = {
-    "detector": "yoloe --checkpoint yoloe-11l-seg.pt",
-    "segmentor": "sam --checkpoint sam_vit_h_4b8939.pth --model-type vit_h",
-}
-
-
 def _onnx(path: str, providers: list[str], role: str) -> tuple[Any, str]:
-    from oval.adapters.real.vision import open_session
+    from oval.adapters.real.vision import model_file, open_session
 
-    if "://" not in path and not os.path.isfile(path):  # ONNX Runtime's own error repeats the path in a stack
-        raise FileNotFoundError(
-            f"{display_path(path)}: no such file; `oval models export {EXPORTS[role]} --out DIR` writes it and "
-            "the models.yaml entry naming it"
-        )
+    if "://" not in path:  # ONNX Runtime's own error repeats the path in a stack and says nothing of the fix
+        model_file(path, role)
     session = open_session(path, providers)
     return session, ", ".join(session.get_providers())
 

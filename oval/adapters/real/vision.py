@@ -41,14 +41,26 @@ class ModelFileMissing(ValueError):
     not a fault of the machine."""
 
 
-def model_identity(path: str) -> str:
+EXPORTS = {  # the command that writes each role's ONNX files, for the error that finds one missing
+    "detector": "yoloe --checkpoint yoloe-11l-seg.pt",
+    "segmentor": "sam --checkpoint sam_vit_h_4b8939.pth --model-type vit_h",
+}
+
+
+def model_file(path: str, role: str) -> os.stat_result:
+    """The stat of `role`'s model file, or `ModelFileMissing` saying what writes it."""
     try:
-        st = os.stat(path)
+        return os.stat(path)
     except OSError as exc:
         raise ModelFileMissing(
-            f"{display_path(path)}: model file not found ({exc.strerror}); `oval models export yoloe|sam` writes "
-            "the ONNX files and the models.yaml that names them (docs/real-models.md)"
+            f"{display_path(path)}: model file not found ({exc.strerror}); `oval models export {EXPORTS[role]} "
+            "--out DIR` writes it and the models.yaml entry naming it"
         ) from exc
+
+
+def model_identity(path: str, role: str) -> str:
+    """The content hash of `role`'s model file (cached per size and mtime)."""
+    st = model_file(path, role)
     return file_sha256(path, st.st_size, st.st_mtime)
 
 
@@ -167,7 +179,7 @@ class YoloeDetector:
     def identity(self) -> dict[str, Any]:
         return {
             "kind": "yoloe-onnx",
-            "sha256": model_identity(self.cfg.path),
+            "sha256": model_identity(self.cfg.path, "detector"),
             "conf": self.cfg.conf,
             "iou": self.cfg.iou,
             "max_det": self.cfg.max_det,
@@ -276,8 +288,8 @@ class SamSegmentor:
     def identity(self) -> dict[str, Any]:
         return {
             "kind": "sam-onnx",
-            "encoder": model_identity(self.cfg.encoder),
-            "decoder": model_identity(self.cfg.decoder),
+            "encoder": model_identity(self.cfg.encoder, "segmentor"),
+            "decoder": model_identity(self.cfg.decoder, "segmentor"),
         }
 
     def runtime(self) -> dict[str, str]:
@@ -346,6 +358,7 @@ __all__ = [
     "nms",
     "letterbox",
     "ModelFileMissing",
+    "model_file",
     "model_identity",
     "open_session",
     "stability_score",
