@@ -149,17 +149,23 @@ def _controlling_terminal() -> None:
 
 def test_ctrl_c_in_a_terminal_stops_the_run_with_one_line_and_resume_finishes_it(reference, demo_root, tmp_path):
     """^C typed while shards are in flight: exit 130, one line naming the run as the user typed it, no
-    traceback; `oval resume` then ends identical to an uninterrupted run."""
+    traceback; `oval resume` then ends identical to an uninterrupted run. Each caption's first call fails and
+    is retried 50 ms later (answers unchanged), so describe takes about 1.5 s a shard and ^C, typed at its
+    first commit, cannot come after the run's end."""
+    slow = _cfg(tmp_path / "slow.yaml", {"fake": {"fault_kinds": ["captioner"], "transient_failure_rate": 1.0,
+                                                  "transient_failures": 1},
+                                         "retry": {"initial_backoff_s": 0.05, "jitter": 0.0}})  # fmt: skip
     controller, terminal = pty.openpty()
     env = {**os.environ, "COLUMNS": "100", "TERM": "xterm-256color"}
     cmd = [sys.executable, "-m", "oval.cli.main", "label", "demo", "--root", demo_root, "--run-dir", "run", *ARGS]
-    proc = subprocess.Popen(cmd, cwd=tmp_path, stdin=terminal, stdout=terminal, stderr=terminal, env=env,
-                            preexec_fn=_controlling_terminal)  # fmt: skip
+    proc = subprocess.Popen([*cmd, "--config", slow], cwd=tmp_path, stdin=terminal, stdout=terminal,
+                            stderr=terminal, env=env, preexec_fn=_controlling_terminal)  # fmt: skip
     os.close(terminal)
     output, typed = b"", False
+    described = tmp_path / "run" / "_commits" / "descriptions"
     deadline = time.time() + 180
     while time.time() < deadline:
-        ready, _, _ = select.select([controller], [], [], 0.05)
+        ready, _, _ = select.select([controller], [], [], 0.02)
         if ready:
             try:
                 data = os.read(controller, 65536)
@@ -168,7 +174,7 @@ def test_ctrl_c_in_a_terminal_stops_the_run_with_one_line_and_resume_finishes_it
             if not data:
                 break
             output += data
-        if not typed and _markers_since(tmp_path / "run", 0) >= 6:  # frames and a few stage shards committed
+        if not typed and list(described.glob("shard-*[0-9].json")):
             os.write(controller, b"\x03")
             typed = True
         if proc.poll() is not None and not ready:
@@ -181,8 +187,8 @@ def test_ctrl_c_in_a_terminal_stops_the_run_with_one_line_and_resume_finishes_it
         "interrupted: every committed shard is kept; `oval resume run` (or the same command) finishes the rest" in text
     )
     assert "Traceback" not in text and "Exception ignored" not in text, text[-3000:]
-    assert not _complete(tmp_path / "run"), "the run finished before ^C reached it"
-    result = runner.invoke(app, ["resume", str(tmp_path / "run")])
+    assert not _complete(tmp_path / "run")
+    result = runner.invoke(app, ["resume", str(tmp_path / "run"), "--config", _cfg(tmp_path / "ok.yaml", HEALTHY)])
     assert result.exit_code == 0, result.output
     assert digests(tmp_path / "run") == digests(reference)
 
