@@ -492,8 +492,25 @@ class _NoAliasLoader(yaml.SafeLoader):
     def compose_node(self, parent: Any, index: Any) -> Any:
         if self.check_event(yaml.AliasEvent):
             event = self.peek_event()
-            raise yaml.YAMLError(f"aliases (*{event.anchor}) are not allowed in OVAL config files{event.start_mark}")
+            raise yaml.MarkedYAMLError(
+                problem=f"aliases (*{event.anchor}) are not allowed in OVAL config files",
+                problem_mark=event.start_mark,
+            )
         return super().compose_node(parent, index)
+
+
+def _unreadable(exc: Exception) -> str:
+    """Why a config file could not be read, on one line: where in the file, then what (PyYAML's own text is
+    several lines, with a caret under a copy of the line and `<unicode string>` for the file's name)."""
+    if isinstance(exc, yaml.MarkedYAMLError) and exc.problem_mark is not None:
+        mark = exc.problem_mark
+        context = f" ({exc.context})" if exc.context else ""
+        return f"line {mark.line + 1}, column {mark.column + 1}: {exc.problem}{context}"
+    if isinstance(exc, json.JSONDecodeError):
+        return f"line {exc.lineno}, column {exc.colno}: {exc.msg}"
+    if isinstance(exc, OSError) and exc.strerror:
+        return exc.strerror.lower()
+    return str(exc)
 
 
 def load_config_file(path: str) -> dict[str, Any]:
@@ -506,7 +523,7 @@ def load_config_file(path: str) -> dict[str, Any]:
             text = f.read()
         data = json.loads(text) if path.endswith(".json") else yaml.load(text, Loader=_NoAliasLoader)  # noqa: S506
     except (OSError, ValueError, yaml.YAMLError) as exc:
-        raise ValueError(f"{path}: cannot read config: {exc}") from exc
+        raise ValueError(f"{path}: cannot read config: {_unreadable(exc)}") from exc
     if data is None:
         return {}
     if not isinstance(data, dict):

@@ -30,7 +30,26 @@ def test_a_yaml_bomb_is_refused_at_once_naming_the_file(tmp_path, demo_root):
     result, run_dir = _label(tmp_path, demo_root, "--config", str(cfg))
     assert time.perf_counter() - started < 10  # parsing it would take minutes and all memory
     assert result.exit_code == 2
-    assert f"error: {cfg}: cannot read config: aliases (*a) are not allowed" in result.output
+    assert f"error: {cfg}: cannot read config: line 2, column 8: aliases (*a) are not allowed" in result.output
+    assert not run_dir.exists()
+
+
+@pytest.mark.parametrize(
+    ("name", "text", "why"),
+    [
+        ("bad.yaml", "not: [valid", "line 1, column 12: expected ',' or ']', but got '<stream end>' (while parsing a "
+                                    "flow sequence)"),
+        ("indent.yaml", "a: 1\n  b: 2\n", "line 2, column 4: mapping values are not allowed here"),
+        ("bad.json", '{"shard_size": 4,}', "line 1, column 18: Expecting property name enclosed in double quotes"),
+    ],
+)  # fmt: skip
+def test_a_malformed_config_file_is_one_line_naming_where_in_it(tmp_path, demo_root, name, text, why):
+    """PyYAML's own message is five lines, with `<unicode string>` where the file's name should be."""
+    cfg = tmp_path / name
+    cfg.write_text(text)
+    result, run_dir = _label(tmp_path, demo_root, "--config", str(cfg))
+    assert result.exit_code == 2
+    assert result.output == f"error: {cfg}: cannot read config: {why}\n"
     assert not run_dir.exists()
 
 
