@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import os
+import socket
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -30,6 +31,28 @@ def cluster_warning(address: str, env: os._Environ[str] | dict[str, str]) -> str
     return None
 
 
+class RayUnreachable(ValueError):
+    """Nothing answers at the Ray address a run was given: a usage error (exit 2)."""
+
+
+def check_reachable(address: str, timeout_s: float = 10.0) -> None:
+    """Refuse a `host:port` (or `ray://host:port`) address nothing listens at. `ray.init` retries such an
+    address for minutes, its warnings going to the run's Ray log, while the progress bars stand at zero; `auto`
+    and other schemes are left to Ray."""
+    target = address.removeprefix("ray://")
+    host, sep, port = target.rpartition(":")
+    if not sep or not port.isdigit() or "://" in target or not host:
+        return
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise RayUnreachable(
+            f"Ray at {address}: nothing answers there ({exc.strerror or exc}); start Ray on that machine (`ray "
+            f"start --head --port={port}`) or fix --ray-address / RAY_ADDRESS"
+        ) from exc
+
+
 def init_ray(address: str | None) -> None:
     import ray
 
@@ -40,6 +63,7 @@ def init_ray(address: str | None) -> None:
     address = address or os.environ.get("RAY_ADDRESS")
     quiet = {"log_to_driver": False, "logging_level": logging.ERROR, "configure_logging": True}
     if address:
+        check_reachable(address)
         warning = cluster_warning(address, os.environ)
         if warning:
             log.warning(warning)

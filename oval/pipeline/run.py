@@ -315,7 +315,7 @@ def label(
     shards that have failures or are behind (see `needs_work`). A fault of the machine met by a worker
     (full disk, read-only folder, no permission) is in `summary.faults`; other shards' work is kept.
     """
-    from oval.pipeline.execute import run_stages, stage_pools
+    from oval.pipeline.execute import check_reachable, run_stages, stage_pools
 
     console = console or Console(stderr=True)
     started = time.perf_counter()
@@ -392,7 +392,10 @@ def label(
                 log_dir = os.path.join(store.root, LOGS) if store.is_local else tempfile.gettempdir()
                 # Asked before fd 2 is redirected: inside, stderr is the log file and never a terminal.
                 interactive, width = console.is_terminal, console.width
-                where = run.ray_address or os.environ.get("RAY_ADDRESS") or "a local Ray instance"
+                address = run.ray_address or os.environ.get("RAY_ADDRESS")
+                if address:  # before the bars are drawn: an address nothing answers at is a usage error
+                    check_reachable(address)
+                where = f"Ray at {address}" if address else "a local Ray instance"
                 console.print(
                     f"{len(work.shards_to_run)} of {len(shard_ids)} shards to compute; starting {where} and "
                     f"{len(stage_pools(run, work.stages_to_run))} stage worker pool(s)...",

@@ -79,3 +79,39 @@ def test_a_stage_worker_runs_opencv_on_the_cpus_it_reserved(tmp_path):
             assert cv2.getNumThreads() == threads, resources
     finally:
         cv2.setNumThreads(before)
+
+
+def test_a_ray_address_nothing_answers_at_is_refused_at_once_and_one_that_listens_is_not():
+    import socket
+
+    from oval.pipeline.execute import RayUnreachable, check_reachable
+    from tests.s3_server import free_port
+
+    port = free_port()
+    with pytest.raises(
+        RayUnreachable, match=rf"^Ray at 127\.0\.0\.1:{port}: nothing answers there \(Connection refused\)"
+    ):
+        check_reachable(f"127.0.0.1:{port}")
+    with pytest.raises(RayUnreachable, match=rf"^Ray at ray://127\.0\.0\.1:{port}: "):
+        check_reachable(f"ray://127.0.0.1:{port}")  # Ray Client's address
+    with socket.create_server(("127.0.0.1", 0)) as listening:
+        check_reachable(f"127.0.0.1:{listening.getsockname()[1]}")
+    check_reachable("auto")  # left to Ray, as any address that is not host:port
+
+
+def test_label_with_a_ray_address_nothing_answers_at_stops_before_starting_anything(demo_root, tmp_path):
+    """ray.init retried it for minutes, its warnings in the run's Ray log, while the bars stood at zero."""
+    import subprocess
+    import sys
+
+    from tests.s3_server import free_port
+
+    port = free_port()
+    cmd = [sys.executable, "-m", "oval.cli.main", "label", "demo", "--root", demo_root, "--run-dir",
+           str(tmp_path / "run"), "--limit", "4", "--ray-address", f"127.0.0.1:{port}"]  # fmt: skip
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.splitlines() == [
+        f"error: Ray at 127.0.0.1:{port}: nothing answers there (Connection refused); start Ray on that machine "
+        f"(`ray start --head --port={port}`) or fix --ray-address / RAY_ADDRESS"
+    ]
