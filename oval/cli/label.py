@@ -264,6 +264,13 @@ def resume_command(
         str | None,
         typer.Option(metavar="FILE", help="YAML or JSON file whose values override the run's stored config."),
     ] = None,
+    ray_address: Annotated[
+        str | None,
+        typer.Option(
+            metavar="ADDR",
+            help="Ray cluster to run on instead of the one run.json names (a cluster started again elsewhere).",
+        ),
+    ] = None,
     dataset_changed: DatasetChanged = False,
     quiet: Quiet = False,
     as_json: AsJson = False,
@@ -275,7 +282,7 @@ def resume_command(
     """
     console = Console(stderr=True, quiet=quiet)
     try:
-        run = load_run(run_dir, config)
+        run = load_run(run_dir, config, ray_address)
         summary = label(run, console, retry_failed=True, failed_only=failed_only, dataset_changed=dataset_changed)
     except KeyboardInterrupt:
         _interrupted(run.run_dir)

@@ -49,7 +49,7 @@ def check_reachable(address: str, timeout_s: float = 10.0) -> None:
     except OSError as exc:
         raise RayUnreachable(
             f"Ray at {address}: nothing answers there ({exc.strerror or exc}); start Ray on that machine (`ray "
-            f"start --head --port={port}`) or fix --ray-address / RAY_ADDRESS"
+            f"start --head --port={port}`), or give another address with --ray-address"
         ) from exc
 
 

@@ -168,8 +168,9 @@ def write_run_file(
     store.write_bytes_atomic(RUN_FILE, record.model_dump_json(indent=1).encode())
 
 
-def load_run(run_dir: str, config_file: str | None = None) -> RunConfig:
-    """The config a run directory was made with (its run.json), with a config file's values on top."""
+def load_run(run_dir: str, config_file: str | None = None, ray_address: str | None = None) -> RunConfig:
+    """The config a run directory was made with (its run.json), with a config file's values on top, and
+    `ray_address` instead of the stored one when given."""
     if "://" not in run_dir and not os.path.isdir(run_dir):
         raise RunConflict(f"{run_dir}: no such run directory")
     record = read_run_file(RunStore.open(run_dir, create=False))
@@ -177,7 +178,8 @@ def load_run(run_dir: str, config_file: str | None = None) -> RunConfig:
         raise RunConflict(f"{run_dir}/{RUN_FILE}: missing; is this an OVAL run directory?")
     # The directory given wins over the stored one, so a run moved elsewhere still resumes in place.
     where = run_dir if "://" in run_dir else os.path.abspath(run_dir)
-    return overlay_config({**record.config, "run_dir": where}, config_file)
+    run = overlay_config({**record.config, "run_dir": where}, config_file)
+    return run.model_copy(update={"ray_address": ray_address}) if ray_address else run
 
 
 def _exclusions(run: RunConfig, commit: FrameCommit) -> Callable[[str | None], bool] | None:

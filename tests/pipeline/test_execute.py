@@ -113,5 +113,13 @@ def test_label_with_a_ray_address_nothing_answers_at_stops_before_starting_anyth
     assert result.returncode == 2, result.stderr
     assert result.stderr.splitlines() == [
         f"error: Ray at 127.0.0.1:{port}: nothing answers there (Connection refused); start Ray on that machine "
-        f"(`ray start --head --port={port}`) or fix --ray-address / RAY_ADDRESS"
+        f"(`ray start --head --port={port}`), or give another address with --ray-address"
     ]
+    # The run keeps the address it was given, and `oval resume --ray-address` runs it somewhere else.
+    resume = [sys.executable, "-m", "oval.cli.main", "resume", str(tmp_path / "run")]
+    resumed = subprocess.run(resume, capture_output=True, text=True, timeout=120)
+    assert resumed.returncode == 2 and f"Ray at 127.0.0.1:{port}: nothing answers" in resumed.stderr
+    other = free_port()
+    resumed = subprocess.run([*resume, "--ray-address", f"127.0.0.1:{other}"], capture_output=True, text=True,
+                             timeout=120)  # fmt: skip
+    assert resumed.returncode == 2 and f"Ray at 127.0.0.1:{other}: nothing answers" in resumed.stderr
