@@ -28,18 +28,23 @@ def frame_table(run: RunConfig, note: Callable[[str], None] | None = None) -> pa
     with poses and intrinsics."""
     excluded = exclusion_test(run)
     reader = get_reader(run.dataset)
-    frames = iter(reader.frames(run.root))
-    if excluded is not None:
-        frames = (f for f in frames if not excluded(f.get("scene")))
-    frames = subsample(frames, run.frame_step, run.min_travel)
-    if run.limit is not None:
-        frames = itertools.islice(frames, run.limit)
     batches, chunk = [], []
-    for f in frames:
-        chunk.append(f)
-        if len(chunk) == FRAME_BATCH:
-            batches.append(to_table(FrameRow, chunk))
-            chunk = []
+    try:
+        frames = iter(reader.frames(run.root))
+        if excluded is not None:
+            frames = (f for f in frames if not excluded(f.get("scene")))
+        frames = subsample(frames, run.frame_step, run.min_travel)
+        if run.limit is not None:
+            frames = itertools.islice(frames, run.limit)
+        for f in frames:
+            chunk.append(f)
+            if len(chunk) == FRAME_BATCH:
+                batches.append(to_table(FrameRow, chunk))
+                chunk = []
+    except OSError as exc:
+        # The dataset's storage, not the run's (an S3 endpoint that does not answer, a bucket or a disk that
+        # cannot be read): named as the dataset's root, and nothing of the run is kept.
+        raise DatasetError(f"dataset {run.dataset!r}: cannot list {run.root}: {exc}") from exc
     if chunk or not batches:
         batches.append(to_table(FrameRow, chunk))
     table = pa.concat_tables(batches)

@@ -190,6 +190,19 @@ def test_a_missing_bucket_is_one_line_not_a_traceback(ray_session, s3_images):
     assert result.output.startswith("error: s3://no-such-bucket/runs/x: ") and "Traceback" not in result.output
 
 
+def test_a_dataset_root_that_cannot_be_listed_is_named_and_leaves_no_run(ray_session, tmp_path, monkeypatch):
+    """An S3 endpoint nothing answers at, for the dataset's storage, not the run's: the line had named the
+    run directory, and the run directory it had just made stayed behind with a traceback in it."""
+    from tests.s3_server import free_port
+
+    monkeypatch.setenv("AWS_ENDPOINT_URL", f"http://127.0.0.1:{free_port()}")
+    result = _label("s3://unreachable/images", str(tmp_path / "run"))
+    assert result.exit_code == 2, result.output
+    assert result.output.startswith("error: dataset 'folder': cannot list s3://unreachable/images: "), result.output
+    assert "Traceback" not in result.output and len(result.output.splitlines()) == 1
+    assert not (tmp_path / "run").exists()
+
+
 def _requests_of(s3, *args: str) -> dict[str, int]:
     s3.reset()
     result = runner.invoke(app, list(args))
