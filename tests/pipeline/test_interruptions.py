@@ -142,7 +142,9 @@ def test_workers_of_a_killed_driver_cannot_commit_once_a_new_driver_runs(referen
 
 def _controlling_terminal() -> None:
     """In the child: a session of its own whose controlling terminal is its stdin, so ^C typed there is a
-    SIGINT, as in a shell."""
+    SIGINT, and SIGINT handled by default, as an interactive shell starts a command. A test run started in the
+    background of a script (as CI may be) ignores SIGINT, and every process it starts inherits that."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
     os.setsid()
     fcntl.ioctl(0, termios.TIOCSCTTY, 0)
 
