@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
-import pty
 import re
 import subprocess
 import sys
@@ -13,8 +11,8 @@ import sys
 from rich.console import Console
 
 from oval.cli.tables import print_blocks
+from tests.terminal import run_in_terminal
 
-ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
 METRICS = [f"metric_{k}" for k in range(10)]
 
 
@@ -53,25 +51,9 @@ def test_a_table_that_fits_is_one_table_under_its_title():
 
 def _in_terminal(args: list[str], columns: int) -> str:
     """`oval ARGS` under a pseudo-terminal `columns` wide: what the person at it reads."""
-    controller, terminal = pty.openpty()
-    env = {**os.environ, "COLUMNS": str(columns), "LINES": "50", "TERM": "xterm-256color"}
-    proc = subprocess.Popen([sys.executable, "-m", "oval.cli.main", *args], stdin=terminal, stdout=terminal,
-                            stderr=terminal, env=env)  # fmt: skip
-    os.close(terminal)
-    chunks = []
-    while True:
-        try:
-            data = os.read(controller, 65536)
-        except OSError:  # the child closed the terminal
-            break
-        if not data:
-            break
-        chunks.append(data)
-    proc.wait(timeout=120)
-    os.close(controller)
-    text = ANSI.sub("", b"".join(chunks).decode("utf-8", "replace")).replace("\r", "")
-    assert proc.returncode == 0, text[-3000:]
-    return text
+    terminal = run_in_terminal([sys.executable, "-m", "oval.cli.main", *args], columns)
+    assert terminal.returncode == 0, terminal.text()[-3000:]
+    return terminal.text()
 
 
 def test_reports_fit_an_80_column_terminal_with_every_count_and_metric_whole(demo_run, golden, tmp_path):

@@ -5,16 +5,12 @@ uninterrupted run."""
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
 import os
-import pty
-import select
 import shutil
 import signal
 import subprocess
 import sys
-import termios
 import time
 from pathlib import Path
 
@@ -24,6 +20,7 @@ from typer.testing import CliRunner
 
 from oval.cli.main import app
 from oval.rundir import marker_file
+from tests.terminal import Terminal
 
 from .serial import digests
 
@@ -140,15 +137,6 @@ def test_workers_of_a_killed_driver_cannot_commit_once_a_new_driver_runs(referen
     assert digests(run_dir) == digests(reference)
 
 
-def _controlling_terminal() -> None:
-    """In the child: a session of its own whose controlling terminal is its stdin, so ^C typed there is a
-    SIGINT, and SIGINT handled by default, as an interactive shell starts a command. A test run started in the
-    background of a script (as CI may be) ignores SIGINT, and every process it starts inherits that."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-    os.setsid()
-    fcntl.ioctl(0, termios.TIOCSCTTY, 0)
-
-
 def test_ctrl_c_in_a_terminal_stops_the_run_with_one_line_and_resume_finishes_it(reference, demo_root, tmp_path):
     """^C typed while shards are in flight: exit 130, one line naming the run as the user typed it, no
     traceback; `oval resume` then ends identical to an uninterrupted run. Each caption's first call fails and
@@ -157,34 +145,16 @@ def test_ctrl_c_in_a_terminal_stops_the_run_with_one_line_and_resume_finishes_it
     slow = _cfg(tmp_path / "slow.yaml", {"fake": {"fault_kinds": ["captioner"], "transient_failure_rate": 1.0,
                                                   "transient_failures": 1},
                                          "retry": {"initial_backoff_s": 0.05, "jitter": 0.0}})  # fmt: skip
-    controller, terminal = pty.openpty()
-    env = {**os.environ, "COLUMNS": "100", "TERM": "xterm-256color"}
     cmd = [sys.executable, "-m", "oval.cli.main", "label", "demo", "--root", demo_root, "--run-dir", "run", *ARGS]
-    proc = subprocess.Popen([*cmd, "--config", slow], cwd=tmp_path, stdin=terminal, stdout=terminal,
-                            stderr=terminal, env=env, preexec_fn=_controlling_terminal)  # fmt: skip
-    os.close(terminal)
-    output, typed = b"", False
+    terminal = Terminal([*cmd, "--config", slow], columns=100, cwd=tmp_path)
+    typed = False
     described = tmp_path / "run" / "_commits" / "descriptions"
-    deadline = time.time() + 180
-    while time.time() < deadline:
-        ready, _, _ = select.select([controller], [], [], 0.02)
-        if ready:
-            try:
-                data = os.read(controller, 65536)
-            except OSError:  # the child closed the terminal
-                break
-            if not data:
-                break
-            output += data
+    for _ in terminal.chunks(poll_s=0.02, timeout_s=180):
         if not typed and list(described.glob("shard-*[0-9].json")):
-            os.write(controller, b"\x03")
+            terminal.type(b"\x03")
             typed = True
-        if proc.poll() is not None and not ready:
-            break
-    proc.wait(timeout=60)
-    os.close(controller)
-    text = output.decode("utf-8", "replace")
-    assert typed and proc.returncode == 130, text[-3000:]
+    text = terminal.text()
+    assert typed and terminal.returncode == 130, text[-3000:]
     assert (
         "interrupted: every committed shard is kept; `oval resume run` (or the same command) finishes the rest" in text
     )

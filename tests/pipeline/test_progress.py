@@ -3,16 +3,14 @@
 from __future__ import annotations
 
 import os
-import pty
 import re
-import select
 import subprocess
 import sys
 import time
 
 import pytest
 
-ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
+from tests.terminal import ANSI, Terminal
 
 
 def _label_cmd(demo_root: str, run_dir) -> list[str]:
@@ -24,31 +22,17 @@ def test_progress_is_drawn_live_on_a_terminal_and_advances(tmp_path):
     """Under a pseudo-terminal, frames arrive while the run works and the bars move per record: dense
     proposals on one shard of 48 images take about 5 s, so the display (redrawn every 2 s) shows the image
     count while that shard works (a shard of 24 took 2.4 s, too close to the redraw to be seen every time)."""
-    controller, terminal = pty.openpty()
-    env = {**os.environ, "COLUMNS": "100", "LINES": "40", "TERM": "xterm-256color"}
     from oval.datasets.demo import ensure_demo_dataset
 
     demo_root = ensure_demo_dataset(str(tmp_path / "demo"), 48)  # twice the shared tiny demo
     cmd = [*_label_cmd(demo_root, tmp_path / "run")[:-4], "--limit", "48", "--shard-size", "48", "--proposer", "dense"]
-    proc = subprocess.Popen(cmd, stdin=terminal, stdout=terminal, stderr=terminal, env=env)
-    os.close(terminal)
+    terminal = Terminal(cmd, columns=100)
     chunks: list[tuple[float, str]] = []
-    while True:
-        ready, _, _ = select.select([controller], [], [], 0.2)
-        if ready:
-            try:
-                data = os.read(controller, 65536)
-            except OSError:  # the child closed the terminal
-                break
-            if not data:
-                break
+    for data in terminal.chunks(poll_s=0.2):
+        if data:
             chunks.append((time.monotonic(), data.decode("utf-8", "replace")))
-        elif proc.poll() is not None:
-            break
     ended = time.monotonic()
-    proc.wait()
-    os.close(controller)
-    assert proc.returncode == 0, "".join(c for _, c in chunks)[-3000:]
+    assert terminal.returncode == 0, "".join(c for _, c in chunks)[-3000:]
     text = ANSI.sub("", "".join(c for _, c in chunks))
     assert "starting a local Ray instance" in text
     # Frames of the live table arrive while the run works, not all at once when it ends.
