@@ -47,7 +47,14 @@ $(FO_VENV)/bin/.installed:
 	$(FO_VENV)/bin/pip install 'fiftyone==1.22.1' 'pycocotools>=2.0.8'
 	touch $@
 
-install: $(BIN)/.installed $(LS_VENV)/bin/.installed $(FO_VENV)/bin/.installed
+# Debian's Chromium, for the tests that open OVAL's HTML pages as a reviewer would (tests/browser.py drives it
+# with Playwright; Playwright's own browser download cannot reach its servers here).
+CHROMIUM ?= /usr/bin/chromium
+$(CHROMIUM):
+	$$([ "$$(id -u)" = 0 ] || echo sudo) apt-get update -q
+	DEBIAN_FRONTEND=noninteractive $$([ "$$(id -u)" = 0 ] || echo sudo) apt-get install -y -q chromium
+
+install: $(BIN)/.installed $(LS_VENV)/bin/.installed $(FO_VENV)/bin/.installed $(CHROMIUM)
 
 label: install
 	$(BIN)/oval label $(DATASET) $(LABEL_ARGS)

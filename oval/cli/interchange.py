@@ -7,12 +7,13 @@ from typing import Annotated, Any
 
 import typer
 
+from oval.cli.apps import command_group
 from oval.cli.errors import fail
 from oval.cli.reports import ALLOW_PARTIAL, check_complete
 from oval.mixtures.paths import NoCommonRoot
 from oval.reports.runs import ReportError
 
-export_app = typer.Typer(help="Export a run's labels to review and training tools.", no_args_is_help=True)
+export_app = command_group("Export a run's labels to review and training tools.")
 
 VERDICTS = Annotated[
     str,

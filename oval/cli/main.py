@@ -9,6 +9,7 @@ import textwrap
 
 import typer
 
+from oval.cli.apps import command_group
 from oval.cli.help import name_values_by_metavar
 from oval.cli.interchange import export_app, golden_import_labelstudio
 from oval.cli.label import label_command, resume_command
@@ -18,7 +19,7 @@ from oval.cli.reports import golden_app, report_app
 from oval.cli.status import status_command
 
 name_values_by_metavar()
-app = typer.Typer(help="OVAL: open-vocabulary automatic labeling.", no_args_is_help=True, add_completion=False)
+app = command_group("OVAL: open-vocabulary automatic labeling.", add_completion=False)
 
 
 def _version(value: bool) -> None:

@@ -12,6 +12,7 @@ from rich.console import Console
 from rich.table import Table
 from typer.core import TyperGroup
 
+from oval.cli.apps import command_group
 from oval.cli.errors import fail
 from oval.cli.help import described
 from oval.cli.tables import table_console
@@ -91,10 +92,9 @@ class _BuildByDefault(TyperGroup):
         return super().parse_args(ctx, args)
 
 
-mix_app = typer.Typer(
+mix_app = command_group(
+    "Training-task mixtures: `oval mix RUN... --out DIR` builds one, `oval mix stats DIR` checks it.",
     cls=_BuildByDefault,
-    help="Training-task mixtures: `oval mix RUN... --out DIR` builds one, `oval mix stats DIR` checks it.",
-    no_args_is_help=True,
 )
 
 

@@ -7,12 +7,11 @@ from typing import Annotated
 
 import typer
 
+from oval.cli.apps import command_group
 from oval.cli.errors import fail
 
-models_app = typer.Typer(help="Prepare model files for `--adapters real`.", no_args_is_help=True)
-export_app = typer.Typer(
-    help="Export official checkpoints to ONNX (needs pip install -e '.\\[export]').", no_args_is_help=True
-)
+models_app = command_group("Prepare model files for `--adapters real`.")
+export_app = command_group("Export official checkpoints to ONNX (needs pip install -e '.\\[export]').")
 models_app.add_typer(export_app, name="export")
 
 

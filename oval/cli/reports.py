@@ -12,6 +12,7 @@ from rich import box
 from rich.console import Console
 from rich.table import Table
 
+from oval.cli.apps import command_group
 from oval.cli.errors import fail
 from oval.cli.tables import print_blocks, table_console
 from oval.home import default_path, missing_default
@@ -36,8 +37,8 @@ from oval.reports.runs import (
 )
 
 T = TypeVar("T")
-golden_app = typer.Typer(help="Golden sets: human verdicts to measure the judge against.", no_args_is_help=True)
-report_app = typer.Typer(help="Reports over runs and golden sets, computed with DuckDB.", no_args_is_help=True)
+golden_app = command_group("Golden sets: human verdicts to measure the judge against.")
+report_app = command_group("Reports over runs and golden sets, computed with DuckDB.")
 
 DEMO_RUNS = ["runs/demo-sparse", "runs/demo-dense"]  # under OVAL_HOME when set
 
@@ -121,7 +122,10 @@ def golden_export(
         str | None,
         typer.Option(
             metavar="D=N,...",
-            help="Images per dataset instead of --images (the paper: coco=30,navila=30,nuscenes=25,grandtour=15).",
+            help=(
+                "Images per dataset instead of --images, e.g. the paper's protocol: "
+                '"coco=30, navila=30, nuscenes=25, grandtour=15".'
+            ),
         ),
     ] = None,
     allow_partial: Annotated[bool, ALLOW_PARTIAL] = False,

@@ -1,5 +1,8 @@
 """`index.html` of a golden folder: each image's overlay beside the rows a person fills in `golden.csv`.
 
+The overlay stays in view while its rows scroll by (an image brings up to a few dozen objects); on a screen
+too narrow for both side by side, the rows go under the overlay, so no column is off the screen.
+
 Self-contained (overlays embedded as data URLs, no script, no fetch), every pseudo-label string escaped.
 It shows the rows as they are in the folder, so it is rewritten whenever the golden table is.
 """
@@ -17,7 +20,8 @@ STYLE = """
 body{font-family:system-ui,sans-serif;margin:24px;color:#222}
 section{margin:0 0 28px;border-top:1px solid #ddd;padding-top:10px}
 .row{display:flex;gap:18px;align-items:flex-start}
-img{max-width:640px;width:50vw;height:auto;border:1px solid #ccc}
+img{width:min(640px,48vw);height:auto;border:1px solid #ccc;position:sticky;top:8px}
+@media (max-width:1100px){.row{flex-direction:column}img{position:static;width:100%;max-width:640px}}
 table{border-collapse:collapse;font-size:13px}
 td,th{border:1px solid #ddd;padding:3px 6px;text-align:left;vertical-align:top}
 th{background:#f3f3f3}.meta{color:#666;font-size:12px}

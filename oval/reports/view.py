@@ -3,7 +3,8 @@
 Sample images (or one, `--image`) with every object drawn: its mask's box and its anchor (accepted:
 green dot, rejected: red cross, skipped: amber ring) with its number in white on a dark outline, always
 inside the picture. Filters by verdict, label, dataset and proposer hide what does not match; a click on an
-image opens it large. An objects-per-image histogram and the accept rate per dataset, with axes and counts.
+image opens it large, and the cross or Esc closes it where the reviewer was. An objects-per-image
+histogram and the accept rate per dataset, with axes and counts.
 
 Everything a model wrote is untrusted text, so all of it goes through `html.escape`; images are embedded
 as base64 JPEG data URLs. The page's one inline script (the filters) is allowed by its sha256 in the
@@ -37,7 +38,7 @@ h1{font-size:20px} h2{font-size:17px;margin-top:28px}
 .filters{position:sticky;top:0;background:#f6f7f9;border:1px solid #ddd;padding:8px 12px;z-index:5}
 .filters label{margin-right:14px;font-size:13px}
 .grid{display:flex;flex-wrap:wrap;gap:18px;margin-top:12px}
-.card{border:1px solid #ddd;border-radius:6px;padding:8px;width:480px;background:#fff}
+.card{border:1px solid #ddd;border-radius:6px;padding:8px;width:480px;background:#fff;scroll-margin-top:64px}
 .card svg.pic{width:100%;height:auto;display:block;cursor:zoom-in}
 .card ol{font-size:12px;margin:6px 0 0 22px;padding:0}
 .card .close{display:none;float:right;font-size:22px;text-decoration:none}
@@ -72,6 +73,30 @@ function apply() {
 }
 document.querySelectorAll('.filters select, .filters input').forEach((e) => e.addEventListener('input', apply));
 apply();
+// An image opens large by its #img-ID link, so a link can point at it. Closing it (the cross or Esc) puts the
+// page back where it was when it was opened here, and goes back in history; opened from a link, the page keeps
+// its card in view. A fragment change alone would scroll, and closing by `#` would leave the top of the page.
+let back = null;
+document.querySelectorAll('.card > a[href^="#img-"]').forEach((a) => a.addEventListener('click', () => {
+  if (back === null) back = scrollY;
+}));
+window.addEventListener('hashchange', () => {
+  if (back !== null) scrollTo(0, back);
+  if (!$('.card:target')) back = null;
+});
+function closeImage(event) {
+  const card = $('.card:target');
+  if (!card) return;
+  event.preventDefault();
+  if (back !== null) {
+    history.back();
+  } else {
+    location.hash = '';
+    card.scrollIntoView({block: 'start'});
+  }
+}
+document.querySelectorAll('.card a.close').forEach((a) => a.addEventListener('click', closeImage));
+document.addEventListener('keydown', (e) => { if (e.key === 'Escape') closeImage(e); });
 """
 SCRIPT_HASH = base64.b64encode(hashlib.sha256(SCRIPT.encode()).digest()).decode()
 COLOURS = {"accept": "#1db954", "reject": "#e53935", "skip": "#f9a825"}
@@ -286,7 +311,7 @@ def view_report(
 <p>{esc(config.get("dataset", "?"))}, {esc(config.get("proposer", "?"))} proposals:
 {frames} images{failed_note}, {len(objects)} objects, {accepted} accepted ({share:.1%}).
 Green dot: accepted; red cross: rejected; amber ring: skipped. Hover a marker for its reason; click an
-image to open it large.</p>
+image to open it large, Esc to close it.</p>
 <h2>Objects per image</h2>{_histogram(counts)}
 <h2>Accept rate by dataset</h2>{_accept_bars([(d, float(r), int(n)) for d, r, n in rates])}
 <h2>{len(sample)} {"image" if len(sample) == 1 else "sample images"}</h2>

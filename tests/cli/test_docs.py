@@ -58,6 +58,45 @@ def test_every_command_has_help():
     assert {"mix stats", "mix build", "models export yoloe", "models export sam", "report golden"} <= set(seen)
 
 
+def _panel_entries(text: str, title: str) -> list[list[str]]:
+    """The rows of a help panel as [first line, continuation lines...], each the text inside the box."""
+    entries: list[list[str]] = []
+    inside = False
+    for line in text.splitlines():
+        if line.startswith("╭─ "):
+            inside = line.startswith(f"╭─ {title} ")
+        elif line.startswith("╰"):
+            inside = False
+        elif inside and line.startswith("│"):
+            row = line[1:-1]
+            if row[:2].strip():
+                entries.append([row])
+            elif entries:
+                entries[-1].append(row)
+    return entries
+
+
+def test_help_at_80_columns_cuts_nothing_and_breaks_no_summary_early():
+    """At 80 columns no help shortens a word with `…`, and a group's list of commands wraps each summary as
+    the width allows: a line breaks only where the next word would not fit (typer's rich help had kept the
+    docstrings' line breaks there)."""
+    cut, early, entries = [], [], 0
+    for path, _ in _commands():
+        text = runner.invoke(app, [*path, "--help"], prog_name="oval", env={"COLUMNS": "80"}).output
+        cut += [f"{' '.join(path)}: {line.strip()}" for line in text.splitlines() if "…" in line]
+        for entry in _panel_entries(text, "Commands"):
+            entries += 1
+            start = len(entry[0]) - len(entry[0][2:].lstrip().split("  ", 1)[-1].lstrip()) if len(entry) > 1 else 0
+            width = len(entry[0]) - start - 1
+            lines = [row[start:].rstrip() for row in entry]
+            for this, following in zip(lines, lines[1:], strict=False):
+                if len(this) + 1 + len(following.split()[0]) <= width:
+                    early.append(f"{' '.join(path) or 'oval'}: {this!r} then {following!r}")
+    assert cut == []
+    assert early == []
+    assert entries >= 25  # the check saw the groups' lists
+
+
 def test_help_names_every_value_by_what_it_is_not_by_its_python_type():
     """Usage lines name arguments in capitals, in click's notation (RUN..., DATASET, [GOLDEN]), and no
     argument, option or flag shows a Python type (`<str>`, `<list[str]>`, `<bool>`): arguments are named by
