@@ -23,6 +23,7 @@ from oval.imaging import ImageDecodeError, read_image
 from oval.paths import InsideRoot, UnsafePath
 from oval.reports.db import report_connection
 from oval.reports.runs import ReportError, anchor_method, run_meta, table_files
+from oval.reports.sample import objects_per_image, ranked, rows_of
 from oval.schemas import GoldenRow
 
 GOLDEN_CSV = "golden.csv"
@@ -178,29 +179,23 @@ def export_golden(
     15 GrandTour); otherwise `images` are spread over the datasets in proportion to their size."""
     if images < 1:
         raise GoldenError("--images must be at least 1")
-    objects: list[dict[str, Any]] = []
+    # Strata are datasets; a chosen image brings the objects of every run (every proposer) on it, so the
+    # proposers are compared on the same images and `images` counts what a person has to look at. Only the
+    # chosen images' rows are fetched: a run at the paper's scale has 10.7 M objects.
+    sources = []
+    by_stratum: dict[str, set[str]] = defaultdict(set)
     for run_dir in run_dirs:
         files = table_files(run_dir, "annotations")
         root = run_meta(run_dir).get("config", {}).get("root")
         if not root:
             raise ReportError(f"{run_dir}/run.json: no dataset root recorded; cannot copy its images")
         con = report_connection(run_dir, root)
-        cursor = con.execute(
-            "SELECT object_id, image_id, image_path, width, height, anchor_x, anchor_y, label, description, "
-            "proposer, dataset FROM read_parquet(?, union_by_name = true)",
-            [files],
-        )
-        names = [d[0] for d in cursor.description]
-        method = anchor_method(run_dir)
-        for values in cursor.fetchall():
-            row = dict(zip(names, values, strict=True))
-            row["anchor_method"], row["root"] = method, root
-            objects.append(row)
-    # Strata are datasets; a chosen image brings the objects of every run (every proposer) on it, so the
-    # proposers are compared on the same images and `images` counts what a person has to look at.
-    by_stratum: dict[str, set[str]] = defaultdict(set)
-    for o in objects:
-        by_stratum[o["dataset"]].add(o["image_id"])
+        per_image = objects_per_image(con, files)
+        for dataset, image_id in zip(
+            per_image.column("dataset").to_pylist(), per_image.column("image_id").to_pylist(), strict=True
+        ):
+            by_stratum[dataset].add(image_id)
+        sources.append((run_dir, root, con, files))
     if per_dataset is not None:
         unknown = sorted(set(per_dataset) - set(by_stratum))
         if unknown:
@@ -218,11 +213,20 @@ def export_golden(
         alloc = _allocate({s: len(ids) for s, ids in by_stratum.items()}, images)
     chosen: set[tuple[str, str]] = set()
     for stratum, ids in by_stratum.items():
-        ranked = sorted(ids, key=lambda i: stable_hash("golden", seed, i))
-        chosen |= {(stratum, i) for i in ranked[: alloc[stratum]]}
+        chosen |= {(stratum, i) for i in ranked(ids, "golden", seed, alloc[stratum])}
     os.makedirs(os.path.join(out, "images"), exist_ok=True)
     os.makedirs(os.path.join(out, "overlays"), exist_ok=True)
-    picked = [o for o in objects if (o["dataset"], o["image_id"]) in chosen]
+    columns = [
+        "object_id", "image_id", "image_path", "width", "height", "anchor_x", "anchor_y", "label",
+        "description", "proposer", "dataset",
+    ]  # fmt: skip
+    picked = []
+    for run_dir, root, con, files in sources:
+        method = anchor_method(run_dir)
+        for o in rows_of(con, files, columns, sorted(i for _, i in chosen)):
+            if (o["dataset"], o["image_id"]) in chosen:
+                o["anchor_method"], o["root"] = method, root
+                picked.append(o)
     picked.sort(key=lambda o: (stable_hash("golden", seed, o["image_id"]), o["proposer"]))  # stable: rank order kept
     per_image: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for o in picked:

@@ -23,11 +23,11 @@ from typing import Any
 import cv2
 import numpy as np
 
-from oval.ids import stable_hash
 from oval.imaging import ImageDecodeError, read_image
 from oval.reports.db import report_connection
 from oval.reports.golden import pixel_of
 from oval.reports.runs import ReportError, failed_images, run_meta, table_files
+from oval.reports.sample import images_per_count, objects_per_image, ranked, rows_of
 
 CARD_WIDTH = 480  # shown in the grid
 PICTURE_WIDTH = 960  # encoded, so the enlarged view stays sharp
@@ -36,7 +36,7 @@ body{font-family:system-ui,sans-serif;margin:24px;color:#222;max-width:1500px}
 h1{font-size:20px} h2{font-size:17px;margin-top:28px}
 .partial{background:#fff3cd;border:1px solid #e0b000;padding:8px 12px}
 .filters{position:sticky;top:0;background:#f6f7f9;border:1px solid #ddd;padding:8px 12px;z-index:5}
-.filters label{margin-right:14px;font-size:13px}
+.filters label{margin-right:14px;font-size:13px;white-space:nowrap}
 .grid{display:flex;flex-wrap:wrap;gap:18px;margin-top:12px}
 .card{border:1px solid #ddd;border-radius:6px;padding:8px;width:480px;background:#fff;scroll-margin-top:64px}
 .card svg.pic{width:100%;height:auto;display:block;cursor:zoom-in}
@@ -164,18 +164,18 @@ def _ticks(top: int, count: int = 5) -> list[int]:
     return list(range(0, top + 1, step))
 
 
-def _histogram(counts: list[int]) -> str:
-    """Images per object count, with both axes labelled and each bar's count on hover."""
-    if not counts:
+def _histogram(bins: list[int]) -> str:
+    """Images per object count (`bins[n]`: images with n objects), both axes labelled, each bar's count on
+    hover."""
+    if not any(bins):
         return "<p>no objects</p>"
-    top = max(counts)
-    bins = np.bincount(np.array(counts), minlength=top + 1)
+    top = len(bins) - 1
     left, bottom, width, height = 46, 36, 640, 200
     plot_w, plot_h = width - left - 10, height - bottom - 10
     bar = plot_w / len(bins)
-    peak = max(int(bins.max()), 1)
+    peak = max(max(bins), 1)
     parts = []
-    for i, n in enumerate(bins.tolist()):
+    for i, n in enumerate(bins):
         bh = n / peak * plot_h
         parts.append(
             f'<rect x="{left + i * bar:.1f}" y="{10 + plot_h - bh:.1f}" width="{max(bar - 1, 1):.1f}" '
@@ -258,39 +258,40 @@ def view_report(
     root = dataset_root(run_dir)  # names a folder that is not a run, or a run with no root recorded
     con = report_connection(run_dir, root)
     files = table_files(run_dir, "annotations")
-    cursor = con.execute(
-        "SELECT image_id, image_path, dataset, proposer, width, height, anchor_x, anchor_y, box_x0, box_y0, "
-        "box_x1, box_y1, label, description, verdict, reason FROM read_parquet(?, union_by_name = true) "
-        "ORDER BY image_id, anchor_y, anchor_x, object_id",
-        [files],
-    )
-    names = [d[0] for d in cursor.description]
-    objects = [dict(zip(names, r, strict=True)) for r in cursor.fetchall()]
-    by_image: dict[str, list[dict[str, Any]]] = defaultdict(list)
-    for o in objects:
-        by_image[o["image_id"]].append(o)
+    # Only the sampled images' rows reach Python: a run at the paper's scale has 10.7 M objects.
+    per_image = objects_per_image(con, files)
     frames = con.execute(
         "SELECT count(*) FROM read_parquet(?)", [table_files(run_dir, "frames", with_table="annotations")]
     ).fetchone()[0]
     failed = failed_images(run_dir)
     # An image that failed (undecodable, or its proposer's call failed) has no objects, but it is not an image
     # with none: the histogram counts only the images that were labelled.
-    counts = [len(v) for v in by_image.values()] + [0] * max(0, frames - failed - len(by_image))
-    rates = con.execute(
-        "SELECT dataset, avg((verdict = 'accept')::INT), count(*) FROM read_parquet(?) GROUP BY 1 ORDER BY 1",
+    bins = images_per_count(per_image, max(0, frames - failed - per_image.num_rows))
+    by_dataset = con.execute(
+        "SELECT dataset, count(*) FILTER (WHERE verdict = 'accept'), count(*) FROM read_parquet(?, "
+        "union_by_name = true) GROUP BY 1 ORDER BY 1",
         [files],
     ).fetchall()
+    rates = [(str(d), a / n, int(n)) for d, a, n in by_dataset]
+    total, accepted = sum(n for _, _, n in by_dataset), sum(a for _, a, _ in by_dataset)
+    ids = per_image.column("image_id").to_pylist()
     if image_id is not None:
-        if image_id not in by_image:
+        if image_id not in set(ids):
             raise ReportError(f"--image {image_id}: no object of {run_dir} is on that image")
         sample = [image_id]
     else:
-        sample = sorted(by_image, key=lambda i: stable_hash("view", seed, i))[:images]
+        sample = ranked(ids, "view", seed, images)
+    columns = (
+        "image_id, image_path, dataset, proposer, width, height, anchor_x, anchor_y, box_x0, box_y0, box_x1, "
+        "box_y1, label, description, verdict, reason"
+    ).split(", ")
+    shown = rows_of(con, files, columns, sample, order="image_id, anchor_y, anchor_x, object_id")
+    by_image: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for o in shown:
+        by_image[o["image_id"]].append(o)
     cards = "".join(_card(i, by_image[i], root) for i in sample)
-    shown = [o for i in sample for o in by_image[i]]
-    accepted = sum(o["verdict"] == "accept" for o in objects)
     config = meta.get("config", {})
-    share = accepted / len(objects) if objects else 0.0
+    share = accepted / total if total else 0.0
     failed_note = f" ({failed} failed, left out of the plots)" if failed else ""
     csp = f"default-src 'none'; img-src data:; style-src 'unsafe-inline'; script-src 'sha256-{SCRIPT_HASH}'"
     filters = (
@@ -309,11 +310,11 @@ def view_report(
 <h1>OVAL run {esc(run_dir)}</h1>
 {f'<p class="partial"><strong>{esc(banner)}</strong></p>' if banner else ""}
 <p>{esc(config.get("dataset", "?"))}, {esc(config.get("proposer", "?"))} proposals:
-{frames} images{failed_note}, {len(objects)} objects, {accepted} accepted ({share:.1%}).
+{frames} images{failed_note}, {total} objects, {accepted} accepted ({share:.1%}).
 Green dot: accepted; red cross: rejected; amber ring: skipped. Hover a marker for its reason; click an
 image to open it large, Esc to close it.</p>
-<h2>Objects per image</h2>{_histogram(counts)}
-<h2>Accept rate by dataset</h2>{_accept_bars([(d, float(r), int(n)) for d, r, n in rates])}
+<h2>Objects per image</h2>{_histogram(bins)}
+<h2>Accept rate by dataset</h2>{_accept_bars(rates)}
 <h2>{len(sample)} {"image" if len(sample) == 1 else "sample images"}</h2>
 {filters}<div class="grid">{cards}</div>
 <script>{SCRIPT}</script>

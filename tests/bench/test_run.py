@@ -38,5 +38,5 @@ def test_a_part_run_again_replaces_all_its_rows_and_keeps_the_others_in_part_ord
 
 
 def test_every_part_is_a_function_returning_its_results():
-    assert list(PARTS)[:3] == ["memory", "saturation", "mix"] and len(PARTS) == 13
+    assert list(PARTS)[:3] == ["memory", "saturation", "mix"] and len(PARTS) == 14
     assert all(callable(run) and run.__annotations__["return"] == "PartResults" for run in PARTS.values())

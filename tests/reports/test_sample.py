@@ -1,0 +1,59 @@
+"""Sampling whole images in SQL: the counts, the seeded order and the rows fetched, against plain Python."""
+
+from collections import Counter
+
+import duckdb
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from oval.ids import stable_hash
+from oval.reports.sample import images_per_count, objects_per_image, ranked, rows_of
+
+
+@pytest.fixture
+def shards(tmp_path):
+    """Three annotation files with images spread over them, in a file order that is not sorted."""
+    rows = [
+        {"object_id": f"o{k:03d}", "image_id": f"i{(k * 7) % 11:02d}", "dataset": "ab"[k % 2], "n": k}
+        for k in range(60)
+    ]
+    files = []
+    for part, name in enumerate(["c.parquet", "a.parquet", "b.parquet"]):
+        path = tmp_path / name
+        pq.write_table(pa.Table.from_pylist(rows[part * 20 : (part + 1) * 20]), path)
+        files.append(str(path))
+    return files, rows
+
+
+def test_objects_per_image_and_images_per_count(shards):
+    files, rows = shards
+    per_image = objects_per_image(duckdb.connect(), files)
+    counts = Counter(r["image_id"] for r in rows)
+    assert dict(zip(*(per_image.column(c).to_pylist() for c in ("image_id", "objects")), strict=True)) == counts
+    bins = images_per_count(per_image, without_objects=4)
+    assert bins[0] == 4 and sum(bins) == len(counts) + 4
+    assert all(bins[n] == sum(c == n for c in counts.values()) for n in range(1, len(bins)))
+    empty = objects_per_image(duckdb.connect(), files).slice(0, 0)
+    assert images_per_count(empty) == [0] and images_per_count(empty, 3) == [3]
+
+
+def test_ranked_is_the_seeded_order_of_every_image():
+    ids = [f"img{i}" for i in range(500)]
+    assert ranked(ids, "view", 3, 24) == sorted(ids, key=lambda i: stable_hash("view", 3, i))[:24]
+    assert ranked(ids, "view", 3, 24) != ranked(ids, "view", 4, 24)
+    assert ranked(ids, "golden", 0, 1000) == sorted(ids, key=lambda i: stable_hash("golden", 0, i))
+
+
+def test_rows_of_fetches_only_the_chosen_images_in_file_order_or_sorted(shards):
+    files, rows = shards
+    con = duckdb.connect()
+    chosen = ["i03", "i08", "i00"]
+    got = rows_of(con, files, ["object_id", "image_id", "n"], chosen)
+    assert [r["n"] for r in got] == [r["n"] for r in rows if r["image_id"] in chosen]  # the files' own order
+    by_object = rows_of(con, files, ["object_id", "image_id"], chosen, order="image_id, object_id DESC")
+    assert [(r["image_id"], r["object_id"]) for r in by_object] == sorted(
+        ((r["image_id"], r["object_id"]) for r in rows if r["image_id"] in chosen),
+        key=lambda t: (t[0], -int(t[1][1:])),
+    )
+    assert rows_of(con, files, ["object_id"], []) == []
