@@ -1,10 +1,12 @@
-"""`make bench` part `review`: `oval report view` and `oval golden export` on a run of the paper's size.
+"""`make bench` part `review`: `oval report view`, `oval golden export` and `oval export coco` on a run of
+the paper's size.
 
-Both show a few dozen images; the run they sample from holds the paper's 10.7 M sparse objects. The run is
-made here: annotations of every column on the demo's real images (so the pages draw pictures), repeated
-under new image and object ids, with ~80-character descriptions and ~126-character reasons, committed in
-shards and compacted as `oval label` leaves a complete run. The same commands on a run 100 times smaller
-are the reference for memory: what they hold should not grow with the run.
+The first two show a few dozen images; the run they sample from holds the paper's 10.7 M sparse objects.
+The export writes every accepted one. The run is made here: annotations of every column on the demo's
+real images (so the pages draw pictures), repeated under new image and object ids, with ~80-character
+descriptions and ~126-character reasons, committed in shards and compacted as `oval label` leaves a
+complete run. The same commands on a run 100 times smaller are the reference for memory: what the two
+samplers hold should not grow with the run.
 """
 
 from __future__ import annotations
@@ -175,7 +177,9 @@ def run(shards: int = 1_000, rows: int = 10_684, images: int = 1_300) -> PartRes
         shutil.rmtree(out, ignore_errors=True)
         view = _command("report", "view", str(run_dir), "--images", "24", "--out", str(out / "view.html"))
         golden = _command("golden", "export", str(run_dir), "--out", str(out / "golden"), "--images", "100")
-        measured[name] = {"view": view, "golden": golden}
+        coco = _command("export", "coco", str(run_dir), "--out", str(out / "labels.json"))
+        size = (out / "labels.json").stat().st_size
+        measured[name] = {"view": view, "golden": golden, "coco": coco, "coco_bytes": size}
     layout = (
         f"{shards:,} shards x {rows:,} objects ({shards * rows / 1e6:.1f} M objects on {shards * images / 1e6:.1f} M "
         f"images of the demo's, 640x480; ~126-character reasons), compacted; against {shards // 100} shards "
@@ -201,5 +205,16 @@ def run(shards: int = 1_000, rows: int = 10_684, images: int = 1_300) -> PartRes
             True,
             f"{wall:.1f} s, peak {peak:.0f} MiB; {layout}",
         )
+    (wall, peak), (small_wall, small_peak) = measured["big"]["coco"], measured["small"]["coco"]
+    results.record(
+        "`oval export coco RUN --out FILE` (the accepted objects) on the paper's 10.7 M objects (seconds, the "
+        "command as a user runs it)",
+        wall,
+        "cost, no target",
+        True,
+        f"{wall:.1f} s, peak {peak:.0f} MiB, {measured['big']['coco_bytes'] / 2**30:.2f} GiB of JSON, streamed; "
+        f"against {small_wall:.1f} s and {small_peak:.0f} MiB for 100x fewer: the objects are read in export "
+        f"order, which DuckDB sorts, holding them; {layout}",
+    )
     shutil.rmtree(out, ignore_errors=True)
     return results

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 
@@ -47,22 +47,6 @@ def _verdicts(value: str) -> tuple[str, ...] | None:
     return (value,)
 
 
-def _coco(runs: list[str], verdict: str, masks: bool, allow_partial: bool) -> tuple[Any, dict[str, Any]]:
-    """The runs' objects and their COCO document, marked partial when `--allow-partial` let a partial run in."""
-    from oval.interchange.coco import coco_document
-    from oval.interchange.objects import read_objects
-
-    banner = check_complete(runs, allow_partial)
-    try:
-        found = read_objects(runs, _verdicts(verdict))
-        document = coco_document(found, masks=masks)
-    except (ReportError, NoCommonRoot, OSError) as exc:
-        fail(exc)
-    if banner:
-        document["info"]["partial"] = banner
-    return found, document
-
-
 @export_app.command("coco")
 def export_coco(
     runs: Annotated[list[str], typer.Argument(metavar="RUN", help="Run directories to export.")],
@@ -76,14 +60,14 @@ def export_coco(
     """COCO instances JSON: one category per label, the anchor as a keypoint, boxes (and masks)."""
     from oval.interchange.coco import write_coco
 
-    found, document = _coco(runs, verdict, masks, allow_partial)
+    banner = check_complete(runs, allow_partial)
     try:
-        path = write_coco(document, out)
-    except OSError as exc:
+        done = write_coco(runs, out, _verdicts(verdict), masks=masks, partial=banner)
+    except (ReportError, NoCommonRoot, OSError) as exc:
         fail(exc)
     typer.echo(
-        f"{len(document['annotations'])} objects on {len(document['images'])} images, "
-        f"{len(document['categories'])} categories -> {path} (file_name relative to {_shown(found.image_root)})"
+        f"{done.annotations} objects on {done.images} images, {done.categories} categories -> {done.path} "
+        f"(file_name relative to {_shown(done.image_root)})"
     )
 
 
@@ -98,14 +82,14 @@ def export_fiftyone(
     the images, so `fo.Dataset.from_dir(DIR, fo.types.COCODetectionDataset)` opens it as it is."""
     from oval.interchange.coco import write_fiftyone_dir
 
-    found, document = _coco(runs, verdict, True, allow_partial)
+    banner = check_complete(runs, allow_partial)
     try:
-        labels = write_fiftyone_dir(document, out, found.image_root)
-    except (OSError, ValueError) as exc:
+        done = write_fiftyone_dir(runs, out, _verdicts(verdict), partial=banner)
+    except (ReportError, NoCommonRoot, OSError, ValueError) as exc:
         fail(exc)
     typer.echo(
-        f"{len(document['annotations'])} objects on {len(document['images'])} images -> {_shown(labels)}, "
-        f"{_shown(os.path.join(out, 'data'))} -> {_shown(found.image_root)}"
+        f"{done.annotations} objects on {done.images} images -> {_shown(done.path)}, "
+        f"{_shown(os.path.join(out, 'data'))} -> {_shown(done.image_root)}"
     )
     typer.echo(
         f'open it: fo.Dataset.from_dir(dataset_dir="{_shown(out)}", dataset_type=fo.types.COCODetectionDataset, '

@@ -14,97 +14,170 @@ from __future__ import annotations
 import json
 import os
 import posixpath
-from typing import Any
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import IO, Any
 
-from oval.interchange.objects import RunObjects, pixel
+from oval.interchange.objects import COLUMNS, RunSource, pixel, run_sources
+from oval.mixtures.paths import relative_image
 from oval.reports.db import report_connection
 from oval.reports.runs import ReportError, table_files
 
-
-def _masks(objects: list[dict[str, Any]]) -> dict[str, str]:
-    """object_id -> the mask's RLE counts, from each run's proposals."""
-    out: dict[str, str] = {}
-    for run in sorted({o["run"] for o in objects}):
-        files = table_files(run, "proposals")
-        if not files:
-            raise ReportError(f"{run}: no complete proposals shards, so no masks to export")
-        con = report_connection(run)
-        out.update(con.execute("SELECT object_id, mask_rle FROM read_parquet(?)", [files]).fetchall())
-    return out
+BATCH = 50_000  # rows fetched from DuckDB at a time: the document is streamed, never held
 
 
-def coco_document(found: RunObjects, masks: bool = False) -> dict[str, Any]:
+@dataclass
+class CocoExport:
+    """What an export wrote."""
+
+    path: str
+    annotations: int
+    images: int
+    categories: int
+    image_root: str
+
+
+def _query(source: RunSource, verdicts: tuple[str, ...] | None, select: str, tail: str, masks: bool = False) -> Any:
+    con = report_connection(source.run)
+    where, params = source.where(verdicts)
+    table = "read_parquet(?, union_by_name = true)"
+    joined = ""
+    if masks:
+        proposals = table_files(source.run, "proposals")
+        if not proposals:
+            raise ReportError(f"{source.run}: no complete proposals shards, so no masks to export")
+        joined = " LEFT JOIN (SELECT object_id, mask_rle FROM read_parquet(?)) m USING (object_id)"
+        params = [proposals, *params]
+    return con.execute(f"SELECT {select} FROM {table} a{joined}{where} {tail}", [source.files, *params])
+
+
+def _rows(cursor: Any) -> Iterator[dict[str, Any]]:
+    names = [d[0] for d in cursor.description]
+    while batch := cursor.fetchmany(BATCH):
+        for values in batch:
+            yield dict(zip(names, values, strict=True))
+
+
+def _items(f: IO[bytes], items: Iterator[dict[str, Any]]) -> int:
+    """Write `items` as the elements of a JSON list, as json.dumps separates them; returns how many."""
+    n, chunk = 0, []
+    for item in items:
+        chunk.append(("" if n == 0 else ", ") + json.dumps(item))
+        n += 1
+        if len(chunk) >= BATCH:
+            f.write("".join(chunk).encode())
+            chunk = []
+    f.write("".join(chunk).encode())
+    return n
+
+
+def _annotations(
+    sources: list[RunSource], verdicts: tuple[str, ...] | None, masks: bool, image_ids: dict[str, int],
+    category: dict[str, int],
+) -> Iterator[dict[str, Any]]:  # fmt: skip
     from pycocotools import mask as mask_utils
 
-    objects = found.objects
-    rles = _masks(objects) if masks else {}
-    labels = sorted({o["label"] for o in objects})
-    category = {label: k for k, label in enumerate(labels, start=1)}
-    images: dict[str, dict[str, Any]] = {}
-    annotations = []
-    for o in objects:
-        image = images.setdefault(
-            o["image_id"],
-            {
-                "id": len(images) + 1,
-                "file_name": o["rel"],
-                "width": o["width"],
-                "height": o["height"],
-                "oval_image_id": o["image_id"],
-                "dataset": o["dataset"],
-            },
-        )
-        w, h = o["width"], o["height"]
-        x0, y0 = pixel(o["box_x0"], w), pixel(o["box_y0"], h)
-        bbox = [x0, y0, round(pixel(o["box_x1"], w) - x0, 2), round(pixel(o["box_y1"], h) - y0, 2)]
-        ann: dict[str, Any] = {
-            "id": len(annotations) + 1,
-            "image_id": image["id"],
-            "category_id": category[o["label"]],
-            "bbox": bbox,
-            "area": round(o["area_fraction"] * w * h, 2),
-            "iscrowd": 0,
-            "keypoints": [pixel(o["anchor_x"], w), pixel(o["anchor_y"], h), 2],
-            "num_keypoints": 1,
-            "score": o["score"],
-        }
-        if masks:
-            if o["object_id"] not in rles:
-                raise ReportError(f"{o['run']}: object {o['object_id']} has no mask in its proposals")
-            rle = {"size": [h, w], "counts": rles[o["object_id"]]}
-            ann["segmentation"] = rle
-            ann["bbox"] = [float(v) for v in mask_utils.toBbox({**rle, "counts": rle["counts"].encode()})]
-            ann["area"] = float(mask_utils.area({**rle, "counts": rle["counts"].encode()}))
-        ann["oval"] = {
-            k: o[k] for k in ("object_id", "description", "verdict", "reason", "proposer", "run", "anchor_method")
-        }
-        annotations.append(ann)
-    return {
-        "info": {
-            "description": "OVAL pseudo-labels",
-            "image_root": found.image_root,
-            "runs": sorted({o["run"] for o in objects}),
-        },
-        "images": list(images.values()),
-        "annotations": annotations,
-        "categories": [
-            {"id": k, "name": label, "supercategory": "oval", "keypoints": ["anchor"], "skeleton": []}
-            for label, k in category.items()
-        ],
+    columns = ", ".join(f"a.{c}" for c in COLUMNS) + (", m.mask_rle" if masks else "")
+    number = 0
+    for source in sources:
+        cursor = _query(source, verdicts, columns, "ORDER BY a.image_path, a.proposer, a.object_id", masks)
+        for o in _rows(cursor):
+            w, h = o["width"], o["height"]
+            x0, y0 = pixel(o["box_x0"], w), pixel(o["box_y0"], h)
+            bbox = [x0, y0, round(pixel(o["box_x1"], w) - x0, 2), round(pixel(o["box_y1"], h) - y0, 2)]
+            number += 1
+            ann: dict[str, Any] = {
+                "id": number,
+                "image_id": image_ids[o["image_id"]],
+                "category_id": category[o["label"]],
+                "bbox": bbox,
+                "area": round(o["area_fraction"] * w * h, 2),
+                "iscrowd": 0,
+                "keypoints": [pixel(o["anchor_x"], w), pixel(o["anchor_y"], h), 2],
+                "num_keypoints": 1,
+                "score": o["score"],
+            }
+            if masks:
+                if o["mask_rle"] is None:
+                    raise ReportError(f"{source.run}: object {o['object_id']} has no mask in its proposals")
+                rle = {"size": [h, w], "counts": o["mask_rle"]}
+                ann["segmentation"] = rle
+                ann["bbox"] = [float(v) for v in mask_utils.toBbox({**rle, "counts": rle["counts"].encode()})]
+                ann["area"] = float(mask_utils.area({**rle, "counts": rle["counts"].encode()}))
+            o["run"], o["anchor_method"] = source.run, source.anchor_method
+            ann["oval"] = {
+                k: o[k] for k in ("object_id", "description", "verdict", "reason", "proposer", "run", "anchor_method")
+            }
+            yield ann
+
+
+def write_coco(
+    run_dirs: list[str], out: str, verdicts: tuple[str, ...] | None = None, masks: bool = False,
+    partial: str | None = None,
+) -> CocoExport:  # fmt: skip
+    """The runs' objects (only `verdicts` when given) as one COCO document at `out` (a local path or an s3://
+    URI), written atomically. It is streamed: DuckDB reads the runs twice (the images and labels, then the
+    objects in order), and only the images' ids and the labels are held, never the objects."""
+    from oval.rundir import RunStore
+
+    image_root, sources = run_sources(run_dirs)
+    labels: set[str] = set()
+    with_objects = set()
+    for source in sources:
+        found = {label for (label,) in _query(source, verdicts, "DISTINCT label", "").fetchall()}
+        labels |= found
+        if found:
+            with_objects.add(source.run)
+    category = {label: k for k, label in enumerate(sorted(labels), start=1)}
+    info: dict[str, Any] = {
+        "description": "OVAL pseudo-labels",
+        "image_root": image_root,
+        "runs": sorted(with_objects),
     }
+    if partial:
+        info["partial"] = partial
+    image_ids: dict[str, int] = {}
 
-
-def write_coco(document: dict[str, Any], out: str) -> str:
-    """Write the document atomically to `out` (a local path or an s3:// URI); returns where it went."""
-    from oval.reports.agreement import write_output
+    def images() -> Iterator[dict[str, Any]]:
+        # Numbered as they first appear among the objects: run by run, each run's in image_path order.
+        for source in sources:
+            select = "image_id, any_value(image_path) AS p, any_value(width), any_value(height), any_value(dataset)"
+            cursor = _query(source, verdicts, select, "GROUP BY image_id ORDER BY p")
+            while batch := cursor.fetchmany(BATCH):
+                for image_id, path, width, height, dataset in batch:
+                    if image_id in image_ids:
+                        continue
+                    image_ids[image_id] = len(image_ids) + 1
+                    yield {
+                        "id": image_ids[image_id],
+                        "file_name": relative_image(source.prefix, path),
+                        "width": width,
+                        "height": height,
+                        "oval_image_id": image_id,
+                        "dataset": dataset,
+                    }
 
     folder, name = posixpath.split(out) if "://" in out else os.path.split(out)
-    return write_output(folder or ".", name, json.dumps(document).encode())
+    with RunStore.open(folder or ".").atomic_writer(name) as f:
+        f.write(f'{{"info": {json.dumps(info)}, "images": ['.encode())
+        n_images = _items(f, images())
+        f.write(b'], "annotations": [')
+        n_annotations = _items(f, _annotations(sources, verdicts, masks, image_ids, category))
+        categories = [
+            {"id": k, "name": label, "supercategory": "oval", "keypoints": ["anchor"], "skeleton": []}
+            for label, k in category.items()
+        ]
+        f.write(f'], "categories": {json.dumps(categories)}}}'.encode())
+    path = f"{folder.rstrip('/')}/{name}" if "://" in out else os.path.join(folder or ".", name)
+    return CocoExport(path, n_annotations, n_images, len(categories), image_root)
 
 
-def write_fiftyone_dir(document: dict[str, Any], out: str, image_root: str) -> str:
+def write_fiftyone_dir(
+    run_dirs: list[str], out: str, verdicts: tuple[str, ...] | None = None, partial: str | None = None
+) -> CocoExport:
     """FiftyOne's COCODetectionDataset layout in the local folder `out`: `labels.json` and `data`, a symbolic
-    link to the images' root (the export's `file_name`s are relative to it). Returns the labels' path."""
+    link to the images' root (the export's `file_name`s are relative to it); the masks included."""
+    image_root, _ = run_sources(run_dirs)
     if "://" in out or "://" in image_root:
         where = out if "://" in out else image_root
         raise ValueError(
@@ -120,7 +193,7 @@ def write_fiftyone_dir(document: dict[str, Any], out: str, image_root: str) -> s
         os.symlink(target, data, target_is_directory=True)
     elif not os.path.islink(data):
         raise ValueError(f"{data}: exists and is not OVAL's link to the images; choose another --out")
-    return write_coco(document, os.path.join(out, "labels.json"))
+    return write_coco(run_dirs, os.path.join(out, "labels.json"), verdicts, masks=True, partial=partial)
 
 
-__all__ = ["coco_document", "write_coco", "write_fiftyone_dir"]
+__all__ = ["CocoExport", "write_coco", "write_fiftyone_dir"]

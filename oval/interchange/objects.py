@@ -48,26 +48,54 @@ def dataset_root(run_dir: str) -> str:
     return str(root)
 
 
-def read_objects(run_dirs: list[str], verdicts: tuple[str, ...] | None = None) -> RunObjects:
-    """Every object of the runs' verified annotation shards (only `verdicts` when given), in a stable order."""
+@dataclass
+class RunSource:
+    """One run as the exports read it: its annotation files, where its images lie under the common root."""
+
+    run: str
+    files: list[str]
+    prefix: str
+    anchor_method: str | None
+
+    def where(self, verdicts: tuple[str, ...] | None) -> tuple[str, list[str]]:
+        """The SQL filter on `verdicts` (all when None) and its parameters."""
+        if not verdicts:
+            return "", []
+        return f" WHERE verdict IN ({', '.join('?' * len(verdicts))})", list(verdicts)
+
+
+def run_sources(run_dirs: list[str]) -> tuple[str, list[RunSource]]:
+    """The images' common root and each run's source, checked before anything is read."""
     roots = {run: dataset_root(run) for run in run_dirs}
     image_root = common_root(list(roots.values()))
-    objects: list[dict[str, Any]] = []
+    sources = []
     for run in run_dirs:
         files = table_files(run, "annotations")
         if not files:
             raise ReportError(f"{run}: no complete annotation shards")
-        con = report_connection(run)
-        where = f" WHERE verdict IN ({', '.join('?' * len(verdicts))})" if verdicts else ""
-        cursor = con.execute(
+        sources.append(RunSource(run, files, prefix_under(roots[run], image_root), anchor_method(run)))
+    return image_root, sources
+
+
+def read_objects(run_dirs: list[str], verdicts: tuple[str, ...] | None = None) -> RunObjects:
+    """Every object of the runs' verified annotation shards (only `verdicts` when given), in a stable order.
+    For exports of a sample's size (Label Studio); `oval export coco` streams instead."""
+    image_root, sources = run_sources(run_dirs)
+    objects: list[dict[str, Any]] = []
+    for source in sources:
+        where, params = source.where(verdicts)
+        cursor = report_connection(source.run).execute(
             f"SELECT {', '.join(COLUMNS)} FROM read_parquet(?, union_by_name = true){where} "
             "ORDER BY image_path, proposer, object_id",
-            [files, *(verdicts or ())],
+            [source.files, *params],
         )
-        prefix, method = prefix_under(roots[run], image_root), anchor_method(run)
         for values in cursor.fetchall():
             row = dict(zip(COLUMNS, values, strict=True))
-            row.update(run=run, anchor_method=method, rel=relative_image(prefix, row["image_path"]))
+            row.update(
+                run=source.run,
+                anchor_method=source.anchor_method,
+                rel=relative_image(source.prefix, row["image_path"]),
+            )
             objects.append(row)
     return RunObjects(image_root, objects)
 
@@ -77,4 +105,4 @@ def pixel(coord: int, size: int) -> float:
     return round(coord * size / 1000.0, 2)
 
 
-__all__ = ["RunObjects", "dataset_root", "pixel", "read_objects"]
+__all__ = ["RunObjects", "RunSource", "dataset_root", "pixel", "read_objects", "run_sources"]

@@ -5,8 +5,11 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
+import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, BinaryIO
 
 import pyarrow.fs as pafs
 
@@ -89,6 +92,43 @@ class RunStore:
         finally:
             os.close(dir_fd)
 
+    @contextlib.contextmanager
+    def atomic_writer(self, rel: str) -> Iterator[BinaryIO]:
+        """A file to write `rel` through, for content too large to hold in memory: `rel` then holds its old
+        content or all that was written, never a prefix. On local disk a temp file beside it is fsynced and
+        renamed over it; on object storage a local temp file is uploaded once complete (in parts above
+        boto3's threshold: one PUT is capped at 5 GB)."""
+        target = self.path(rel)
+        parent = target.rsplit("/", 1)[0]
+        if not self.is_local:
+            with tempfile.TemporaryFile() as f:
+                yield f
+                f.flush()
+                f.seek(0)
+                if self.is_s3:
+                    _s3_call(target, "upload_fileobj", *self._key(rel), Fileobj=f)
+                else:
+                    with self.fs.open_output_stream(target) as out:
+                        shutil.copyfileobj(f, out)
+            return
+        self.fs.create_dir(parent, recursive=True)
+        tmp = f"{parent}/.{target.rsplit('/', 1)[1]}.tmp-{os.getpid()}"
+        try:
+            with open(tmp, "wb") as f:
+                yield f
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, target)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.remove(tmp)
+            raise
+        dir_fd = os.open(parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+
     def remove(self, rel: str) -> None:
         if self.is_s3:  # one DELETE, which succeeds whether or not the object exists
             _s3_call(self.path(rel), "delete_object", *self._key(rel))
@@ -151,6 +191,7 @@ class RunStore:
 def _s3_call(path: str, method: str, bucket: str, key: str, **kwargs: Any) -> Any:
     """A boto3 call on one object, with its errors as the OSErrors pyarrow would raise: FileNotFoundError for
     a missing object (or bucket), OSError naming the object for anything else."""
+    from boto3.exceptions import S3UploadFailedError
     from botocore.exceptions import BotoCoreError, ClientError
 
     try:
@@ -160,7 +201,7 @@ def _s3_call(path: str, method: str, bucket: str, key: str, **kwargs: Any) -> An
         if code in ("NoSuchKey", "404", "NoSuchBucket"):
             raise FileNotFoundError(2, f"no such object ({code})", f"s3://{path}") from exc
         raise OSError(f"s3://{path}: {method} failed ({exc})") from exc
-    except BotoCoreError as exc:
+    except (BotoCoreError, S3UploadFailedError) as exc:
         raise OSError(f"s3://{path}: {method} failed ({exc})") from exc
 
 

@@ -184,6 +184,23 @@ def test_the_html_view_of_a_run_on_s3_draws_its_images_and_is_written_beside_it(
     assert page.count("data:image/") >= 4 and "4 sample images" in page
 
 
+def test_a_coco_export_of_a_run_on_s3_is_written_to_s3_and_read_by_pycocotools(s3_run, tmp_path):
+    from pycocotools.coco import COCO
+
+    out = f"s3://{BUCKET}/exports/labels.json"
+    result = runner.invoke(app, ["export", "coco", s3_run, "--out", out, "--verdict", "all", "--masks"])
+    assert result.exit_code == 0, result.output
+    assert f"-> {out} (file_name relative to s3://{BUCKET}/images)" in result.output
+    fs, base = filesystem_for(out)
+    local = tmp_path / "labels.json"
+    with fs.open_input_stream(base) as f:
+        local.write_bytes(f.read())
+    coco = COCO(str(local))
+    objects = int(result.output.split(" objects on ")[0])
+    assert len(coco.getAnnIds()) == objects > 0 and all("segmentation" in a for a in coco.dataset["annotations"])
+    assert coco.dataset["info"]["image_root"] == f"s3://{BUCKET}/images"
+
+
 def test_a_missing_bucket_is_one_line_not_a_traceback(ray_session, s3_images):
     result = _label(s3_images, "s3://no-such-bucket/runs/x")
     assert result.exit_code == 2, result.output
