@@ -7,6 +7,9 @@ area. With masks, `segmentation` is the mask itself as COCO RLE, read from the r
 (the only place a run keeps masks), and `bbox` / `area` are exact. OVAL's own fields (object id,
 description, verdict, reason, proposer, score, run) are kept under `oval` in each annotation, and each
 image names its OVAL image id; COCO readers ignore keys they do not know.
+
+A run at the paper's scale exports millions of objects, so the document is streamed to its file, never
+held: the bytes are those `json.dumps` gives the whole document.
 """
 
 from __future__ import annotations
