@@ -60,3 +60,24 @@ def test_a_bad_verdict_and_a_folder_that_is_not_a_run_are_named(demo_run, tmp_pa
     assert result.exit_code == 2 and "--verdict 'ok': choose accept, reject, skip or all" in result.output
     result = runner.invoke(app, ["export", "coco", str(tmp_path), "--out", str(tmp_path / "x.json")])
     assert result.exit_code == 2 and "not an OVAL run directory (no run.json)" in result.output
+
+
+def test_the_streamed_file_is_the_document_json_would_write_with_ids_in_order(demo_run, tmp_path, monkeypatch):
+    """The export is written in batches (here of 7 rows, so every batch boundary is crossed), and the bytes
+    are those `json.dumps` gives the whole document: ids count up from 1, each image before its objects."""
+    import oval.interchange.coco as coco
+
+    monkeypatch.setattr(coco, "BATCH", 7)
+    _export(demo_run, tmp_path / "small-batches.json", "--verdict", "all")
+    monkeypatch.undo()
+    _export(demo_run, tmp_path / "one-batch.json", "--verdict", "all")
+    data = (tmp_path / "small-batches.json").read_bytes()
+    assert data == (tmp_path / "one-batch.json").read_bytes()
+    document = json.loads(data)
+    assert json.dumps(document).encode() == data
+    assert [i["id"] for i in document["images"]] == list(range(1, len(document["images"]) + 1))
+    assert [a["id"] for a in document["annotations"]] == list(range(1, len(document["annotations"]) + 1))
+    first = {}
+    for a in document["annotations"]:
+        first.setdefault(a["image_id"], a["id"])
+    assert list(first) == sorted(first)  # images are numbered as their objects first appear
