@@ -159,6 +159,32 @@ def machine_busy_s() -> float:
     return (user + nice + system + irq + softirq + steal) / os.sysconf("SC_CLK_TCK")
 
 
+def commit_made_shard(store: Any, shard: int, frames: Any, annotations: Any, no_errors: Any) -> None:
+    """One shard of a run a part made itself, committed as a run leaves it: its frames, then each stage's
+    table (a marker, a data file and an errors file each, recording its inputs). Reports never read the stage
+    tables' rows, but list their marker folders (the run's state) and every folder of the run (the old-layout
+    check): a run of two tables would be the easier layout."""
+    from oval.rundir import commit_shard, data_file, errors_file
+    from oval.stages import STAGES
+
+    frame_files = {data_file("frames", shard): frames}
+    shas = {"frames": commit_shard(store, "frames", shard, "fp-frames", frame_files, {"rows": frames.num_rows})}
+    object_ids = annotations.select(["object_id"])
+    for stage in STAGES:
+        table = stage.output_table
+        rows = {"annotations": annotations, "proposals": frames}.get(table, object_ids)
+        files = {data_file(table, shard): rows, errors_file(stage.name, shard): no_errors}
+        inputs = {t: shas[t].data_sha for t in ("frames", *stage.reads)}
+        shas[table] = commit_shard(store, table, shard, f"fp-{table}", files, {"rows": rows.num_rows}, inputs)
+
+
+def made_fingerprints() -> dict[str, str]:
+    """The fingerprints `commit_made_shard` commits under, for the run's record."""
+    from oval.stages import STAGES
+
+    return {"frames": "fp-frames", **{stage.output_table: f"fp-{stage.output_table}" for stage in STAGES}}
+
+
 def write_run_record(store: Any, config: dict[str, Any], fingerprints: dict[str, str], shards: int) -> None:
     """The run.json of a run directory a part made itself (committed shards, no label run behind them)."""
     from oval.rundir import RunFile

@@ -16,10 +16,7 @@ import duckdb
 import numpy as np
 import pyarrow as pa
 
-from bench.common import (
-    TMP,
-    write_run_record,
-)
+from bench.common import TMP, commit_made_shard, made_fingerprints, write_run_record
 from bench.results import PartResults
 
 
@@ -31,9 +28,8 @@ def _paper_scale_run(run_dir: Path, shards: int, rows: int, frames: int) -> floa
     proposers. Returns the seconds it took."""
     import pyarrow.compute as pc
 
-    from oval.rundir import RunStore, commit_shard, data_file, errors_file
+    from oval.rundir import RunStore
     from oval.schemas import ErrorRow, to_table
-    from oval.stages import STAGES
     from oval.text import reason_key
 
     shutil.rmtree(run_dir, ignore_errors=True)
@@ -85,23 +81,11 @@ def _paper_scale_run(run_dir: Path, shards: int, rows: int, frames: int) -> floa
             }
         )
         fr = pa.table({"image_id": images, "dataset": [dataset] * frames, "image_path": [f"{i}.jpg" for i in images]})
-        shas = {
-            "frames": commit_shard(store, "frames", s, "fp-frames", {data_file("frames", s): fr}, {"rows": frames})
-        }
-        # The stage tables between them, as a run leaves them: a marker, a data file and an errors file each,
-        # recording its inputs. Reports never read their rows, but list their marker folders (the run's state)
-        # and every folder of the run (the old-layout check): a run of two tables would be the easier layout.
-        object_ids = ann.select(["object_id"])
-        for stage in STAGES:
-            table = stage.output_table
-            rows_of = {"annotations": ann, "proposals": fr}.get(table, object_ids)
-            files = {data_file(table, s): rows_of, errors_file(stage.name, s): no_errors}
-            inputs = {t: shas[t].data_sha for t in ("frames", *stage.reads)}
-            shas[table] = commit_shard(store, table, s, f"fp-{table}", files, {"rows": rows_of.num_rows}, inputs)
+        commit_made_shard(store, s, fr, ann, no_errors)
     write_run_record(
         store,
         {"dataset": "mixed", "proposer": "sparse"},
-        {"frames": "fp-frames", **{stage.output_table: f"fp-{stage.output_table}" for stage in STAGES}},
+        made_fingerprints(),
         shards,
     )
     return time.perf_counter() - started

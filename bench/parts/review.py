@@ -21,10 +21,10 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from bench.common import ROOT, TMP, write_run_record
+from bench.common import ROOT, TMP, commit_made_shard, made_fingerprints, write_run_record
 from bench.results import PartResults
 
-GENERATOR = 1  # bump when the made run changes, so a later `make bench` makes it again
+GENERATOR = 2  # bump when the made run changes, so a later `make bench` makes it again
 
 
 def _made_run(run_dir: Path, shards: int, rows: int, images: int) -> float:
@@ -32,10 +32,9 @@ def _made_run(run_dir: Path, shards: int, rows: int, images: int) -> float:
     import pyarrow.compute as pc
 
     from oval.datasets.demo import ensure_demo_dataset
-    from oval.rundir import RunDir, RunStore, commit_shard, data_file, errors_file
+    from oval.rundir import RunDir, RunStore
     from oval.rundir.compact import compact
     from oval.schemas import TABLES, ErrorRow, arrow_schema, to_table
-    from oval.stages import STAGES
     from oval.text import reason_key
 
     started = time.perf_counter()
@@ -114,18 +113,11 @@ def _made_run(run_dir: Path, shards: int, rows: int, images: int) -> float:
              for f in frame_schema},
             schema=frame_schema,
         )  # fmt: skip
-        shas = {"frames": commit_shard(store, "frames", s, "fp-frames", {data_file("frames", s): frames}, {})}
-        object_ids = ann.select(["object_id"])
-        for stage in STAGES:
-            table = stage.output_table
-            written = {"annotations": ann, "proposals": frames}.get(table, object_ids)
-            files = {data_file(table, s): written, errors_file(stage.name, s): no_errors}
-            inputs = {t: shas[t].data_sha for t in ("frames", *stage.reads)}
-            shas[table] = commit_shard(store, table, s, f"fp-{table}", files, {"rows": written.num_rows}, inputs)
+        commit_made_shard(store, s, frames, ann, no_errors)
     write_run_record(
         store,
         {"dataset": "demo", "proposer": "sparse", "root": str(ROOT.resolve())},
-        {"frames": "fp-frames", **{stage.output_table: f"fp-{stage.output_table}" for stage in STAGES}},
+        made_fingerprints(),
         shards,
     )
     rd = RunDir.open(str(run_dir))

@@ -86,11 +86,7 @@ class RunStore:
             if isinstance(exc, OSError) and exc.filename is None:  # a failed flush names no file: name it
                 raise OSError(exc.errno, exc.strerror, target) from exc
             raise
-        dir_fd = os.open(parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
+        _fsync_dir(parent)
 
     @contextlib.contextmanager
     def atomic_writer(self, rel: str) -> Iterator[BinaryIO]:
@@ -123,11 +119,7 @@ class RunStore:
             if os.path.exists(tmp):
                 os.remove(tmp)
             raise
-        dir_fd = os.open(parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
+        _fsync_dir(parent)
 
     def remove(self, rel: str) -> None:
         if self.is_s3:  # one DELETE, which succeeds whether or not the object exists
@@ -186,6 +178,15 @@ class RunStore:
             return json.loads(data)
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise ValueError(f"{self.path(rel)}: not valid JSON ({exc})") from exc
+
+
+def _fsync_dir(folder: str) -> None:
+    """Make a rename inside `folder` durable: without it a crash can leave the old entry."""
+    dir_fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
 
 
 def _s3_call(path: str, method: str, bucket: str, key: str, **kwargs: Any) -> Any:
