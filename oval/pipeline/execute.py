@@ -221,4 +221,9 @@ def run_stages(
     finally:
         if progress is not None:
             progress.detach()
+        if board is not None:
+            # Its handle lives on in Ray Data's copies of the stage actors' arguments, so going out of scope
+            # here does not end it: on a Ray that outlives the run (a cluster's, a notebook's, the tests'
+            # session) every run would leave one more worker process behind.
+            ray.kill(board)
     return problems

@@ -123,3 +123,41 @@ def test_label_with_a_ray_address_nothing_answers_at_stops_before_starting_anyth
     resumed = subprocess.run([*resume, "--ray-address", f"127.0.0.1:{other}"], capture_output=True, text=True,
                              timeout=120)  # fmt: skip
     assert resumed.returncode == 2 and f"Ray at 127.0.0.1:{other}: nothing answers" in resumed.stderr
+
+
+def _progress_boards() -> int:
+    """Board actors alive in this session's Ray: their worker's parent is the raylet this process started
+    (another Ray on the machine, such as a second test run, has its own)."""
+    import os
+
+    import psutil
+
+    count = 0
+    for p in psutil.process_iter(["cmdline", "ppid"]):
+        if (p.info["cmdline"] or [""])[0] != "ray::ProgressBoard":
+            continue
+        try:
+            count += psutil.Process(p.info["ppid"]).ppid() == os.getpid()
+        except psutil.NoSuchProcess:
+            pass
+    return count
+
+
+def test_a_run_on_a_ray_that_outlives_it_leaves_no_actor_behind(ray_session, demo_root, tmp_path):
+    """The live progress's board actor ends with its run: on a Ray that stays up (a cluster, this session)
+    each run had left one more worker process, 140 MB each."""
+    import time
+
+    from typer.testing import CliRunner
+
+    from oval.cli.main import app
+
+    before = _progress_boards()
+    for n in range(2):
+        args = ["label", "demo", "--root", demo_root, "--run-dir", str(tmp_path / f"r{n}"), "--limit", "4"]
+        result = CliRunner().invoke(app, args)
+        assert result.exit_code == 0, result.output
+    deadline = time.monotonic() + 20
+    while _progress_boards() > before and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert _progress_boards() == before
