@@ -24,9 +24,8 @@ class CommandGroup(typer.Typer):
         register = super().command
 
         def decorator(f: Callable[..., Any]) -> Callable[..., Any]:
-            if kwargs.get("short_help") is None:
-                kwargs["short_help"] = summary(f.__doc__)
-            return register(*args, **kwargs)(f)
+            given = kwargs.get("short_help") is not None
+            return register(*args, **(kwargs if given else {**kwargs, "short_help": summary(f.__doc__)}))(f)
 
         return decorator
 
