@@ -9,6 +9,7 @@ directory under the commit protocol, so a retried task rewrites the same files a
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import socket
@@ -224,6 +225,8 @@ def run_stages(
         if board is not None:
             # Its handle lives on in Ray Data's copies of the stage actors' arguments, so going out of scope
             # here does not end it: on a Ray that outlives the run (a cluster's, a notebook's, the tests'
-            # session) every run would leave one more worker process behind.
-            ray.kill(board)
+            # session) every run would leave one more worker process behind. Best effort: where Ray itself has
+            # gone (a machine fault), so has the board, and the fault is what the run must report.
+            with contextlib.suppress(Exception):
+                ray.kill(board)
     return problems
