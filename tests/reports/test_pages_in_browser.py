@@ -97,6 +97,21 @@ def test_the_view_runs_its_filters_under_its_policy_and_fetches_nothing(browser,
     assert w.dialogs == [] and w.errors == [] and w.requests == []
 
 
+def settled_scroll(page, timeout_s: float = 2.0) -> float:
+    """The page's scroll position once it stops moving: closing scrolls back in a later event than the one
+    that ends the enlarged view."""
+    import time
+
+    last, deadline = page.evaluate("scrollY"), time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        time.sleep(0.1)
+        now = page.evaluate("scrollY")
+        if now == last:
+            return now
+        last = now
+    return last
+
+
 def test_an_image_opens_large_and_closes_where_the_reviewer_was(browser, view):
     path, _ = view
     page = open_page(browser, path).page
@@ -115,7 +130,7 @@ def test_an_image_opens_large_and_closes_where_the_reviewer_was(browser, view):
         else:
             card.locator("a.close").click()
         page.wait_for_selector(".card:target", state="detached", timeout=2000)
-        assert page.evaluate("scrollY") == where and card.bounding_box()["width"] < 500, close
+        assert settled_scroll(page) == where and card.bounding_box()["width"] < 500, close
 
     # Opened from a link to the image (`view.html#img-ID`), closing it leaves its card in view.
     linked = open_page(browser, path, fragment=f"#{card.get_attribute('id')}").page
