@@ -21,6 +21,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import IO, Any
 
+import duckdb
+
 from oval.interchange.objects import COLUMNS, RunSource, pixel, run_sources
 from oval.mixtures.paths import relative_image
 from oval.reports.db import report_connection
@@ -40,8 +42,10 @@ class CocoExport:
     image_root: str
 
 
-def _query(source: RunSource, verdicts: tuple[str, ...] | None, select: str, tail: str, masks: bool = False) -> Any:
-    con = report_connection(source.run)
+def _query(
+    con: duckdb.DuckDBPyConnection, source: RunSource, verdicts: tuple[str, ...] | None, select: str, tail: str,
+    masks: bool = False,
+) -> Any:  # fmt: skip
     where, params = source.where(verdicts)
     table = "read_parquet(?, union_by_name = true)"
     joined = ""
@@ -75,15 +79,17 @@ def _items(f: IO[bytes], items: Iterator[dict[str, Any]]) -> int:
 
 
 def _annotations(
-    sources: list[RunSource], verdicts: tuple[str, ...] | None, masks: bool, image_ids: dict[str, int],
-    category: dict[str, int],
+    cons: dict[str, duckdb.DuckDBPyConnection], sources: list[RunSource], verdicts: tuple[str, ...] | None,
+    masks: bool, image_ids: dict[str, int], category: dict[str, int],
 ) -> Iterator[dict[str, Any]]:  # fmt: skip
     from pycocotools import mask as mask_utils
 
     columns = ", ".join(f"a.{c}" for c in COLUMNS) + (", m.mask_rle" if masks else "")
     number = 0
     for source in sources:
-        cursor = _query(source, verdicts, columns, "ORDER BY a.image_path, a.proposer, a.object_id", masks)
+        cursor = _query(
+            cons[source.run], source, verdicts, columns, "ORDER BY a.image_path, a.proposer, a.object_id", masks
+        )
         for o in _rows(cursor):
             w, h = o["width"], o["height"]
             x0, y0 = pixel(o["box_x0"], w), pixel(o["box_y0"], h)
@@ -124,10 +130,11 @@ def write_coco(
     from oval.rundir import RunStore
 
     image_root, sources = run_sources(run_dirs)
+    cons = {source.run: report_connection(source.run) for source in sources}  # one per run, for its three reads
     labels: set[str] = set()
     with_objects = set()
     for source in sources:
-        found = {label for (label,) in _query(source, verdicts, "DISTINCT label", "").fetchall()}
+        found = {label for (label,) in _query(cons[source.run], source, verdicts, "DISTINCT label", "").fetchall()}
         labels |= found
         if found:
             with_objects.add(source.run)
@@ -145,7 +152,7 @@ def write_coco(
         # Numbered as they first appear among the objects: run by run, each run's in image_path order.
         for source in sources:
             select = "image_id, any_value(image_path) AS p, any_value(width), any_value(height), any_value(dataset)"
-            cursor = _query(source, verdicts, select, "GROUP BY image_id ORDER BY p")
+            cursor = _query(cons[source.run], source, verdicts, select, "GROUP BY image_id ORDER BY p")
             while batch := cursor.fetchmany(BATCH):
                 for image_id, path, width, height, dataset in batch:
                     if image_id in image_ids:
@@ -165,7 +172,7 @@ def write_coco(
         f.write(f'{{"info": {json.dumps(info)}, "images": ['.encode())
         n_images = _items(f, images())
         f.write(b'], "annotations": [')
-        n_annotations = _items(f, _annotations(sources, verdicts, masks, image_ids, category))
+        n_annotations = _items(f, _annotations(cons, sources, verdicts, masks, image_ids, category))
         categories = [
             {"id": k, "name": label, "supercategory": "oval", "keypoints": ["anchor"], "skeleton": []}
             for label, k in category.items()

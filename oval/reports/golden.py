@@ -211,9 +211,10 @@ def export_golden(
         alloc = {s: per_dataset.get(s, 0) for s in by_stratum}
     else:
         alloc = _allocate({s: len(ids) for s, ids in by_stratum.items()}, images)
-    chosen: set[tuple[str, str]] = set()
-    for stratum, ids in by_stratum.items():
-        chosen |= {(stratum, i) for i in ranked(ids, "golden", seed, alloc[stratum])}
+    # An image id fixes its dataset, so the chosen ids alone select the rows. The seeded order is computed
+    # once per chosen image and orders the golden rows across the strata.
+    chosen = [i for stratum, ids in by_stratum.items() for i in ranked(ids, "golden", seed, alloc[stratum])]
+    rank = {i: stable_hash("golden", seed, i) for i in chosen}
     os.makedirs(os.path.join(out, "images"), exist_ok=True)
     os.makedirs(os.path.join(out, "overlays"), exist_ok=True)
     columns = [
@@ -223,11 +224,10 @@ def export_golden(
     picked = []
     for run_dir, root, con, files in sources:
         method = anchor_method(run_dir)
-        for o in rows_of(con, files, columns, sorted(i for _, i in chosen)):
-            if (o["dataset"], o["image_id"]) in chosen:
-                o["anchor_method"], o["root"] = method, root
-                picked.append(o)
-    picked.sort(key=lambda o: (stable_hash("golden", seed, o["image_id"]), o["proposer"]))  # stable: rank order kept
+        for o in rows_of(con, files, columns, sorted(rank)):
+            o["anchor_method"], o["root"] = method, root
+            picked.append(o)
+    picked.sort(key=lambda o: (rank[o["image_id"]], o["proposer"]))  # stable: the files' order kept within
     per_image: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for o in picked:
         per_image[o["image_id"]].append(o)

@@ -57,3 +57,21 @@ def test_rows_of_fetches_only_the_chosen_images_in_file_order_or_sorted(shards):
         key=lambda t: (t[0], -int(t[1][1:])),
     )
     assert rows_of(con, files, ["object_id"], []) == []
+
+
+def test_rows_of_keeps_the_files_order_where_the_engine_would_not(tmp_path):
+    # DuckDB keeps a scan's order by default, so a small input cannot tell whether rows_of asks for it. With
+    # many row groups read by four threads and insertion order not preserved, a filtered scan comes back
+    # out of order; rows_of must still give the files' order (the order golden markers are numbered in).
+    rows = [{"object_id": f"o{k:05d}", "image_id": f"i{k % 50:02d}", "n": k} for k in range(40_000)]
+    files = []
+    for part, name in enumerate("dcab"):
+        path = tmp_path / f"{name}.parquet"
+        pq.write_table(pa.Table.from_pylist(rows[part * 10_000 : (part + 1) * 10_000]), path, row_group_size=500)
+        files.append(str(path))
+    con = duckdb.connect()
+    con.execute("SET threads = 4")
+    con.execute("SET preserve_insertion_order = false")
+    chosen = [f"i{k:02d}" for k in range(0, 50, 2)]
+    got = rows_of(con, files, ["n"], chosen)
+    assert [r["n"] for r in got] == [r["n"] for r in rows if r["image_id"] in chosen]
