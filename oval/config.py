@@ -389,7 +389,11 @@ class RunConfig(_Config):
     seed: int = Field(default=0, description="Run seed; all randomness derives from it and record ids.")
     ray_address: str | None = Field(default=None, description="Ray cluster address; None starts a local instance.")
     max_failed_fraction: float = Field(
-        default=0.05, ge=0, le=1, description="Exit non-zero above this share of failed images."
+        default=0.05,
+        ge=0,
+        le=1,
+        description="Exit non-zero when a stage failed more than this share of its records (images for propose, "
+        "objects for the stages after it).",
     )
     propose: ProposeConfig = Field(default_factory=ProposeConfig, description="Propose stage.")
     anchor: AnchorConfig = Field(default_factory=AnchorConfig, description="Anchor stage.")

@@ -225,7 +225,7 @@ def _interrupted(run_dir: str) -> None:
 
 def finish(summary: RunSummary, run: RunConfig, quiet: bool = False, as_json: bool = False) -> None:
     """Print the summary (a table, one JSON object, or nothing); exit 1 if the machine refused writes, shards
-    are unfinished or too many images failed. The reasons for exit 1 are printed even when quiet."""
+    are unfinished or a stage failed too many of its records. The reasons for exit 1 are printed even when quiet."""
     console = Console(stderr=True)
     if as_json:
         typer.echo(json.dumps(summary.to_dict()))
@@ -247,11 +247,19 @@ def finish(summary: RunSummary, run: RunConfig, quiet: bool = False, as_json: bo
             f"`oval status {summary.run_dir}` says why, `oval resume {summary.run_dir}` continues[/red]"
         )
         raise typer.Exit(1)
-    if summary.failed_fraction > run.max_failed_fraction:
+    over = [
+        (stage, failed, records)
+        for stage, failed, records in summary.failed_shares()
+        if records and failed / records > run.max_failed_fraction
+    ]
+    for stage, failed, records in over:
+        unit = "images" if stage == "propose" else "objects"
         console.print(
-            f"[red]{summary.failed_images} of {summary.images} images failed "
-            f"(more than {run.max_failed_fraction:.0%}); see {summary.run_dir}/errors/[/red]"
+            f"[red]{stage}: {failed} of {records} {unit} failed ({failed / records:.1%}, more than "
+            f"max_failed_fraction {run.max_failed_fraction:.0%}); see {summary.run_dir}/errors/[/red]",
+            soft_wrap=True,
         )
+    if over:
         raise typer.Exit(1)
 
 

@@ -35,6 +35,9 @@ class RunSummary:
     skip: int
     failed_images: int
     failed_records: dict[str, dict[str, int]] = field(default_factory=dict)  # stage -> kind -> count
+    # stage -> the records its committed shards handled, failed ones included: images for propose, objects for
+    # the stages after it (an object that failed in one stage is not a record of the next).
+    records: dict[str, int] = field(default_factory=dict)
     seconds_per_stage: dict[str, float] = field(default_factory=dict)
     wall_seconds: float = 0.0
     shards: int = 0
@@ -65,9 +68,19 @@ class RunSummary:
     def objects_per_image(self) -> float:
         return self.objects / self.images_labeled if self.images_labeled else 0.0
 
+    def failed_shares(self) -> list[tuple[str, int, int]]:
+        """(stage, failed records, records) for each stage with failures, in pipeline order."""
+        return [
+            (stage, sum(kinds.values()), self.records.get(stage, 0))
+            for stage, kinds in self.failed_records.items()
+            if sum(kinds.values())
+        ]
+
     @property
     def failed_fraction(self) -> float:
-        return self.failed_images / self.images if self.images else 0.0
+        """The largest share of failed records of any stage: a judge that answered no object fails the run as
+        surely as images that do not decode."""
+        return max((failed / records for _, failed, records in self.failed_shares() if records), default=0.0)
 
 
 def _files(store: RunStore, markers: list[Marker], folder: str) -> list[str]:
@@ -164,6 +177,12 @@ def summarize(
     counts, objects, labeled, failed = count(stages, complete)
     # Every propose error is one image: it failed to decode or its proposer call failed.
     failed_images = sum(failed.get("propose", {}).values())
+    records = {
+        s.name: images
+        if s.name == "propose"
+        else sum(m.rows for m in complete[s.output_table]) + sum(failed.get(s.name, {}).values())
+        for s in stages
+    }
     seconds = {s.name: round(sum(m.stats.get("seconds", 0.0) for m in complete[s.output_table]), 2) for s in stages}
     return RunSummary(
         run_dir=display_path(run.run_dir),
@@ -175,6 +194,7 @@ def summarize(
         skip=counts["skip"],
         failed_images=failed_images,
         failed_records=failed,
+        records=records,
         seconds_per_stage=seconds,
         wall_seconds=round(wall, 2),
         shards=len(shard_ids),

@@ -331,7 +331,7 @@ class ShardWorker:
         if stage.needs_pixels:
             result.count("images_decoded", decoded)
         errors = [{**e, "stage": stage.name, "shard_id": shard_id} for e in result.errors]
-        if errors and not result.rows and all(e["error_kind"] in NOT_SERVED for e in errors):
+        if errors and len(result.rows) <= result.unrequested and all(e["error_kind"] in NOT_SERVED for e in errors):
             raise EndpointDown(self._unserved_shard(errors))
         if state.action == "delta":
             tried = Counter()

@@ -44,6 +44,9 @@ class ShardResult:
     rows: list[dict[str, Any]] = field(default_factory=list)
     errors: list[dict[str, Any]] = field(default_factory=list)
     stats: dict[str, int] = field(default_factory=dict)
+    # Rows made without asking a model (the judge's near-duplicates, rejected unjudged). A shard whose every
+    # model request went unanswered is an outage even when it holds such rows: the worker leaves it uncommitted.
+    unrequested: int = 0
 
     def fail(self, record_id: str, kind: str, message: str, attempts: int = 1, image_path: str | None = None) -> None:
         self.errors.append(

@@ -95,6 +95,7 @@ class JudgeStage(Stage):
                     }
                 )
             out.count("suppressed", len(duplicates))
+            out.unrequested += len(duplicates)
             out.count("reject", len(duplicates))  # suppressed duplicates are rejections too
             batch.progress(len(duplicates))
             todo = [o for o in objects if o["object_id"] not in duplicates]

@@ -76,7 +76,7 @@ def flaky(ray_session, demo_root, tmp_path_factory) -> dict:
     result = runner.invoke(
         app, ["label", "demo", "--root", demo_root, "--run-dir", str(broken), *ARGS, "--config", flaky_cfg]
     )
-    assert result.exit_code == 0, result.output
+    assert result.exit_code == 1 and "objects failed" in result.output, result.output  # over 5% of a stage's
     healed = base / "healed"
     shutil.copytree(broken, healed)
     t0 = time.time()

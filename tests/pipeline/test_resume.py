@@ -5,6 +5,7 @@ from __future__ import annotations
 import glob
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -12,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+import duckdb
 import pytest
 import yaml
 from typer.testing import CliRunner
@@ -109,10 +111,22 @@ def test_flaky_servers_lose_nothing_and_failed_records_are_retried_exactly(refer
     broken = {**flaky, "permanent_failure_rate": 0.1}
     run_dir = tmp_path / "broken"
     result = _label(run_dir, demo_root, "--config", _config(tmp_path / "b.yaml", {"fake": broken, "retry": retry}))
-    assert result.exit_code == 0, result.output  # no image failed: object records are below the threshold
+    # No image failed, but about 10% of the objects failed in each of describe, judge and pools: more than
+    # max_failed_fraction (5%) of a stage's records, so the run exits 1 and says which stage and how many.
+    assert result.exit_code == 1, result.output
     status = json.loads(runner.invoke(app, ["status", str(run_dir), "--json"]).output)
     failed = {s["stage"]: s["records_failed"] for s in status["stages"] if s["records_failed"]}
     assert set(failed) <= {"describe", "judge", "pools"} and all(set(k) == {"model"} for k in failed.values())
+    over = re.findall(
+        r"(\w+): (\d+) of (\d+) objects failed \(([\d.]+)%, more than max_failed_fraction 5%\)", result.output
+    )
+    assert over, result.output
+    tables = {"describe": "descriptions", "judge": "judgments", "pools": "pools"}
+    for stage, n, records, percent in over:
+        assert int(n) == failed[stage]["model"] and int(n) / int(records) > 0.05
+        assert float(percent) == round(100 * int(n) / int(records), 1)
+        rows = duckdb.sql(f"select count(*) from '{run_dir}/{tables[stage]}/*.parquet'").fetchall()[0][0]
+        assert int(records) == rows + int(n)  # the objects the stage was given: its rows and its failures
     assert "--failed-only" in status["next_step"] and status["complete"]
     text = runner.invoke(app, ["status", str(run_dir)]).output
     assert "describe" in text and "model:" in text and "4/4" in text

@@ -154,3 +154,34 @@ def test_each_stage_reports_every_record_once_while_its_shard_works(demo_root, t
         assert dones == sorted(dones) and dones[-1] == owed and dones[0] < owed, (table, shard, dones)
     assert [d for d, _ in posts[("proposals", 0)]] == list(range(1, 9))  # 8 frames, one post each
     assert _errors(run.run_dir)  # faults were injected, and their records were counted too
+
+
+def test_a_judge_shard_whose_every_request_went_unanswered_fails_whole_despite_its_near_duplicates(
+    demo_root, tmp_path
+):
+    """The VLM server is down: every judge request goes unanswered. Near-duplicates are rejected without a
+    request, so the shard still had rows, and it committed with every judged object a recorded failure (the
+    run then ended complete). No row of it came from the judge: it is an outage, and the shard fails whole."""
+    down = {"fault_kinds": ["judge"], "transient_failure_rate": 1.0, "transient_failures": 99}
+    # Anchors up to 1000 apart with the same label count as near-duplicates: each image's repeated labels.
+    run = make_run(
+        tmp_path / "run", demo_root, fake=down, retry={**FAST, "max_attempts": 2}, judge={"dedup_distance": 1000}
+    )
+    outcomes = [o for o in run_serial(run) if o["stage"] == "judge"]
+    assert [o["action"] for o in outcomes] == ["failed", "failed"]
+    for shard, outcome in enumerate(outcomes):
+        assert "EndpointDown: none of the" in outcome["reason"] and "got an answer" in outcome["reason"]
+        assert read_failure(RunStore.open(run.run_dir), "judgments", shard) is not None
+    assert not list((tmp_path / "run" / "judgments").glob("*.parquet"))
+
+    # The same shards with the server up: shard 0 has near-duplicates (it committed before the fix), shard 1
+    # none (it failed whole even then).
+    healthy = make_run(tmp_path / "run", demo_root, retry=FAST, judge={"dedup_distance": 1000})
+    run_serial(healthy)
+    suppressed = [
+        duckdb.sql(f"select sum(suppressed::int) from '{tmp_path}/run/judgments/shard-0000{s}.parquet'").fetchall()[0][
+            0
+        ]
+        for s in (0, 1)
+    ]
+    assert suppressed[0] >= 1 and suppressed[1] == 0
