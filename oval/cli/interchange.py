@@ -11,6 +11,7 @@ from oval.cli.apps import command_group
 from oval.cli.errors import fail
 from oval.cli.reports import ALLOW_PARTIAL, check_complete
 from oval.mixtures.paths import NoCommonRoot
+from oval.paths import display_path
 from oval.reports.runs import ReportError
 
 export_app = command_group("Export a run's labels to review and training tools.")
@@ -24,17 +25,9 @@ VERDICTS = Annotated[
 ]
 
 
-def _shown(path: str) -> str:
-    """A folder as a user should see it: relative to where the command runs when it is under it."""
-    if "://" in path:
-        return path
-    rel = os.path.relpath(os.path.abspath(path))
-    return path if rel.startswith("..") else rel
-
-
 def _env_path(path: str) -> str:
     """An absolute folder for an environment variable, written `$PWD/...` when it is under the current one."""
-    shown = _shown(path)
+    shown = display_path(path)
     return shown if os.path.isabs(shown) else f"$PWD/{shown}"
 
 
@@ -67,7 +60,7 @@ def export_coco(
         fail(exc)
     typer.echo(
         f"{done.annotations} objects on {done.images} images, {done.categories} categories -> {done.path} "
-        f"(file_name relative to {_shown(done.image_root)})"
+        f"(file_name relative to {display_path(done.image_root)})"
     )
 
 
@@ -88,11 +81,11 @@ def export_fiftyone(
     except (ReportError, NoCommonRoot, OSError, ValueError) as exc:
         fail(exc)
     typer.echo(
-        f"{done.annotations} objects on {done.images} images -> {_shown(done.path)}, "
-        f"{_shown(os.path.join(out, 'data'))} -> {_shown(done.image_root)}"
+        f"{done.annotations} objects on {done.images} images -> {display_path(done.path)}, "
+        f"{display_path(os.path.join(out, 'data'))} -> {display_path(done.image_root)}"
     )
     typer.echo(
-        f'open it: fo.Dataset.from_dir(dataset_dir="{_shown(out)}", dataset_type=fo.types.COCODetectionDataset, '
+        f'open it: fo.Dataset.from_dir(dataset_dir="{display_path(out)}", dataset_type=fo.types.COCODetectionDataset, '
         'label_types=["detections", "segmentations", "keypoints"])'
     )
 
@@ -114,7 +107,6 @@ def export_labelstudio(
     """Label Studio tasks with OVAL's objects as predictions (anchor keypoints with label, description,
     verdict and reason per region), and the labeling config to create the project with."""
     from oval.interchange.labelstudio import golden_tasks, run_tasks, write_project
-    from oval.interchange.objects import read_objects
     from oval.reports.golden import GOLDEN_CSV, GOLDEN_PARQUET, GoldenError
 
     is_golden = any(os.path.exists(os.path.join(source, name)) for name in (GOLDEN_CSV, GOLDEN_PARQUET))
@@ -123,13 +115,11 @@ def export_labelstudio(
             task_list, root = golden_tasks(source, url_prefix), source
         else:
             check_complete([source], allow_partial)
-            found = read_objects([source], _verdicts(verdict))
-            task_list, root = run_tasks(found.objects, url_prefix), found.image_root
-        tasks_path, config_path = write_project(out, task_list)
+            root, task_list = run_tasks(source, _verdicts(verdict), url_prefix)
+        done = write_project(out, task_list)
     except (ReportError, GoldenError, NoCommonRoot, OSError) as exc:
         fail(exc)
-    regions = sum(1 for t in task_list for r in t["predictions"][0]["result"] if r["from_name"] == "anchor")
-    typer.echo(f"{regions} objects on {len(task_list)} images -> {tasks_path} and {config_path}")
+    typer.echo(f"{done.objects} objects on {done.tasks} images -> {done.tasks_path} and {done.config_path}")
     if not url_prefix:
         typer.echo(
             "images as local files: start Label Studio with LABEL_STUDIO_LOCAL_FILES_SERVING_ENABLED=true and "

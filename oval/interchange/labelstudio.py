@@ -15,14 +15,19 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from typing import Any
 from urllib.parse import quote
 
+from oval.interchange.objects import COLUMNS, RunSource, run_sources
+from oval.mixtures.paths import relative_image
+from oval.reports.db import report_connection
 from oval.reports.golden import GoldenError, load_golden, write_golden
 from oval.schemas import GoldenRow
 
 REVIEW = "human_correct"
+TASKS, CONFIG = "tasks.json", "labeling-config.xml"
 ANSWERS = {"correct": True, "wrong": False}
 POINT_SIZE = 0.8  # keypoint size, percent of the image width
 
@@ -77,28 +82,58 @@ def _region(rid: str, obj: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
-def tasks(images: Iterable[tuple[str, str, list[tuple[str, dict[str, Any]]]]], url_prefix: str | None) -> list[dict]:
+BATCH = 50_000  # rows fetched from DuckDB at a time: a run's tasks are streamed to tasks.json, never held
+
+
+@dataclass
+class Project:
+    """What an export wrote."""
+
+    tasks_path: str
+    config_path: str
+    tasks: int
+    objects: int
+
+
+def tasks(
+    images: Iterable[tuple[str, str, list[tuple[str, dict[str, Any]]]]], url_prefix: str | None
+) -> Iterator[dict[str, Any]]:
     """Tasks from (image_id, image path for the URL, [(region id, object)]) per image."""
-    out = []
     for image_id, rel, regions in images:
         result = [r for rid, obj in regions for r in _region(rid, obj)]
-        out.append(
-            {
-                "data": {"image": image_url(rel, url_prefix), "image_id": image_id, "image_path": rel},
-                "predictions": [{"model_version": "oval", "result": result}],
-            }
-        )
-    return out
+        yield {
+            "data": {"image": image_url(rel, url_prefix), "image_id": image_id, "image_path": rel},
+            "predictions": [{"model_version": "oval", "result": result}],
+        }
 
 
-def run_tasks(objects: list[dict[str, Any]], url_prefix: str | None) -> list[dict]:
-    """A run's objects (from `read_objects`), one task per image, region ids the object ids."""
-    by_image: dict[str, list[dict[str, Any]]] = {}
-    for o in objects:
-        by_image.setdefault(o["image_id"], []).append(o)
-    return tasks(
-        ((iid, objs[0]["rel"], [(o["object_id"], o) for o in objs]) for iid, objs in by_image.items()), url_prefix
+def _images_of(source: RunSource, verdicts: tuple[str, ...] | None) -> Iterator[tuple[str, str, list]]:
+    """The run's objects image by image: in (image path, proposer, object id) order, so that an image's
+    objects are adjacent and only one image's are held at a time."""
+    where, params = source.where(verdicts)
+    cursor = report_connection(source.run).execute(
+        f"SELECT {', '.join(COLUMNS)} FROM read_parquet(?, union_by_name = true){where} "
+        "ORDER BY image_path, proposer, object_id",
+        [source.files, *params],
     )
+    image_id, regions = None, []
+    while batch := cursor.fetchmany(BATCH):
+        for values in batch:
+            obj = dict(zip(COLUMNS, values, strict=True))
+            if obj["image_id"] != image_id:
+                if regions:
+                    yield image_id, relative_image(source.prefix, regions[0][1]["image_path"]), regions
+                image_id, regions = obj["image_id"], []
+            regions.append((obj["object_id"], obj))
+    if regions:
+        yield image_id, relative_image(source.prefix, regions[0][1]["image_path"]), regions
+
+
+def run_tasks(run_dir: str, verdicts: tuple[str, ...] | None, url_prefix: str | None) -> tuple[str, Iterator[dict]]:
+    """The run's images' root and its tasks (one per image, region ids the object ids), streamed: the run is
+    checked now, its objects are read as the tasks are written."""
+    image_root, sources = run_sources([run_dir])
+    return image_root, tasks(_images_of(sources[0], verdicts), url_prefix)
 
 
 def golden_tasks(golden_dir: str, url_prefix: str | None) -> list[dict]:
@@ -106,23 +141,37 @@ def golden_tasks(golden_dir: str, url_prefix: str | None) -> list[dict]:
     by_image: dict[str, list[GoldenRow]] = {}
     for row in load_golden(golden_dir):
         by_image.setdefault(row.image_id, []).append(row)
-    return tasks(
-        (
-            (iid, rows[0].image_path, [(f"m{r.marker}", r.model_dump()) for r in rows])
-            for iid, rows in by_image.items()
-        ),
-        url_prefix,
+    return list(
+        tasks(
+            (
+                (iid, rows[0].image_path, [(f"m{r.marker}", r.model_dump()) for r in rows])
+                for iid, rows in by_image.items()
+            ),
+            url_prefix,
+        )
     )
 
 
-def write_project(out: str, task_list: list[dict]) -> tuple[str, str]:
+def write_project(out: str, task_list: Iterable[dict]) -> Project:
+    """tasks.json (the bytes `json.dumps(tasks, indent=1)` gives, written task by task) and the labeling
+    config in the local folder `out`, each whole or not at all."""
+    from oval.rundir import RunStore
+
     os.makedirs(out, exist_ok=True)
-    tasks_path, config_path = os.path.join(out, "tasks.json"), os.path.join(out, "labeling-config.xml")
-    for path, text in ((tasks_path, json.dumps(task_list, indent=1)), (config_path, LABEL_CONFIG)):
-        with open(path + ".tmp", "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(path + ".tmp", path)
-    return tasks_path, config_path
+    store = RunStore.open(out)
+    n = objects = 0
+    with store.atomic_writer(TASKS) as f:
+        f.write(b"[")
+        for task in task_list:
+            # An element of a list indented by 1 is its own indent=1 text one space further in (a string
+            # holds no raw newline: JSON escapes it).
+            f.write((("\n " if n == 0 else ",\n ") + json.dumps(task, indent=1).replace("\n", "\n ")).encode())
+            n += 1
+            objects += sum(r["from_name"] == "anchor" for r in task["predictions"][0]["result"])
+        f.write(b"\n]" if n else b"]")
+    with store.atomic_writer(CONFIG) as f:
+        f.write(LABEL_CONFIG.encode())
+    return Project(os.path.join(out, TASKS), os.path.join(out, CONFIG), n, objects)
 
 
 def _answers(task: dict[str, Any], where: str) -> tuple[dict[str, bool], list[str]]:
@@ -180,4 +229,4 @@ def import_review(export_path: str, golden_dir: str) -> tuple[int, int]:
     return len(answers), sum(r.human_correct is None for r in updated)
 
 
-__all__ = ["LABEL_CONFIG", "golden_tasks", "image_url", "import_review", "run_tasks", "write_project"]
+__all__ = ["LABEL_CONFIG", "Project", "golden_tasks", "image_url", "import_review", "run_tasks", "write_project"]

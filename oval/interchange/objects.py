@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
-from oval.mixtures.paths import common_root, prefix_under, relative_image
-from oval.reports.db import report_connection
+from oval.mixtures.paths import common_root, prefix_under
 from oval.reports.runs import ReportError, anchor_method, run_meta, table_files
 
 COLUMNS = (
@@ -30,12 +28,6 @@ COLUMNS = (
     "verdict",
     "reason",
 )
-
-
-@dataclass
-class RunObjects:
-    image_root: str
-    objects: list[dict[str, Any]]  # AnnotationRow columns + run, anchor_method, rel (path under image_root)
 
 
 def dataset_root(run_dir: str) -> str:
@@ -77,32 +69,9 @@ def run_sources(run_dirs: list[str]) -> tuple[str, list[RunSource]]:
     return image_root, sources
 
 
-def read_objects(run_dirs: list[str], verdicts: tuple[str, ...] | None = None) -> RunObjects:
-    """Every object of the runs' verified annotation shards (only `verdicts` when given), in a stable order.
-    For exports of a sample's size (Label Studio); `oval export coco` streams instead."""
-    image_root, sources = run_sources(run_dirs)
-    objects: list[dict[str, Any]] = []
-    for source in sources:
-        where, params = source.where(verdicts)
-        cursor = report_connection(source.run).execute(
-            f"SELECT {', '.join(COLUMNS)} FROM read_parquet(?, union_by_name = true){where} "
-            "ORDER BY image_path, proposer, object_id",
-            [source.files, *params],
-        )
-        for values in cursor.fetchall():
-            row = dict(zip(COLUMNS, values, strict=True))
-            row.update(
-                run=source.run,
-                anchor_method=source.anchor_method,
-                rel=relative_image(source.prefix, row["image_path"]),
-            )
-            objects.append(row)
-    return RunObjects(image_root, objects)
-
-
 def pixel(coord: int, size: int) -> float:
     """A 0-1000 coordinate as a pixel position (the centre of the pixel it names)."""
     return round(coord * size / 1000.0, 2)
 
 
-__all__ = ["RunObjects", "RunSource", "dataset_root", "pixel", "read_objects", "run_sources"]
+__all__ = ["COLUMNS", "RunSource", "dataset_root", "pixel", "run_sources"]

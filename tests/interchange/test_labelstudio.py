@@ -148,3 +148,35 @@ def test_bad_reviews_are_named_and_change_nothing(golden, tmp_path):
 def test_a_folder_that_is_neither_a_run_nor_a_golden_set_is_named(tmp_path):
     result = runner.invoke(app, ["export", "labelstudio", str(tmp_path), "--out", str(tmp_path / "o")])
     assert result.exit_code == 2 and "not an OVAL run directory" in result.output
+
+
+def test_a_runs_tasks_are_streamed_to_the_bytes_json_would_write(demo_run, tmp_path, monkeypatch):
+    """A run's tasks are written image by image as DuckDB returns its objects in batches (here of 7 rows, so
+    an image's objects span batches): the file is what `json.dumps(tasks, indent=1)` gives, one task per
+    image with all of its objects, in image path order; no task at all gives an empty list."""
+    import duckdb
+
+    import oval.interchange.labelstudio as labelstudio
+
+    monkeypatch.setattr(labelstudio, "BATCH", 7)
+    result = runner.invoke(app, ["export", "labelstudio", str(demo_run), "--out", str(tmp_path / "small")])
+    assert result.exit_code == 0, result.output
+    monkeypatch.undo()
+    result = runner.invoke(app, ["export", "labelstudio", str(demo_run), "--out", str(tmp_path / "one")])
+    assert result.exit_code == 0, result.output
+    data = (tmp_path / "small" / "tasks.json").read_bytes()
+    assert data == (tmp_path / "one" / "tasks.json").read_bytes()
+    tasks = json.loads(data)
+    assert json.dumps(tasks, indent=1).encode() == data
+    per_image = dict(
+        duckdb.sql(f"select image_id, count(*) from '{demo_run}/annotations/*.parquet' group by 1").fetchall()
+    )
+    got = {
+        t["data"]["image_id"]: sum(r["from_name"] == "anchor" for r in t["predictions"][0]["result"]) for t in tasks
+    }
+    assert got == per_image and len(tasks) == len(per_image)  # one task per image, no image split over two
+    assert [t["data"]["image_path"] for t in tasks] == sorted(t["data"]["image_path"] for t in tasks)
+    assert f"{sum(per_image.values())} objects on {len(per_image)} images" in result.output
+
+    empty = labelstudio.write_project(str(tmp_path / "none"), iter([]))
+    assert (empty.tasks, empty.objects) == (0, 0) and (tmp_path / "none" / "tasks.json").read_text() == "[]"
