@@ -1,5 +1,5 @@
 """`make bench` part `review`: `oval report view`, `oval golden export` and `oval export coco` on a run of
-the paper's size.
+the paper's size, and `oval export labelstudio` on one a tenth of it.
 
 The first two show a few dozen images; the run they sample from holds the paper's 10.7 M sparse objects.
 The export writes every accepted one. The run is made here: annotations of every column on the demo's
@@ -207,6 +207,28 @@ def run(shards: int = 1_000, rows: int = 10_684, images: int = 1_300) -> PartRes
         f"{wall:.1f} s, peak {peak:.0f} MiB, {measured['big']['coco_bytes'] / 2**30:.2f} GiB of JSON, streamed; "
         f"against {small_wall:.1f} s and {small_peak:.0f} MiB for 100x fewer: the objects are read in export "
         f"order, which DuckDB sorts, holding them; {layout}",
+    )
+    # Label Studio tasks are for review: its export is measured on the smaller run and one 10 times larger
+    # (1.07 M objects make a tasks.json of about 2 GB; the paper's 10.7 M would make 20 GB).
+    mid, _ = _run_of("review-run-mid", shards // 10, rows, images)
+    tasks = {}
+    for name, run_dir in (("small", small), ("mid", mid)):
+        shutil.rmtree(out, ignore_errors=True)
+        tasks[name] = (
+            *_command("export", "labelstudio", str(run_dir), "--out", str(out)),
+            (out / "tasks.json").stat().st_size,
+        )
+    (wall, peak, size), (small_wall, small_peak, small_size) = tasks["mid"], tasks["small"]
+    results.record(
+        f"`oval export labelstudio RUN --out DIR` on {shards // 10 * rows / 1e6:.2f} M objects (seconds, the "
+        "command as a user runs it)",
+        wall,
+        "cost, no target",
+        True,
+        f"{wall:.1f} s, peak {peak:.0f} MiB, {size / 2**30:.2f} GiB of tasks, streamed image by image; against "
+        f"{small_wall:.1f} s, {small_peak:.0f} MiB and {small_size / 2**20:.0f} MiB for 10x fewer "
+        f"({shards // 100 * rows:,} objects): what grows is DuckDB sorting the objects into image order; "
+        f"{shards // 10:,} and {shards // 100:,} shards x {rows:,} objects on {images:,} images a shard, compacted",
     )
     shutil.rmtree(out, ignore_errors=True)
     return results

@@ -88,7 +88,12 @@ def _annotations(
     number = 0
     for source in sources:
         cursor = _query(
-            cons[source.run], source, verdicts, columns, "ORDER BY a.image_path, a.proposer, a.object_id", masks
+            cons[source.run],
+            source,
+            verdicts,
+            columns,
+            "ORDER BY a.image_path, a.image_id, a.proposer, a.object_id",
+            masks,
         )
         for o in _rows(cursor):
             w, h = o["width"], o["height"]
@@ -129,7 +134,7 @@ def write_coco(
     objects in order), and only the images' ids and the labels are held, never the objects."""
     from oval.rundir import RunStore
 
-    image_root, sources = run_sources(run_dirs)
+    image_root, sources = run_sources(run_dirs, "a COCO reader")
     cons = {source.run: report_connection(source.run) for source in sources}  # one per run, for its three reads
     labels: set[str] = set()
     with_objects = set()
@@ -152,7 +157,7 @@ def write_coco(
         # Numbered as they first appear among the objects: run by run, each run's in image_path order.
         for source in sources:
             select = "image_id, any_value(image_path) AS p, any_value(width), any_value(height), any_value(dataset)"
-            cursor = _query(cons[source.run], source, verdicts, select, "GROUP BY image_id ORDER BY p")
+            cursor = _query(cons[source.run], source, verdicts, select, "GROUP BY image_id ORDER BY p, image_id")
             while batch := cursor.fetchmany(BATCH):
                 for image_id, path, width, height, dataset in batch:
                     if image_id in image_ids:
@@ -187,7 +192,7 @@ def write_fiftyone_dir(
 ) -> CocoExport:
     """FiftyOne's COCODetectionDataset layout in the local folder `out`: `labels.json` and `data`, a symbolic
     link to the images' root (the export's `file_name`s are relative to it); the masks included."""
-    image_root, _ = run_sources(run_dirs)
+    image_root, _ = run_sources(run_dirs, "FiftyOne")
     if "://" in out or "://" in image_root:
         where = out if "://" in out else image_root
         raise ValueError(

@@ -108,12 +108,12 @@ def tasks(
 
 
 def _images_of(source: RunSource, verdicts: tuple[str, ...] | None) -> Iterator[tuple[str, str, list]]:
-    """The run's objects image by image: in (image path, proposer, object id) order, so that an image's
-    objects are adjacent and only one image's are held at a time."""
+    """The run's objects image by image: in (image path, image id, proposer, object id) order, so that an
+    image's objects are adjacent and only one image's are held at a time."""
     where, params = source.where(verdicts)
     cursor = report_connection(source.run).execute(
         f"SELECT {', '.join(COLUMNS)} FROM read_parquet(?, union_by_name = true){where} "
-        "ORDER BY image_path, proposer, object_id",
+        "ORDER BY image_path, image_id, proposer, object_id",
         [source.files, *params],
     )
     image_id, regions = None, []
@@ -132,7 +132,7 @@ def _images_of(source: RunSource, verdicts: tuple[str, ...] | None) -> Iterator[
 def run_tasks(run_dir: str, verdicts: tuple[str, ...] | None, url_prefix: str | None) -> tuple[str, Iterator[dict]]:
     """The run's images' root and its tasks (one per image, region ids the object ids), streamed: the run is
     checked now, its objects are read as the tasks are written."""
-    image_root, sources = run_sources([run_dir])
+    image_root, sources = run_sources([run_dir], "Label Studio")
     return image_root, tasks(_images_of(sources[0], verdicts), url_prefix)
 
 

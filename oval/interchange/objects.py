@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from oval.mixtures.paths import common_root, prefix_under
-from oval.reports.runs import ReportError, anchor_method, run_meta, table_files
+from oval.reports.runs import ReportError, anchor_method, refuse_container_frames, run_meta, table_files
 
 COLUMNS = (
     "object_id",
@@ -56,8 +56,9 @@ class RunSource:
         return f" WHERE verdict IN ({', '.join('?' * len(verdicts))})", list(verdicts)
 
 
-def run_sources(run_dirs: list[str]) -> tuple[str, list[RunSource]]:
-    """The images' common root and each run's source, checked before anything is read."""
+def run_sources(run_dirs: list[str], reader: str) -> tuple[str, list[RunSource]]:
+    """The images' common root and each run's source, checked before anything is read: `reader` (a COCO
+    reader, Label Studio) must be able to open each image by its path."""
     roots = {run: dataset_root(run) for run in run_dirs}
     image_root = common_root(list(roots.values()))
     sources = []
@@ -65,6 +66,7 @@ def run_sources(run_dirs: list[str]) -> tuple[str, list[RunSource]]:
         files = table_files(run, "annotations")
         if not files:
             raise ReportError(f"{run}: no complete annotation shards")
+        refuse_container_frames(run, reader)
         sources.append(RunSource(run, files, prefix_under(roots[run], image_root), anchor_method(run)))
     return image_root, sources
 

@@ -31,7 +31,7 @@ from oval.pipeline.changes import config_changes
 from oval.pipeline.progress import MarkerProgress
 from oval.pipeline.quiet import native_stderr_to
 from oval.reports.db import report_connection
-from oval.reports.runs import ReportError, open_run, run_compaction, table_files
+from oval.reports.runs import ReportError, open_run, refuse_container_frames, run_compaction, table_files
 from oval.rundir import (
     LOGS,
     Markers,
@@ -74,6 +74,7 @@ def _units(
             rows = {s: rd.current("annotations", s).files[data_file("annotations", s)].rows for s in shards}
         if not shards:
             raise ReportError(f"{run_dir}/annotations: no complete shards (has the run finished?)")
+        refuse_container_frames(run_dir, "a trainer")
         inputs[run_dir] = {
             "dataset": record.config.get("dataset"),
             "proposer": record.config.get("proposer"),

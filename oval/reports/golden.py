@@ -23,7 +23,7 @@ from oval.imaging import ImageDecodeError, read_image
 from oval.paths import InsideRoot, UnsafePath
 from oval.reports.db import report_connection
 from oval.reports.runs import ReportError, anchor_method, run_meta, table_files
-from oval.reports.sample import objects_per_image, ranked, rows_of
+from oval.reports.sample import frame_locations, objects_per_image, ranked, rows_of
 from oval.schemas import GoldenRow
 
 GOLDEN_CSV = "golden.csv"
@@ -195,7 +195,7 @@ def export_golden(
             per_image.column("dataset").to_pylist(), per_image.column("image_id").to_pylist(), strict=True
         ):
             by_stratum[dataset].add(image_id)
-        sources.append((run_dir, root, con, files))
+        sources.append((run_dir, root, con, files, table_files(run_dir, "frames")))
     if per_dataset is not None:
         unknown = sorted(set(per_dataset) - set(by_stratum))
         if unknown:
@@ -222,10 +222,11 @@ def export_golden(
         "description", "proposer", "dataset",
     ]  # fmt: skip
     picked = []
-    for run_dir, root, con, files in sources:
+    for run_dir, root, con, files, frame_files in sources:
         method = anchor_method(run_dir)
+        inside = frame_locations(con, frame_files, sorted(rank))  # frames inside .sens files
         for o in rows_of(con, files, columns, sorted(rank)):
-            o["anchor_method"], o["root"] = method, root
+            o["anchor_method"], o["root"], o["inside"] = method, root, inside.get(o["image_id"], (None, None))
             picked.append(o)
     picked.sort(key=lambda o: (rank[o["image_id"]], o["proposer"]))  # stable: the files' order kept within
     per_image: dict[str, list[dict[str, Any]]] = defaultdict(list)
@@ -235,7 +236,7 @@ def export_golden(
     for image_id, objs in per_image.items():
         first = objs[0]
         try:
-            image = read_image(first["root"], first["image_path"])
+            image = read_image(first["root"], first["image_path"], *first["inside"])
         except ImageDecodeError as exc:
             raise ReportError(f"{first['root']}: {exc}") from exc
         rel = f"images/{image_id}.png"

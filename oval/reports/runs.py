@@ -146,6 +146,34 @@ def table_files(run_dir: str, table: str, folder: str | None = None, with_table:
 PROPOSE, PROPOSALS = "propose", "proposals"  # the stage whose errors are failed images, and its table
 
 
+def refuse_container_frames(run_dir: str, reader: str) -> None:
+    """Stop an export whose `reader` (a COCO reader, a trainer) would open each image by its path, for a run
+    whose images are frames inside container files: ScanNet's raw .sens holds every frame of a scene as JPEG
+    bytes at an offset, and its image_path names the container. Such an export would name one .sens file
+    for hundreds of images."""
+    from oval.reports.db import report_connection
+
+    files = table_files(run_dir, "frames")
+    con = report_connection(run_dir)
+    columns = {
+        c[0] for c in con.execute("DESCRIBE SELECT * FROM read_parquet(?, union_by_name = true)", [files]).fetchall()
+    }
+    if "byte_offset" not in columns:  # frames written before OVAL read containers
+        return
+    inside, example = con.execute(
+        "SELECT count(*), any_value(image_path) FROM read_parquet(?, union_by_name = true) "
+        "WHERE byte_offset IS NOT NULL",
+        [files],
+    ).fetchall()[0]
+    if inside:
+        raise ReportError(
+            f"{run_dir}: {inside} of its images are frames inside container files (such as {example}), which "
+            f"{reader} would open by path and cannot; extract the frames as image files (ScanNet's SensReader "
+            "writes <scene>/color/<n>.jpg), label that layout, and export its run. `oval report view` and "
+            "`oval golden export` read such frames in place"
+        )
+
+
 def failed_images(run_dir: str) -> int:
     """Images that failed in propose (undecodable, or the proposer's call failed) in the shards whose
     annotations are complete: they have no objects, so a per-image average must leave them out.
@@ -221,6 +249,7 @@ __all__ = [
     "incomplete",
     "one_snapshot",
     "open_run",
+    "refuse_container_frames",
     "require_complete",
     "run_compaction",
     "run_meta",

@@ -64,4 +64,20 @@ def rows_of(
     return [dict(zip(names, values, strict=True)) for values in cursor.fetchall()]
 
 
-__all__ = ["images_per_count", "objects_per_image", "ranked", "rows_of"]
+def frame_locations(
+    con: duckdb.DuckDBPyConnection, frame_files: list[str], image_ids: list[str]
+) -> dict[str, tuple[int, int]]:
+    """image_id -> (byte offset, byte length) of each of `image_ids` whose frame is inside a container file
+    (ScanNet's raw .sens: its image_path names the container, which is no image). The annotations do not
+    carry these; the frames table does."""
+    if not image_ids:
+        return {}
+    rows = con.execute(
+        "SELECT image_id, byte_offset, byte_length FROM read_parquet(?, union_by_name = true) "
+        f"WHERE byte_offset IS NOT NULL AND image_id IN ({', '.join('?' * len(image_ids))})",
+        [frame_files, *image_ids],
+    ).fetchall()
+    return {image_id: (int(offset), int(length)) for image_id, offset, length in rows}
+
+
+__all__ = ["frame_locations", "images_per_count", "objects_per_image", "ranked", "rows_of"]

@@ -27,7 +27,7 @@ from oval.imaging import ImageDecodeError, read_image
 from oval.reports.db import report_connection
 from oval.reports.golden import pixel_of
 from oval.reports.runs import ReportError, failed_images, run_meta, table_files
-from oval.reports.sample import images_per_count, objects_per_image, ranked, rows_of
+from oval.reports.sample import frame_locations, images_per_count, objects_per_image, ranked, rows_of
 
 CARD_WIDTH = 480  # shown in the grid
 PICTURE_WIDTH = 960  # encoded, so the enlarged view stays sharp
@@ -222,10 +222,11 @@ def _select(name: str, label: str, values: list[str]) -> str:
     return f'<label>{label} <select id="f-{name}"><option value="">all</option>{options}</select></label>'
 
 
-def _card(image_id: str, objs: list[dict[str, Any]], root: str) -> str:
+def _card(image_id: str, objs: list[dict[str, Any]], root: str, inside: tuple[int, int] | None = None) -> str:
+    """One image's card; `inside` is its frame's (offset, length) in a container file such as a .sens."""
     first = objs[0]
     try:
-        picture, scale = _picture(read_image(root, first["image_path"]))
+        picture, scale = _picture(read_image(root, first["image_path"], *(inside or (None, None))))
     except ImageDecodeError as exc:
         return f'<div class="card"><p class="reject">{esc(exc)}</p></div>'
     w, h = round(first["width"] * scale), round(first["height"] * scale)
@@ -260,9 +261,8 @@ def view_report(
     files = table_files(run_dir, "annotations")
     # Only the sampled images' rows reach Python: a run at the paper's scale has 10.7 M objects.
     per_image = objects_per_image(con, files)
-    frames = con.execute(
-        "SELECT count(*) FROM read_parquet(?)", [table_files(run_dir, "frames", with_table="annotations")]
-    ).fetchone()[0]
+    frame_files = table_files(run_dir, "frames", with_table="annotations")
+    frames = con.execute("SELECT count(*) FROM read_parquet(?)", [frame_files]).fetchone()[0]
     failed = failed_images(run_dir)
     # An image that failed (undecodable, or its proposer's call failed) has no objects, but it is not an image
     # with none: the histogram counts only the images that were labelled.
@@ -289,7 +289,8 @@ def view_report(
     by_image: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for o in shown:
         by_image[o["image_id"]].append(o)
-    cards = "".join(_card(i, by_image[i], root) for i in sample)
+    inside = frame_locations(con, frame_files, sample)
+    cards = "".join(_card(i, by_image[i], root, inside.get(i)) for i in sample)
     config = meta.get("config", {})
     share = accepted / total if total else 0.0
     failed_note = f" ({failed} failed, left out of the plots)" if failed else ""

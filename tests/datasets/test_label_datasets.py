@@ -1,6 +1,7 @@
 """`oval label scannet` on a raw .sens layout through Ray, then the leakage proof."""
 
 import duckdb
+import numpy as np
 from typer.testing import CliRunner
 
 from oval.cli.main import app
@@ -57,3 +58,50 @@ def test_label_a_manifest_whose_paths_are_relative_to_its_folder(ray_session, tm
     assert "3 (3 with objects, 0 failed)" in result.output
     sizes = duckdb.sql(f"select width, height from '{run_dir}/frames/*.parquet' order by image_path").fetchall()
     assert sizes == [(im.shape[1], im.shape[0]) for im in demo_images[:3]]  # read from the PNG headers
+
+
+def test_a_raw_scannet_run_is_reviewed_in_place_and_its_exports_refuse_container_paths(
+    ray_session, tmp_path, demo_images
+):
+    """Every frame of a raw ScanNet scene is JPEG bytes inside its .sens file, and its image_path names the
+    .sens. The review page showed "not a decodable image" for every card (exit 0), and `golden export`
+    stopped on the first image. They now read each frame at its offset. Exports and mixtures name an image
+    by its path, which here would be one .sens file for every frame of a scene: they refuse, naming it."""
+    import cv2
+
+    root = tmp_path / "scannet"
+    sens = root / "scans" / "scene0001_00" / "scene0001_00.sens"
+    offsets = write_sens(sens, demo_images[:3], [pose_at(x) for x in range(3)])
+    run_dir = tmp_path / "run"
+    result = runner.invoke(app, ["label", "scannet", "--root", str(root), "--run-dir", str(run_dir)])
+    assert result.exit_code == 0, result.output
+
+    view = tmp_path / "view.html"
+    result = runner.invoke(app, ["report", "view", str(run_dir), "--out", str(view)])
+    assert result.exit_code == 0, result.output
+    html = view.read_text()
+    assert "not a decodable image" not in html and html.count('<image href="data:image/jpeg') == 3
+
+    golden = tmp_path / "golden"
+    result = runner.invoke(app, ["golden", "export", str(run_dir), "--out", str(golden), "--images", "3"])
+    assert result.exit_code == 0, result.output
+    frames = dict(duckdb.sql(f"select image_id, byte_offset from '{run_dir}/frames/*.parquet'").fetchall())
+    data = sens.read_bytes()
+    for png in sorted((golden / "images").glob("*.png")):
+        at = frames[png.stem]
+        assert at in offsets  # each golden image is a frame of the .sens, decoded from its own bytes
+        frame = cv2.imdecode(np.frombuffer(data[at:], np.uint8), cv2.IMREAD_COLOR)
+        assert np.array_equal(cv2.imread(str(png)), frame)
+    assert len(list((golden / "images").glob("*.png"))) == 3
+
+    for args, reader in (
+        (["export", "coco", str(run_dir), "--out", str(tmp_path / "c.json")], "a COCO reader"),
+        (["export", "fiftyone", str(run_dir), "--out", str(tmp_path / "fo")], "FiftyOne"),
+        (["export", "labelstudio", str(run_dir), "--out", str(tmp_path / "ls")], "Label Studio"),
+        (["mix", str(run_dir), "--out", str(tmp_path / "mix")], "a trainer"),
+    ):
+        result = runner.invoke(app, args)
+        assert result.exit_code == 2, result.output
+        assert f"{run_dir}: 3 of its images are frames inside container files" in result.output
+        assert "scans/scene0001_00/scene0001_00.sens" in result.output and reader in result.output
+    assert not any((tmp_path / name).exists() for name in ("c.json", "fo", "ls", "mix"))
