@@ -69,18 +69,14 @@ class RunSummary:
         return self.objects / self.images_labeled if self.images_labeled else 0.0
 
     def failed_shares(self) -> list[tuple[str, int, int]]:
-        """(stage, failed records, records) for each stage with failures, in pipeline order."""
+        """(stage, failed records, records) for each stage with failures, in pipeline order: `oval label` exits 1
+        where a share is above `max_failed_fraction`, so a judge that answered few objects fails the run as
+        surely as images that do not decode."""
         return [
             (stage, sum(kinds.values()), self.records.get(stage, 0))
             for stage, kinds in self.failed_records.items()
             if sum(kinds.values())
         ]
-
-    @property
-    def failed_fraction(self) -> float:
-        """The largest share of failed records of any stage: a judge that answered no object fails the run as
-        surely as images that do not decode."""
-        return max((failed / records for _, failed, records in self.failed_shares() if records), default=0.0)
 
 
 def _files(store: RunStore, markers: list[Marker], folder: str) -> list[str]:

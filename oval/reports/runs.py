@@ -152,13 +152,11 @@ def refuse_container_frames(run_dir: str, reader: str) -> None:
     bytes at an offset, and its image_path names the container. Such an export would name one .sens file
     for hundreds of images."""
     from oval.reports.db import report_connection
+    from oval.reports.sample import has_column
 
     files = table_files(run_dir, "frames")
     con = report_connection(run_dir)
-    columns = {
-        c[0] for c in con.execute("DESCRIBE SELECT * FROM read_parquet(?, union_by_name = true)", [files]).fetchall()
-    }
-    if "byte_offset" not in columns:  # frames written before OVAL read containers
+    if not has_column(con, files, "byte_offset"):
         return
     inside, example = con.execute(
         "SELECT count(*), any_value(image_path) FROM read_parquet(?, union_by_name = true) "

@@ -64,13 +64,20 @@ def rows_of(
     return [dict(zip(names, values, strict=True)) for values in cursor.fetchall()]
 
 
+def has_column(con: duckdb.DuckDBPyConnection, files: list[str], column: str) -> bool:
+    """Whether any of the Parquet `files` has `column` (frames written before OVAL read containers have no
+    byte_offset)."""
+    described = con.execute("DESCRIBE SELECT * FROM read_parquet(?, union_by_name = true)", [files]).fetchall()
+    return column in {c[0] for c in described}
+
+
 def frame_locations(
     con: duckdb.DuckDBPyConnection, frame_files: list[str], image_ids: list[str]
 ) -> dict[str, tuple[int, int]]:
     """image_id -> (byte offset, byte length) of each of `image_ids` whose frame is inside a container file
     (ScanNet's raw .sens: its image_path names the container, which is no image). The annotations do not
     carry these; the frames table does."""
-    if not image_ids:
+    if not image_ids or not has_column(con, frame_files, "byte_offset"):
         return {}
     rows = con.execute(
         "SELECT image_id, byte_offset, byte_length FROM read_parquet(?, union_by_name = true) "
@@ -80,4 +87,4 @@ def frame_locations(
     return {image_id: (int(offset), int(length)) for image_id, offset, length in rows}
 
 
-__all__ = ["frame_locations", "images_per_count", "objects_per_image", "ranked", "rows_of"]
+__all__ = ["frame_locations", "has_column", "images_per_count", "objects_per_image", "ranked", "rows_of"]

@@ -8,7 +8,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from oval.ids import stable_hash
-from oval.reports.sample import images_per_count, objects_per_image, ranked, rows_of
+from oval.reports.sample import frame_locations, has_column, images_per_count, objects_per_image, ranked, rows_of
 
 
 @pytest.fixture
@@ -75,3 +75,19 @@ def test_rows_of_keeps_the_files_order_where_the_engine_would_not(tmp_path):
     chosen = [f"i{k:02d}" for k in range(0, 50, 2)]
     got = rows_of(con, files, ["n"], chosen)
     assert [r["n"] for r in got] == [r["n"] for r in rows if r["image_id"] in chosen]
+
+
+def test_frame_locations_name_only_frames_inside_containers_and_accept_frames_without_the_columns(tmp_path):
+    con = duckdb.connect()
+    frames = [
+        {"image_id": "a", "image_path": "s/s.sens", "byte_offset": 1024, "byte_length": 300},
+        {"image_id": "b", "image_path": "s/s.sens", "byte_offset": 2048, "byte_length": 310},
+        {"image_id": "c", "image_path": "c.jpg", "byte_offset": None, "byte_length": None},
+    ]
+    pq.write_table(pa.Table.from_pylist(frames), tmp_path / "new.parquet")
+    assert frame_locations(con, [str(tmp_path / "new.parquet")], ["a", "c", "x"]) == {"a": (1024, 300)}
+    assert frame_locations(con, [str(tmp_path / "new.parquet")], []) == {}
+    # Frames an OVAL before container support wrote have no byte_offset column: no frame is inside one.
+    pq.write_table(pa.Table.from_pylist([{"image_id": "a", "image_path": "a.jpg"}]), tmp_path / "old.parquet")
+    assert not has_column(con, [str(tmp_path / "old.parquet")], "byte_offset")
+    assert frame_locations(con, [str(tmp_path / "old.parquet")], ["a"]) == {}
