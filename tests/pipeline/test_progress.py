@@ -20,12 +20,22 @@ def _label_cmd(demo_root: str, run_dir) -> list[str]:
 
 def test_progress_is_drawn_live_on_a_terminal_and_advances(tmp_path):
     """Under a pseudo-terminal, frames arrive while the run works and the bars move per record: dense
-    proposals on one shard of 96 images take about 10 s, so the display (redrawn every 2 s) shows the image
-    count while that shard works (a shard of 48 was once done between two redraws on an idle machine)."""
+    proposals on one shard of 192 images take about 16 s, so the display (redrawn every 2 s) shows the image
+    count while that shard works. Shards of 48 and then 96 were each once done, in CI, before the display
+    showed a count between 0 and all: its first poll waits for the progress actor to start, and a poll that
+    lists the markers waits longer (4.7 s between two frames here)."""
     from oval.datasets.demo import ensure_demo_dataset
 
-    demo_root = ensure_demo_dataset(str(tmp_path / "demo"), 96)  # four times the shared tiny demo
-    cmd = [*_label_cmd(demo_root, tmp_path / "run")[:-4], "--limit", "96", "--shard-size", "96", "--proposer", "dense"]
+    demo_root = ensure_demo_dataset(str(tmp_path / "demo"), 192)  # eight times the shared tiny demo
+    cmd = [
+        *_label_cmd(demo_root, tmp_path / "run")[:-4],
+        "--limit",
+        "192",
+        "--shard-size",
+        "192",
+        "--proposer",
+        "dense",
+    ]
     terminal = Terminal(cmd, columns=100)
     chunks: list[tuple[float, str]] = []
     for data in terminal.chunks(poll_s=0.2):
@@ -40,11 +50,11 @@ def test_progress_is_drawn_live_on_a_terminal_and_advances(tmp_path):
     frames = [(t, ANSI.sub("", c)) for t, c in chunks if "annotate" in ANSI.sub("", c) and t < summary_at]
     assert frames and summary_at - frames[0][0] > 1.0, "no progress before the summary"
     seen = [(int(s), int(n)) for _, c in frames for s, n in re.findall(r"propose\s+(\d)/1 images\s+(\d+)\s", c)]
-    assert max(seen) == (1, 96), seen
+    assert max(seen) == (1, 192), seen
     # Images counted while the shard is still in flight: per-record progress, not a tick per shard.
-    assert any(0 < n < 96 for _, n in seen), f"the image count only moved per shard: {sorted(set(seen))}"
+    assert any(0 < n < 192 for _, n in seen), f"the image count only moved per shard: {sorted(set(seen))}"
     assert re.search(r"judge\s+\d/1 objects\s+[\d,]+\s+[\d.,]+/s\s+failed\s+0", text), text[-2000:]
-    assert re.search(r"funnel\s+96 images → [\d,]+ objects → [\d,]+ accepted, [\d,]+ rejected · 0 failed", text)
+    assert re.search(r"funnel\s+192 images → [\d,]+ objects → [\d,]+ accepted, [\d,]+ rejected · 0 failed", text)
     assert ended - summary_at < 5
     assert "eta" in text
     # Nothing after the summary: Ray's colorama hook, at exit, once found the closed log behind rich's proxy.
