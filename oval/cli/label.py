@@ -38,6 +38,9 @@ DatasetChanged = Annotated[
 
 def print_summary(s: RunSummary, console: Console) -> None:
     table = Table(title=f"OVAL run: {s.run_dir}", show_header=False)
+    table.add_column(no_wrap=True)
+    # Folded, never cut: a path cut with an ellipsis (the annotations, a failed shard's) cannot be copied.
+    table.add_column(overflow="fold")
     table.add_row("images", f"{s.images} ({s.images_labeled} with objects, {s.failed_images} failed)")
     table.add_row("objects", f"{s.objects} ({s.objects_per_image:.1f} per image)")
     share = (lambda n: f"{n} ({100.0 * n / s.objects:.1f}%)") if s.objects else str

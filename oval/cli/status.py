@@ -7,22 +7,25 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.table import Table
 
-from oval.cli.tables import table_console
+from oval.cli.tables import print_blocks, table_console
 from oval.pipeline.status import RunStatus, run_status
 from oval.rundir import RunConflict
 
 
 def print_status(status: RunStatus, console: Console) -> None:
-    table = Table(title=f"{status.run_dir}  ({status.dataset}, {status.proposer}, {status.shards} shards)")
-    for column in ("stage", "done", "failed", "pending", "rows", "failed records", "why pending"):
-        table.add_column(column, justify="right" if column in ("done", "failed", "pending", "rows") else "left")
+    # In blocks that fit the terminal, stage names and counts whole: one table squeezed into 60 columns cut
+    # them ("propo…", "descr…") to leave room for the text columns, which are "-" on a healthy run.
+    rows = []
     for s in status.stages:
         kinds = ", ".join(f"{k}: {n}" for k, n in sorted(s.records_failed.items())) or "-"
         why = ", ".join(f"{r} ({n})" for r, n in s.pending_reasons.items()) or "-"
-        table.add_row(s.stage, f"{s.done}/{s.shards}", str(s.failed), str(s.pending), str(s.rows), kinds, why)
-    console.print(table)
+        rows.append([s.stage, f"{s.done}/{s.shards}", str(s.failed), str(s.pending), str(s.rows), kinds, why])
+    title = f"{status.run_dir}  ({status.dataset}, {status.proposer}, {status.shards} shards)"
+    numbers = [(c, "right") for c in ("done", "failed", "pending", "rows")]
+    print_blocks(
+        console, title, [("stage", "left")], [*numbers, ("failed records", "left"), ("why pending", "left")], rows
+    )
     for s in status.stages:
         for fact, shards in sorted(s.runtime.items()):  # how the models actually ran, e.g. on which provider
             console.print(f"{s.stage} ran {fact} ({shards} shard(s))", highlight=False)
