@@ -15,7 +15,7 @@ from typer.core import TyperGroup
 from oval.cli.apps import command_group
 from oval.cli.errors import fail
 from oval.cli.help import described
-from oval.cli.tables import table_console
+from oval.cli.tables import print_blocks, table_console
 from oval.config import MixConfig, RunConfig, load_config_file, validate_config
 from oval.reports.agreement import fmt
 from oval.reports.runs import ReportError
@@ -36,48 +36,57 @@ def _manifest(out: str) -> dict[str, Any]:
 
 
 def print_stats(stats: dict[str, Any], console: Console) -> None:
-    table = Table(title=f"Mixture: {stats['examples']} examples")
-    for c in ("quantity", "configured", "realised", "n", "check"):
-        table.add_column(c, justify="left" if c == "quantity" else "right")
-    for row in stats["proportions"]:
-        table.add_row(row["quantity"], fmt(row["configured"]), fmt(row["realised"]), str(row["n"]), row["check"])
+    # In blocks that fit the terminal, each quantity and number whole (see `print_blocks`).
+    rows = [
+        [row["quantity"], fmt(row["configured"]), fmt(row["realised"]), str(row["n"]), row["check"]]
+        for row in stats["proportions"]
+    ]
     q = stats["q"]
-    table.add_row(
-        "q per example (mean)",
-        f"U[{q['configured'][0]}, {q['configured'][1]}] -> {q['expected_mean']:.3f}",
-        fmt(q["mean"]),
-        str(q["n"]),
-        f"min {fmt(q['min'])} max {fmt(q['max'])}",
+    rows.append(
+        [
+            "q per example (mean)",
+            f"U[{q['configured'][0]}, {q['configured'][1]}] -> {q['expected_mean']:.3f}",
+            fmt(q["mean"]),
+            str(q["n"]),
+            f"min {fmt(q['min'])} max {fmt(q['max'])}",
+        ]
     )
-    table.add_row(
-        "per-object draw rate (before forcing)",
-        fmt(stats["expected_draw_rate"]),
-        fmt(stats["per_object_draw_rate"]),
-        "",
-        stats["draw_rate_check"],
+    rows.append(
+        [
+            "per-object draw rate (before forcing)",
+            fmt(stats["expected_draw_rate"]),
+            fmt(stats["per_object_draw_rate"]),
+            "",
+            stats["draw_rate_check"],
+        ]
     )
-    table.add_row(
-        "per-object corruption rate (after forcing)",
-        fmt(stats.get("expected_corruption_rate")),
-        fmt(stats["per_object_corruption_rate"]),
-        f"{stats['forced_examples']} forced",
-        stats.get("corruption_rate_check", "n/a"),
+    rows.append(
+        [
+            "per-object corruption rate (after forcing)",
+            fmt(stats.get("expected_corruption_rate")),
+            fmt(stats["per_object_corruption_rate"]),
+            f"{stats['forced_examples']} forced",
+            stats.get("corruption_rate_check", "n/a"),
+        ]
     )
     d = stats["displacement_ranges"]
     real = d["realised"]
-    table.add_row(
-        "displacement: jitter / edit / remove",
-        f"<= {d['configured']['jitter_max']:.0f} / "
-        f"{d['configured']['edit'][0]:.0f}-{d['configured']['edit'][1]:.0f} / >= {d['configured']['remove_min']:.0f}",
-        " / ".join(
-            "-" if r is None else f"{r[0]:.0f}-{r[1]:.0f}" for r in (real["jitter"], real["edit"], real["remove"])
-        ),
-        "",
-        "n/a" if all(r is None for r in real.values()) else "disjoint" if d["disjoint"] else "OVERLAP",
+    rows.append(
+        [
+            "displacement: jitter / edit / remove",
+            f"<= {d['configured']['jitter_max']:.0f} / {d['configured']['edit'][0]:.0f}-"
+            f"{d['configured']['edit'][1]:.0f} / >= {d['configured']['remove_min']:.0f}",
+            " / ".join(
+                "-" if r is None else f"{r[0]:.0f}-{r[1]:.0f}" for r in (real["jitter"], real["edit"], real["remove"])
+            ),
+            "",
+            "n/a" if all(r is None for r in real.values()) else "disjoint" if d["disjoint"] else "OVERLAP",
+        ]
     )
     for name, count in sorted(stats["violations"].items()) or [("invariant violations", 0)]:
-        table.add_row(name, "0", str(count), "", "ok" if count == 0 else "OFF")
-    console.print(table)
+        rows.append([name, "0", str(count), "", "ok" if count == 0 else "OFF"])
+    numbers = [(c, "right") for c in ("configured", "realised", "n", "check")]
+    print_blocks(console, f"Mixture: {stats['examples']} examples", [("quantity", "left")], numbers, rows)
 
 
 class _BuildByDefault(TyperGroup):

@@ -27,32 +27,42 @@ def print_blocks(
 ) -> None:
     """A table whose rows are cells of `keys`, then of `columns`: as one table where it fits the console, else as
     several, one under the other, each with the key columns and as many of the rest as fit, in order (as pandas
-    prints a wide frame). Keys and numbers (right-justified columns) are never wrapped, so a report's numbers
-    stay whole wherever the keys and the widest column fit side by side (every OVAL report at 80 columns;
-    narrower, rich shortens them with a visible `…`). A text column too wide for the console wraps in a block
-    of its own."""
+    prints a wide frame). Keys and numbers (right-justified columns) are not wrapped, so a report's numbers
+    stay whole on one line wherever the keys and the widest column fit side by side (every OVAL report at 80
+    columns). A text column too wide for the console wraps in a block of its own. Where even the keys and one
+    column do not fit, that block wraps everything: rich would otherwise cut its cells short with `…`."""
 
-    def table(chosen: list[int], with_title: bool) -> Table:
+    def table(chosen: list[int], with_title: bool, wrap_all: bool = False, squeezed: bool = False) -> Table:
+        """The block of `chosen` columns; `squeezed`, with each text cell (and header) cut to its longest word:
+        the narrowest rich can wrap it to, where rich's own minimum would count unwrapped cells as wrapped."""
+        shown = (lambda text: max(text.split(), key=len, default="")) if squeezed else (lambda text: text)
         out = Table(title=title if with_title else None)
         for header, justify in keys:
-            out.add_column(header, justify=justify, no_wrap=True)  # type: ignore[arg-type]
-        for i in chosen:  # text (left-justified) may wrap in a block of its own; numbers never do
+            out.add_column(header, justify=justify, no_wrap=not wrap_all)  # type: ignore[arg-type]
+        for i in chosen:  # text (left-justified) may wrap in a block of its own; numbers only where nothing fits
             header, justify = columns[i]
-            out.add_column(header, justify=justify, no_wrap=justify == "right")  # type: ignore[arg-type]
+            text = justify != "right"
+            no_wrap = not text and not wrap_all
+            out.add_column(shown(header) if text else header, justify=justify, no_wrap=no_wrap)  # type: ignore[arg-type]
         for row in rows:
-            out.add_row(*row[: len(keys)], *(row[len(keys) + i] for i in chosen))
+            cells = [row[len(keys) + i] if columns[i][1] == "right" else shown(row[len(keys) + i]) for i in chosen]
+            out.add_row(*row[: len(keys)], *cells)
         return out
 
     unbounded = console.options.update_width(1_000_000)  # a measurement is capped at the width it is given
 
+    def fits(block: list[int], squeezed: bool = False) -> bool:
+        """Whether the block fits on one line a row (or, `squeezed`, with its text columns wrapped)."""
+        return console.measure(table(block, False, squeezed=squeezed), options=unbounded).maximum <= console.width
+
     blocks: list[list[int]] = [[]]
     for i in range(len(columns)):
-        if blocks[-1] and console.measure(table([*blocks[-1], i], False), options=unbounded).maximum > console.width:
+        if blocks[-1] and not fits([*blocks[-1], i]):
             blocks.append([])
         blocks[-1].append(i)
     if len(blocks) == 1:
-        console.print(table(blocks[0], True))
+        console.print(table(blocks[0], True, wrap_all=not fits(blocks[0], squeezed=True)))
         return
     console.print(f"[italic]{escape(title)}[/italic]")  # a table's own title wraps to the table's width
     for block in blocks:
-        console.print(table(block, False))
+        console.print(table(block, False, wrap_all=not fits(block, squeezed=True)))

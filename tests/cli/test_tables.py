@@ -93,3 +93,26 @@ def test_the_dataset_list_wraps_under_its_text_in_a_terminal_and_is_one_line_eac
     piped = subprocess.run([sys.executable, "-m", "oval.cli.main", "datasets"], capture_output=True, text=True)
     assert piped.returncode == 0 and len(piped.stdout.splitlines()) == 2 * len(READERS)
     assert " ".join(text.split()) == " ".join(piped.stdout.split())  # the same words, only wrapped
+
+
+def test_a_block_that_does_not_fit_even_alone_wraps_its_keys_and_numbers_instead_of_cutting_them():
+    """`oval mix stats` names its rows in sentences ("per-object corruption rate (after forcing)"): at 60
+    columns the key and one number do not fit side by side, and rich cut both with `…`."""
+    keys = ["per-object corruption rate (after forcing)", "displacement: jitter / edit / remove"]
+    rows = [[keys[0], "0.298", "0.250"], [keys[1], "<= 10 / 15-100 / >= 300", "3-9 / - / 360-360"]]
+    for width in (40, 60):
+        out = io.StringIO()
+        print_blocks(Console(file=out, width=width), "Mixture", [("quantity", "left")],
+                     [("configured", "right"), ("realised", "right")], rows)  # fmt: skip
+        text = out.getvalue()
+        assert max(len(line) for line in text.splitlines()) <= width and "…" not in text
+        # Each column's lines read in order, block after block: a wrapped cell comes back whole, in its row.
+        columns: dict[int, list[str]] = {}
+        for line in text.splitlines():
+            if line.startswith("│"):
+                for k, cell in enumerate(line.split("│")[1:-1]):
+                    columns.setdefault(k, []).append(cell.strip())
+        read = {k: " ".join(" ".join(cells).split()) for k, cells in columns.items()}
+        assert " ".join(keys) in read[0]
+        assert "0.298 <= 10 / 15-100 / >= 300" in read[1]
+        assert "0.250 3-9 / - / 360-360" in read[1] + " " + read.get(2, "")
