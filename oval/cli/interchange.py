@@ -9,12 +9,15 @@ import typer
 
 from oval.cli.apps import command_group
 from oval.cli.errors import fail
-from oval.cli.reports import ALLOW_PARTIAL, check_complete
+from oval.cli.reports import ALLOW_PARTIAL, check_complete, snapshot_callback
 from oval.mixtures.paths import NoCommonRoot
 from oval.paths import display_path
 from oval.reports.runs import ReportError
 
 export_app = command_group("Export a run's labels to review and training tools.")
+# One snapshot of each run's markers, as a report reads: the shards the completeness check saw are the shards
+# exported, and a compacted run's state is checked once (seconds at the paper's 40,625 shards), not per read.
+export_app.callback()(snapshot_callback)
 
 VERDICTS = Annotated[
     str,

@@ -168,17 +168,19 @@ def mix_command(
     from oval.reports.runs import one_snapshot
     from oval.rundir.commit import ShardCorrupt
 
+    # One snapshot of each run's markers for the check and the build: the shards checked are the shards mixed,
+    # and a compacted run's state is checked once (seconds at the paper's 40,625 shards), not per read.
     with one_snapshot():
         check_complete(runs, allow_partial)
-    try:
-        values = load_config_file(config) if config else {}
-        flags = {k: v for k, v in {"weighting": weighting, "seed": seed}.items() if v is not None}
-        cfg = validate_config(MixConfig, {**values, **flags}, config or "mixture config", set(flags))
-        manifest = build_mixture(
-            runs, out, cfg, ray_address=ray_address, image_root=image_root, absolute_paths=absolute_paths
-        )
-    except (ReportError, ValueError, FileNotFoundError, RunConflict, ShardCorrupt) as exc:
-        fail(exc)
+        try:
+            values = load_config_file(config) if config else {}
+            flags = {k: v for k, v in {"weighting": weighting, "seed": seed}.items() if v is not None}
+            cfg = validate_config(MixConfig, {**values, **flags}, config or "mixture config", set(flags))
+            manifest = build_mixture(
+                runs, out, cfg, ray_address=ray_address, image_root=image_root, absolute_paths=absolute_paths
+            )
+        except (ReportError, ValueError, FileNotFoundError, RunConflict, ShardCorrupt) as exc:
+            fail(exc)
     stats = manifest["stats"]
     if stats["examples"] == 0:
         typer.echo(

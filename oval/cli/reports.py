@@ -45,7 +45,7 @@ DEMO_RUNS = ["runs/demo-sparse", "runs/demo-dense"]  # under OVAL_HOME when set
 
 @golden_app.callback()
 @report_app.callback()
-def _snapshot(ctx: typer.Context) -> None:
+def snapshot_callback(ctx: typer.Context) -> None:
     """Each report reads one snapshot of its runs' markers: the shards it checks are the shards it reads."""
     ctx.with_resource(one_snapshot())
 
