@@ -13,6 +13,7 @@ the object id for a run. `import_review` reads a Label Studio JSON export back i
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 from collections.abc import Iterable, Iterator
@@ -116,16 +117,13 @@ def _images_of(source: RunSource, verdicts: tuple[str, ...] | None) -> Iterator[
         "ORDER BY image_path, image_id, proposer, object_id",
         [source.files, *params],
     )
-    image_id, regions = None, []
-    while batch := cursor.fetchmany(BATCH):
-        for values in batch:
-            obj = dict(zip(COLUMNS, values, strict=True))
-            if obj["image_id"] != image_id:
-                if regions:
-                    yield image_id, relative_image(source.prefix, regions[0][1]["image_path"]), regions
-                image_id, regions = obj["image_id"], []
-            regions.append((obj["object_id"], obj))
-    if regions:
+    rows = (
+        dict(zip(COLUMNS, values, strict=True))
+        for batch in iter(lambda: cursor.fetchmany(BATCH), [])
+        for values in batch
+    )
+    for image_id, objs in itertools.groupby(rows, key=lambda obj: obj["image_id"]):
+        regions = [(obj["object_id"], obj) for obj in objs]
         yield image_id, relative_image(source.prefix, regions[0][1]["image_path"]), regions
 
 
