@@ -154,6 +154,9 @@ def refuse_container_frames(run_dir: str, reader: str) -> None:
     from oval.reports.db import report_connection
     from oval.reports.sample import has_column
 
+    rd = open_run(run_dir)
+    if rd.run_file is not None and "frames" not in rd.tables:
+        return  # a run.json that records no frames table (one another tool wrote): no frame says where it is
     files = table_files(run_dir, "frames")
     con = report_connection(run_dir)
     if not has_column(con, files, "byte_offset"):
