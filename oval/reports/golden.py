@@ -23,7 +23,7 @@ from oval.imaging import ImageDecodeError, read_image
 from oval.paths import InsideRoot, UnsafePath
 from oval.reports.db import report_connection
 from oval.reports.runs import ReportError, anchor_method, run_meta, table_files
-from oval.reports.sample import frame_locations, objects_per_image, ranked, rows_of
+from oval.reports.sample import frame_locations, objects_per_image, ranked, rows_of, values_of
 from oval.schemas import GoldenRow
 
 GOLDEN_CSV = "golden.csv"
@@ -192,7 +192,7 @@ def export_golden(
         con = report_connection(run_dir, root)
         per_image = objects_per_image(con, files)
         for dataset, image_id in zip(
-            per_image.column("dataset").to_pylist(), per_image.column("image_id").to_pylist(), strict=True
+            values_of(per_image.column("dataset")), values_of(per_image.column("image_id")), strict=True
         ):
             by_stratum[dataset].add(image_id)
         sources.append((run_dir, root, con, files, table_files(run_dir, "frames")))

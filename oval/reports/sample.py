@@ -8,8 +8,9 @@ are fetched.
 
 from __future__ import annotations
 
+import hashlib
 import heapq
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from typing import Any
 
 import duckdb
@@ -19,18 +20,29 @@ import pyarrow as pa
 from oval.ids import stable_hash
 
 
-def objects_per_image(con: duckdb.DuckDBPyConnection, files: list[str]) -> pa.Table:
-    """One row per image with objects in `files`: image_id, dataset, objects (its object count)."""
+def objects_per_image(con: duckdb.DuckDBPyConnection, files: list[str], with_dataset: bool = True) -> pa.Table:
+    """One row per image with objects in `files`: image_id, dataset (`with_dataset`), objects (its count).
+    Without the dataset, DuckDB's aggregate of 1.3 M images holds 70 MiB less."""
+    dataset = "any_value(dataset) AS dataset, " if with_dataset else ""
     return con.sql(
-        "SELECT image_id, any_value(dataset) AS dataset, count(*) AS objects "
-        "FROM read_parquet(?, union_by_name = true) GROUP BY image_id",
+        f"SELECT image_id, {dataset}count(*) AS objects FROM read_parquet(?, union_by_name = true) GROUP BY image_id",
         params=[files],
     ).to_arrow_table()
 
 
+def values_of(column: pa.ChunkedArray) -> Iterator[Any]:
+    """A column's values one at a time, converted a chunk at a time: as one list, 1.3 M image ids take 110 MiB."""
+    for chunk in column.chunks:
+        yield from chunk.to_pylist()
+
+
 def ranked(image_ids: Iterable[str], salt: str, seed: int, k: int) -> list[str]:
     """The `k` images first in the seeded order `stable_hash(salt, seed, image_id)`, in that order."""
-    return heapq.nsmallest(k, image_ids, key=lambda i: stable_hash(salt, seed, i))
+    # The digest that stable_hash hex-encodes, with the joined prefix encoded once: the same order (hex keeps
+    # the order of equal-length bytes), in less than half the time over 1.3 M images.
+    prefix = "\x1f".join((salt, str(seed), "")).encode()
+    size = len(stable_hash("")) // 2
+    return heapq.nsmallest(k, image_ids, key=lambda i: hashlib.blake2b(prefix + i.encode(), digest_size=size).digest())
 
 
 def images_per_count(per_image: pa.Table, without_objects: int = 0) -> list[int]:
@@ -87,4 +99,6 @@ def frame_locations(
     return {image_id: (int(offset), int(length)) for image_id, offset, length in rows}
 
 
-__all__ = ["frame_locations", "has_column", "images_per_count", "objects_per_image", "ranked", "rows_of"]
+__all__ = [
+    "frame_locations", "has_column", "images_per_count", "objects_per_image", "ranked", "rows_of", "values_of",
+]  # fmt: skip

@@ -22,12 +22,13 @@ from typing import Any
 
 import cv2
 import numpy as np
+import pyarrow.compute as pc
 
 from oval.imaging import ImageDecodeError, read_image
 from oval.reports.db import report_connection
 from oval.reports.golden import pixel_of
 from oval.reports.runs import ReportError, failed_images, run_meta, table_files
-from oval.reports.sample import frame_locations, images_per_count, objects_per_image, ranked, rows_of
+from oval.reports.sample import frame_locations, images_per_count, objects_per_image, ranked, rows_of, values_of
 
 CARD_WIDTH = 480  # shown in the grid
 PICTURE_WIDTH = 960  # encoded, so the enlarged view stays sharp
@@ -260,7 +261,7 @@ def view_report(
     con = report_connection(run_dir, root)
     files = table_files(run_dir, "annotations")
     # Only the sampled images' rows reach Python: a run at the paper's scale has 10.7 M objects.
-    per_image = objects_per_image(con, files)
+    per_image = objects_per_image(con, files, with_dataset=False)
     frame_files = table_files(run_dir, "frames", with_table="annotations")
     frames = con.execute("SELECT count(*) FROM read_parquet(?)", [frame_files]).fetchone()[0]
     failed = failed_images(run_dir)
@@ -274,13 +275,13 @@ def view_report(
     ).fetchall()
     rates = [(str(d), a / n, int(n)) for d, a, n in by_dataset]
     total, accepted = sum(n for _, _, n in by_dataset), sum(a for _, a, _ in by_dataset)
-    ids = per_image.column("image_id").to_pylist()
+    ids = per_image.column("image_id")
     if image_id is not None:
-        if image_id not in set(ids):
+        if not pc.any(pc.equal(ids, image_id)).as_py():
             raise ReportError(f"--image {image_id}: no object of {run_dir} is on that image")
         sample = [image_id]
     else:
-        sample = ranked(ids, "view", seed, images)
+        sample = ranked(values_of(ids), "view", seed, images)
     columns = (
         "image_id, image_path, dataset, proposer, width, height, anchor_x, anchor_y, box_x0, box_y0, box_x1, "
         "box_y1, label, description, verdict, reason"
