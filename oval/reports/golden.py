@@ -23,7 +23,7 @@ from oval.imaging import ImageDecodeError, read_image
 from oval.paths import InsideRoot, UnsafePath
 from oval.reports.db import report_connection
 from oval.reports.runs import ReportError, anchor_method, run_meta, table_files
-from oval.reports.sample import frame_locations, objects_per_image, ranked, rows_of, values_of
+from oval.reports.sample import frame_locations, ranked, rows_of
 from oval.schemas import GoldenRow
 
 GOLDEN_CSV = "golden.csv"
@@ -183,37 +183,46 @@ def export_golden(
     # proposers are compared on the same images and `images` counts what a person has to look at. Only the
     # chosen images' rows are fetched: a run at the paper's scale has 10.7 M objects.
     sources = []
-    by_stratum: dict[str, set[str]] = defaultdict(set)
     for run_dir in run_dirs:
         files = table_files(run_dir, "annotations")
         root = run_meta(run_dir).get("config", {}).get("root")
         if not root:
             raise ReportError(f"{run_dir}/run.json: no dataset root recorded; cannot copy its images")
-        con = report_connection(run_dir, root)
-        per_image = objects_per_image(con, files)
-        for dataset, image_id in zip(
-            values_of(per_image.column("dataset")), values_of(per_image.column("image_id")), strict=True
-        ):
-            by_stratum[dataset].add(image_id)
-        sources.append((run_dir, root, con, files, table_files(run_dir, "frames")))
+        sources.append((run_dir, root, report_connection(run_dir, root), files, table_files(run_dir, "frames")))
+    # The strata's images (those of every run, each once) are counted and streamed to the ranking by DuckDB
+    # over all the runs' annotations: kept as Python sets, 1.3 M image ids raised the peak by 260 MiB.
+    every = report_connection(*run_dirs)
+    annotations = [f for source in sources for f in source[3]]
+    sizes = dict(
+        every.execute(
+            "SELECT dataset, count(DISTINCT image_id) FROM read_parquet(?, union_by_name = true) GROUP BY dataset",
+            [annotations],
+        ).fetchall()
+    )
     if per_dataset is not None:
-        unknown = sorted(set(per_dataset) - set(by_stratum))
+        unknown = sorted(set(per_dataset) - set(sizes))
         if unknown:
             raise GoldenError(
                 f"--per-dataset: no images of {', '.join(map(repr, unknown))} in these runs "
-                f"(they hold {', '.join(sorted(by_stratum)) or 'nothing'})"
+                f"(they hold {', '.join(sorted(sizes)) or 'nothing'})"
             )
-        short = [
-            f"{d} has {len(by_stratum[d])} < {n}" for d, n in sorted(per_dataset.items()) if len(by_stratum[d]) < n
-        ]
+        short = [f"{d} has {sizes[d]} < {n}" for d, n in sorted(per_dataset.items()) if sizes[d] < n]
         if short:
             raise GoldenError(f"--per-dataset: not enough labeled images: {'; '.join(short)}")
-        alloc = {s: per_dataset.get(s, 0) for s in by_stratum}
+        alloc = {s: per_dataset.get(s, 0) for s in sizes}
     else:
-        alloc = _allocate({s: len(ids) for s, ids in by_stratum.items()}, images)
+        alloc = _allocate(sizes, images)
     # An image id fixes its dataset, so the chosen ids alone select the rows. The seeded order is computed
     # once per chosen image and orders the golden rows across the strata.
-    chosen = [i for stratum, ids in by_stratum.items() for i in ranked(ids, "golden", seed, alloc[stratum])]
+    chosen = []
+    for stratum in sorted(sizes):
+        if alloc[stratum]:
+            ids = every.sql(
+                "SELECT DISTINCT image_id FROM read_parquet(?, union_by_name = true) WHERE dataset = ?",
+                params=[annotations, stratum],
+            ).to_arrow_reader()
+            column = (value for batch in ids for value in batch.column(0).to_pylist())
+            chosen += ranked(column, "golden", seed, alloc[stratum])
     rank = {i: stable_hash("golden", seed, i) for i in chosen}
     os.makedirs(os.path.join(out, "images"), exist_ok=True)
     os.makedirs(os.path.join(out, "overlays"), exist_ok=True)
