@@ -20,12 +20,10 @@ import pyarrow as pa
 from oval.ids import stable_hash
 
 
-def objects_per_image(con: duckdb.DuckDBPyConnection, files: list[str], with_dataset: bool = True) -> pa.Table:
-    """One row per image with objects in `files`: image_id, dataset (`with_dataset`), objects (its count).
-    Without the dataset, DuckDB's aggregate of 1.3 M images holds 70 MiB less."""
-    dataset = "any_value(dataset) AS dataset, " if with_dataset else ""
+def objects_per_image(con: duckdb.DuckDBPyConnection, files: list[str]) -> pa.Table:
+    """One row per image with objects in `files`: image_id, objects (its object count)."""
     return con.sql(
-        f"SELECT image_id, {dataset}count(*) AS objects FROM read_parquet(?, union_by_name = true) GROUP BY image_id",
+        "SELECT image_id, count(*) AS objects FROM read_parquet(?, union_by_name = true) GROUP BY image_id",
         params=[files],
     ).to_arrow_table()
 

@@ -261,7 +261,7 @@ def view_report(
     con = report_connection(run_dir, root)
     files = table_files(run_dir, "annotations")
     # Only the sampled images' rows reach Python: a run at the paper's scale has 10.7 M objects.
-    per_image = objects_per_image(con, files, with_dataset=False)
+    per_image = objects_per_image(con, files)
     frame_files = table_files(run_dir, "frames", with_table="annotations")
     frames = con.execute("SELECT count(*) FROM read_parquet(?)", [frame_files]).fetchone()[0]
     failed = failed_images(run_dir)

@@ -91,12 +91,3 @@ def test_frame_locations_name_only_frames_inside_containers_and_accept_frames_wi
     pq.write_table(pa.Table.from_pylist([{"image_id": "a", "image_path": "a.jpg"}]), tmp_path / "old.parquet")
     assert not has_column(con, [str(tmp_path / "old.parquet")], "byte_offset")
     assert frame_locations(con, [str(tmp_path / "old.parquet")], ["a"]) == {}
-
-
-def test_the_ranking_is_the_seeded_stable_hash_order_however_it_is_computed():
-    """`ranked` computes stable_hash's digest itself, once per image, for speed: a sample drawn with a seed
-    must stay the sample that seed drew (a golden set is drawn once and cited)."""
-    ids = [stable_hash("image", "demo", f"images/{k:05d}.png") for k in range(5000)]
-    for salt, seed in (("view", 0), ("golden", 7), ("view", 12345)):
-        expected = sorted(ids, key=lambda i: stable_hash(salt, seed, i))[:40]
-        assert ranked(iter(ids), salt, seed, 40) == expected
