@@ -86,10 +86,13 @@ class _Bars(Progress):
     def get_renderables(self) -> Any:
         yield self.make_tasks_table(self.tasks)
         if self.funnel is not None:
-            line: RenderableType = Text(self.funnel(), no_wrap=True, overflow="ellipsis")
+            # Wrapped where it does not fit (a terminal under 70 columns): every count of it stays whole.
+            line: RenderableType = Text(self.funnel(), overflow="fold")
             yield line
 
 
+# The narrowest terminals (columns) where a stage's line still shows its elapsed time, its ETA, its rate.
+NARROWEST_WITH_ELAPSED, NARROWEST_WITH_ETA, NARROWEST_WITH_RATE = 66, 58, 48
 # What a table's records are, (narrow, wide): a labeling run's stages count images, then objects; a
 # mixture counts examples.
 _UNITS = {"proposals": ("img", "images"), "examples": ("ex", "examples")}
@@ -139,17 +142,22 @@ class MarkerProgress:
         # Width-aware: under 100 columns the shard count becomes a percentage and counts are compact (12.3k),
         # and the bar shows only from 110 columns, so counts, rate and times always fit on one line.
         self.narrow = console.width < 100
+        # Narrower than 80 (a split pane), the columns go in this order, the times cut short first: the elapsed
+        # time (the same on every line; the summary gives the run's), then the ETA, then the rate.
+        width = console.width
+        self.with_rate = width >= NARROWEST_WITH_RATE
         self.labeling = bool(_LABEL_TABLES & set(tables))
-        bar = [BarColumn(bar_width=None if console.width >= 130 else 12)] if console.width >= 110 else []
+        bar = [BarColumn(bar_width=None if width >= 130 else 12)] if width >= 110 else []
         done = TextColumn("{task.percentage:>3.0f}%") if self.narrow else MofNCompleteColumn()
+        elapsed = [TimeElapsedColumn()] if width >= NARROWEST_WITH_ELAPSED else []
+        eta = [TextColumn("eta"), TimeRemainingColumn()] if width >= NARROWEST_WITH_ETA else []
         self.progress = _Bars(
             TextColumn("{task.description:<9}"),
             *bar,
             done,
             TextColumn("{task.fields[info]}"),
-            TimeElapsedColumn(),
-            TextColumn("eta"),
-            TimeRemainingColumn(),
+            *elapsed,
+            *eta,
             console=console,
             transient=False,
             disable=not self.live,
@@ -182,7 +190,8 @@ class MarkerProgress:
         )
         narrow, wide = _UNITS.get(table, ("obj", "objects"))
         if self.narrow:  # 80 columns: percentage, counts, rate, elapsed and ETA all fit on one line
-            return f"{compact(records):>6} {narrow} {rate:>8} {compact(errors):>5} fail"
+            rate = f" {rate:>8}" if self.with_rate else ""
+            return f"{compact(records):>6} {narrow}{rate} {compact(errors):>5} fail"
         return f"{wide:<7} {records:>11,}  {rate:>8}  failed {errors:>7,}"
 
     def funnel(self) -> str:

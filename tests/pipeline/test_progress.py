@@ -201,9 +201,10 @@ def test_a_run_from_a_later_stage_starts_its_funnel_at_the_objects_it_takes_up(t
         progress.detach()
 
 
-@pytest.mark.parametrize("width", [80, 99, 100, 119, 120, 200])
+@pytest.mark.parametrize("width", [40, 48, 58, 66, 80, 99, 100, 119, 120, 200])
 def test_the_bars_fit_the_terminal_at_paper_scale(tmp_path, width):
-    """40,625 shards, 10.5M objects, rates in the thousands: every line fits its width, nothing is cut."""
+    """40,625 shards, 10.5M objects, rates in the thousands: every line fits its width, nothing is cut. Under
+    80 columns (a split pane) the elapsed time goes first, then the ETA, then the rate; the funnel wraps."""
     progress = _bars(tmp_path, width, shards=40_625)
     events: list = []
     stats = {"records": 263, "images": 32, "rows": 263, "errors": 3, "accept": 200, "reject": 60}
@@ -218,12 +219,16 @@ def test_the_bars_fit_the_terminal_at_paper_scale(tmp_path, width):
         text = _render(progress, width)
         progress.detach()
     lines = text.rstrip("\n").splitlines()
-    assert len(lines) == 7 and all(len(line) <= width for line in lines), text
+    assert len(lines) == (7 if width >= 80 else 8) and all(len(line) <= width for line in lines), text
     assert "…" not in text, text
     number = "10.5M" if width < 100 else "10,520,"  # describe also counts 100 records of a shard in flight
     assert all(number in line for line in lines[1:6]), text
-    assert re.search(r"[\d.]+[kM]?/s", lines[3]) and "eta" in lines[3]
-    assert lines[-1].startswith("funnel") and "rejected" in lines[-1]
+    assert "fail" in lines[3] and bool(re.search(r"[\d.]+[kM]?/s", lines[3])) == (width >= 48), text
+    assert ("eta" in lines[3]) == (width >= 58) and len(re.findall(r"[\d-]:[\d-]{2}:[\d-]{2}", lines[3])) == (
+        2 if width >= 66 else 1 if width >= 58 else 0
+    )
+    funnel = " ".join(line.strip() for line in lines[6:])
+    assert funnel.startswith("funnel") and re.search(r"rejected · [\d.,]+k? failed$", funnel), text
 
 
 def test_compact_counts_fit_six_characters_and_round_into_the_next_unit():
