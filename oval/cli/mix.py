@@ -9,7 +9,6 @@ from typing import Annotated, Any
 import click
 import typer
 from rich.console import Console
-from rich.table import Table
 from typer.core import TyperGroup
 
 from oval.cli.apps import command_group
@@ -87,6 +86,22 @@ def print_stats(stats: dict[str, Any], console: Console) -> None:
         rows.append([name, "0", str(count), "", "ok" if count == 0 else "OFF"])
     numbers = [(c, "right") for c in ("configured", "realised", "n", "check")]
     print_blocks(console, f"Mixture: {stats['examples']} examples", [("quantity", "left")], numbers, rows)
+
+
+def print_score(result: dict[str, Any], title: str, console: Console) -> None:
+    """The score's metrics, in blocks that fit the terminal: every metric's name and value whole (one table,
+    squeezed into 60 columns, cut them to `objects_per_exa…` and `data/demo/ground…`)."""
+    rows = []
+    if result["add"] is None:
+        rows.append(["add", "r_pos, r_obj", "pass --truth: the paper scores ADD on ground truth"])
+    else:
+        rows += [["add", m, v if isinstance(v, str) else fmt(v)] for m, v in result["add"].items()]
+    for part, block in result["add_pseudo"].items():
+        rows += [[f"add vs pseudo-labels ({part})", m, fmt(v)] for m, v in block.items()]
+    rows += [["edit_remove", m, fmt(v)] for m, v in result["edit_remove"].items()]
+    rows += [["answers", problem, str(n)] for problem, n in result["problems"].items()]
+    title = f"{title}: {result['scored']} of {result['examples']} examples scored"
+    print_blocks(console, title, [("task", "left"), ("metric", "left")], [("value", "right")], rows)
 
 
 class _BuildByDefault(TyperGroup):
@@ -238,23 +253,7 @@ def score_command(
         result = score_mixture(mixture, _manifest(mixture), predictions, gt)
     except (ReportError, DatasetError, OSError, RunConflict) as exc:
         fail(exc)
-    table = Table(title=f"{predictions} on {mixture}: {result['scored']} of {result['examples']} examples scored")
-    table.add_column("task")
-    table.add_column("metric")
-    table.add_column("value", justify="right")
-    if result["add"] is None:
-        table.add_row("add", "r_pos, r_obj", "pass --truth: the paper scores ADD on ground truth")
-    else:
-        for metric, value in result["add"].items():
-            table.add_row("add", metric, value if isinstance(value, str) else fmt(value))
-    for part, block in result["add_pseudo"].items():
-        for metric, value in block.items():
-            table.add_row(f"add vs pseudo-labels ({part})", metric, fmt(value))
-    for metric, value in result["edit_remove"].items():
-        table.add_row("edit_remove", metric, fmt(value))
-    for problem, n in result["problems"].items():
-        table.add_row("answers", problem, str(n))
-    table_console(120).print(table)
+    print_score(result, f"{predictions} on {mixture}", table_console(120))
     folder = out or os.path.join(mixture, "reports")
     os.makedirs(folder, exist_ok=True)
     path = os.path.join(folder, "score.json")

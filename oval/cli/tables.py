@@ -37,13 +37,19 @@ def print_blocks(
         the narrowest rich can wrap it to, where rich's own minimum would count unwrapped cells as wrapped."""
         shown = (lambda text: max(text.split(), key=len, default="")) if squeezed else (lambda text: text)
         out = Table(title=title if with_title else None)
+        fold = "fold" if wrap_all else "ellipsis"  # wrapping everything, a word wider than its column folds too
         for header, justify in keys:
-            out.add_column(header, justify=justify, no_wrap=not wrap_all)  # type: ignore[arg-type]
+            out.add_column(header, justify=justify, no_wrap=not wrap_all, overflow=fold)  # type: ignore[arg-type]
         for i in chosen:  # text (left-justified) may wrap in a block of its own; numbers only where nothing fits
             header, justify = columns[i]
             text = justify != "right"
             no_wrap = not text and not wrap_all
-            out.add_column(shown(header) if text else header, justify=justify, no_wrap=no_wrap)  # type: ignore[arg-type]
+            out.add_column(
+                shown(header) if text else header,
+                justify=justify,
+                no_wrap=no_wrap,
+                overflow=fold,  # type: ignore[arg-type]
+            )
         for row in rows:
             cells = [row[len(keys) + i] if columns[i][1] == "right" else shown(row[len(keys) + i]) for i in chosen]
             out.add_row(*row[: len(keys)], *cells)
