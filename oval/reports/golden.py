@@ -23,7 +23,7 @@ from oval.imaging import ImageDecodeError, read_image
 from oval.paths import InsideRoot, UnsafePath
 from oval.reports.db import report_connection
 from oval.reports.runs import ReportError, anchor_method, run_meta, table_files
-from oval.reports.sample import frame_locations, ranked, rows_of
+from oval.reports.sample import frame_locations, ranked, rows_of, values_of
 from oval.schemas import GoldenRow
 
 GOLDEN_CSV = "golden.csv"
@@ -221,8 +221,7 @@ def export_golden(
                 "SELECT DISTINCT image_id FROM read_parquet(?, union_by_name = true) WHERE dataset = ?",
                 params=[annotations, stratum],
             ).to_arrow_reader()
-            column = (value for batch in ids for value in batch.column(0).to_pylist())
-            chosen += ranked(column, "golden", seed, alloc[stratum])
+            chosen += ranked(values_of(batch.column(0) for batch in ids), "golden", seed, alloc[stratum])
     rank = {i: stable_hash("golden", seed, i) for i in chosen}
     os.makedirs(os.path.join(out, "images"), exist_ok=True)
     os.makedirs(os.path.join(out, "overlays"), exist_ok=True)

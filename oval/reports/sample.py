@@ -28,9 +28,10 @@ def objects_per_image(con: duckdb.DuckDBPyConnection, files: list[str]) -> pa.Ta
     ).to_arrow_table()
 
 
-def values_of(column: pa.ChunkedArray) -> Iterator[Any]:
-    """A column's values one at a time, converted a chunk at a time: as one list, 1.3 M image ids take 110 MiB."""
-    for chunk in column.chunks:
+def values_of(chunks: Iterable[pa.Array]) -> Iterator[Any]:
+    """Values one at a time, converted a chunk at a time (a column's chunks, or one column of each record batch
+    DuckDB streams): as one list, 1.3 M image ids take 110 MiB."""
+    for chunk in chunks:
         yield from chunk.to_pylist()
 
 

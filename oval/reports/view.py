@@ -281,7 +281,7 @@ def view_report(
             raise ReportError(f"--image {image_id}: no object of {run_dir} is on that image")
         sample = [image_id]
     else:
-        sample = ranked(values_of(ids), "view", seed, images)
+        sample = ranked(values_of(ids.chunks), "view", seed, images)
     columns = (
         "image_id, image_path, dataset, proposer, width, height, anchor_x, anchor_y, box_x0, box_y0, box_x1, "
         "box_y1, label, description, verdict, reason"
